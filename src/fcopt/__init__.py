@@ -1,0 +1,3 @@
+"""fcopt: optimal control-voltage profiles for the PTB Flow Comparator piston prover."""
+
+__version__ = "0.1.0"

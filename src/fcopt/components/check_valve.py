@@ -1,0 +1,28 @@
+"""Check valve in the piston, from volume 1 to volume 2, with hysteresis."""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from fcopt.components.smooth import logistic_step, smooth_signed_sqrt
+
+
+def check_valve_mass_flow(dp_pa, rho, open_fraction, area_m2, zeta, dp_width_pa: float):
+    """Mass flow through the (partly) open check valve, dp = zeta rho/2 v**2.
+
+    ``open_fraction`` is 1 when open and 0 when closed; the simulator switches it by events
+    with the exact hysteresis (opens at ``open_dp``, closes at ``close_dp``).
+    """
+    return open_fraction * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_signed_sqrt(dp_pa, dp_width_pa)
+
+
+def smooth_open_fraction(dp_pa, close_dp_pa, valve_width_pa: float):
+    """Smooth open fraction for the optimiser: the closing branch of the hysteresis.
+
+    The valve starts open (the piston is held and the flow passes it) and, in a measuring
+    run, closes once dp falls below ``close_dp_pa`` and does not reach ``open_dp`` again.
+    On that branch the exact law is the step ``dp > close_dp``, approximated with a logistic
+    of width ``valve_width_pa``. Whether the run really stays on that branch is checked by
+    re-simulation with the exact hysteresis.
+    """
+    return logistic_step(dp_pa - close_dp_pa, valve_width_pa)

@@ -1,0 +1,524 @@
+"""Problem files: TOML in, a validated, typed, frozen :class:`Problem` out.
+
+One table per component, SI units, the unit in the key where it could be doubted. The schema
+below is the single source of truth: the loader validates against it, ``--set KEY=VALUE``
+overrides go through it, and ``docs/problem-files.md`` is generated from it
+(``python -m fcopt.problem > docs/problem-files.md``; a test keeps the two equal).
+
+Every error names the file, the key and what was expected, in one line
+(:class:`fcopt.errors.ProblemFileError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from fcopt.errors import ProblemFileError
+
+_REQUIRED = object()
+
+
+def _key(description: str, unit: str = "-", default: Any = _REQUIRED, *, minimum: float | None = None,
+         maximum: float | None = None, exclusive_minimum: bool = False, choices: Sequence[str] | None = None):
+    """Declare one problem-file key: unit, meaning, default and allowed range."""
+    meta = {"description": description, "unit": unit, "minimum": minimum, "maximum": maximum,
+            "exclusive_minimum": exclusive_minimum, "choices": tuple(choices) if choices else None}
+    if default is _REQUIRED:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class MetaSection:
+    """Name and description of the problem."""
+
+    name: str = _key("Problem name, used in result folder names (default: file stem)", default="")
+    description: str = _key("Free text describing the rig and the run", default="")
+
+
+@dataclass(frozen=True)
+class GasSection:
+    """Gas and supply state (paper eq. 6-7)."""
+
+    medium: str = _key("Gas model", choices=("air", "methane", "natural-gas-typical"))
+    inlet_pressure_pa: float = _key("Supply pressure p_in (constant)", "Pa", minimum=1e4, maximum=1.2e7)
+    inlet_temperature_k: float = _key("Supply temperature T_in (constant)", "K", minimum=250.0, maximum=330.0)
+
+
+@dataclass(frozen=True)
+class FlowSection:
+    """Flow set by the critical nozzle bank (paper eq. 8-9)."""
+
+    flow_m3_per_h: float = _key("Volume flow of the nozzle bank at its inlet state", "m3/h",
+                                minimum=0.0, maximum=5000.0, exclusive_minimum=True)
+    nozzle_model: str = _key("constant-volume-flow (paper eq. 9) or iso9300 (Cd C* A* p0/sqrt(R T0), "
+                             "throat sized to give flow_m3_per_h at the nominal state)",
+                             default="constant-volume-flow", choices=("constant-volume-flow", "iso9300"))
+    nozzle_cd_a: float = _key("ISO 9300 discharge coefficient Cd = a - b Re^-0.5: a", default=0.9959,
+                              minimum=0.5, maximum=1.0)
+    nozzle_cd_b: float = _key("ISO 9300 discharge coefficient Cd = a - b Re^-0.5: b", default=2.720,
+                              minimum=0.0, maximum=100.0)
+
+
+@dataclass(frozen=True)
+class UpstreamSection:
+    """Filter, turbine meter and feed pipe between the supply and the cylinder."""
+
+    filter_zeta: float = _key("Filter loss coefficient, dp = zeta rho/2 v^2 on the pipe velocity", minimum=0.0,
+                              maximum=1e4)
+    meter_zeta: float = _key("Turbine-meter loss coefficient (paper eq. 17) on the pipe velocity", minimum=0.0,
+                             maximum=1e4)
+    pipe_diameter_m: float = _key("Feed pipe inner diameter", "m", minimum=0.0, maximum=2.0, exclusive_minimum=True)
+    pipe_length_m: float = _key("Feed pipe length", "m", minimum=0.0, maximum=500.0, exclusive_minimum=True)
+    pipe_roughness_m: float = _key("Feed pipe wall roughness", "m", minimum=0.0, maximum=0.01)
+    inlet_length_m: float = _key("Length of the inlet (filter, meter) whose gas inertia acts on the first face",
+                                 "m", minimum=0.0, maximum=100.0)
+
+
+@dataclass(frozen=True)
+class CylinderSection:
+    """Measuring cylinder; positions s are measured from the start of the stroke."""
+
+    diameter_m: float = _key("Cylinder bore = piston diameter", "m", minimum=0.0, maximum=3.0, exclusive_minimum=True)
+    stroke_m: float = _key("Piston travel L from s = 0 to the mechanical end", "m", minimum=0.0, maximum=50.0,
+                           exclusive_minimum=True)
+    dead_length_m: float = _key("Gas length beyond each end of the stroke (inlet side and outlet side)", "m",
+                                minimum=0.0, maximum=10.0, exclusive_minimum=True)
+    start_position_m: float = _key("Start position s0 where the piston is released", "m", minimum=0.0)
+    end_of_measurement_m: float = _key("End-of-measurement position s_max", "m", minimum=0.0, exclusive_minimum=True)
+    roughness_m: float = _key("Cylinder wall roughness", "m", default=1e-5, minimum=0.0, maximum=0.01)
+
+
+@dataclass(frozen=True)
+class PistonSection:
+    """Piston (paper eq. 13-14)."""
+
+    mass_kg: float = _key("Piston mass m_P including the stator", "kg", minimum=0.0, maximum=1e4,
+                          exclusive_minimum=True)
+    length_m: float = _key("Piston length (length of the leakage gap)", "m", minimum=0.0, maximum=5.0,
+                           exclusive_minimum=True)
+    rolling_coefficient: float = _key("Rolling resistance coefficient c_R, F = c_R m_P g", minimum=0.0, maximum=1.0)
+
+
+@dataclass(frozen=True)
+class CableSection:
+    """Supply cable dragged by the piston (paper eq. 15)."""
+
+    mass_kg: float = _key("Total cable mass m_C", "kg", minimum=0.0, maximum=1e3)
+    length_m: float = _key("Total cable length l", "m", minimum=0.0, maximum=100.0, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class MotorSection:
+    """Linear motor law (paper eq. 16) and inverter current ramp."""
+
+    alpha_n_s_v_per_m_a: float = _key("alpha in F = alpha (I - I_S)(v_S - v/U) + F_F (kept positive)",
+                                      "N s V/(m A)", minimum=0.0, maximum=1e6, exclusive_minimum=True)
+    current_per_volt_a_per_v: float = _key("Motor current per volt of control voltage, I = c U (the inverter's "
+                                           "V/f characteristic)", "A/V", minimum=0.0, maximum=1e4,
+                                           exclusive_minimum=True)
+    magnetizing_current_a: float = _key("Magnetising current I_S (I > I_S over the inverter's voltage range)", "A",
+                                        minimum=0.0, maximum=1e4)
+    sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S", "m/(s V)", minimum=0.0,
+                                          maximum=100.0, exclusive_minimum=True)
+    ramp_start_s: float = _key("Time after release at which the inverter current reaches 10 %", "s",
+                               minimum=0.0, maximum=60.0)
+    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter current ramp", "s", minimum=0.0,
+                                   maximum=60.0, exclusive_minimum=True)
+    friction_force_n: float = _key("Force offset F_F of the motor law", "N", default=0.0, minimum=-1e5, maximum=1e5)
+
+
+@dataclass(frozen=True)
+class LeakageSection:
+    """Leakage past the piston (paper eq. 4-5, or a laminar annular gap)."""
+
+    model: str = _key("sqrt-law (paper eq. 4: a sqrt(dp) + b) or annular-gap (laminar eccentric gap with "
+                      "Couette term and entry loss)", default="sqrt-law", choices=("sqrt-law", "annular-gap"))
+    a_m3_per_s_sqrt_pa: float = _key("Coefficient a of eq. 4", "m3/(s Pa^0.5)", default=0.0, minimum=0.0, maximum=1.0)
+    b_m3_per_s: float = _key("Coefficient b of eq. 4", "m3/s", default=0.0, minimum=0.0, maximum=1.0)
+    gap_m: float = _key("Radial gap h of the annular-gap law", "m", default=3.8e-4, minimum=0.0, maximum=0.01,
+                        exclusive_minimum=True)
+    gap_eccentricity: float = _key("Relative eccentricity of the piston in the bore (0..1)", default=0.0,
+                                   minimum=0.0, maximum=1.0)
+    gap_entry_zeta: float = _key("Entry + exit loss coefficient of the gap", default=1.5, minimum=0.0, maximum=100.0)
+    sensor_c_m_s: float = _key("Coefficient c of eq. 5, V = c v^2 + d v (flow sensor in the piston)", "m s",
+                               default=0.0, minimum=0.0, maximum=1.0)
+    sensor_d_m2: float = _key("Coefficient d of eq. 5 (effective sensor channel area)", "m2", default=1e-3,
+                              minimum=0.0, maximum=1.0, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class CheckValveSection:
+    """Check valve in the piston, volume 1 -> volume 2, with hysteresis."""
+
+    open_dp_pa: float = _key("Differential pressure at which the valve opens", "Pa", minimum=0.0, maximum=1e6,
+                             exclusive_minimum=True)
+    close_dp_pa: float = _key("Differential pressure below which it closes (< open_dp_pa)", "Pa", minimum=0.0,
+                              maximum=1e6)
+    area_m2: float = _key("Flow area of the open valve", "m2", minimum=0.0, maximum=1.0, exclusive_minimum=True)
+    zeta: float = _key("Loss coefficient of the open valve, dp = zeta rho/2 v^2", minimum=0.0, maximum=1e4,
+                       exclusive_minimum=True)
+    time_constant_s: float = _key("Time constant of the valve plate between closed and open. An instantly "
+                                  "closing valve stops the gas in one acoustic transit and the surge reopens it",
+                                  "s", default=0.02, minimum=0.0, maximum=10.0, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class InverterSection:
+    """Admissible control voltages of the frequency inverter."""
+
+    min_voltage_v: float = _key("Lowest control voltage (the motor law scales with 1/U)", "V", default=0.8,
+                                minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    max_voltage_v: float = _key("Highest control voltage", "V", default=4.0, minimum=0.0, maximum=100.0,
+                                exclusive_minimum=True)
+    slew_rate_v_per_s: float = _key("Largest rate of change of the control voltage", "V/s", default=10.0,
+                                    minimum=0.0, maximum=1e4, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class BaselineSection:
+    """The nominal constant-voltage run that gains are measured against."""
+
+    voltage_v: float = _key("Nominal constant control voltage", "V", minimum=0.0, maximum=100.0,
+                            exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class LimitsSection:
+    """Validity of a calibration."""
+
+    dp_max_pa: float = _key("Largest admissible |dp| across the piston while measuring", "Pa", default=50.0,
+                            minimum=0.0, maximum=1e5, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class GridSection:
+    """Finite-volume discretisation (results must converge with it)."""
+
+    cells_per_volume: int = _key("Cells in each cylinder volume (stretching with the piston)", default=8,
+                                 minimum=1, maximum=128)
+    cells_pipe: int = _key("Cells in the feed pipe (fixed grid)", default=4, minimum=1, maximum=128)
+
+
+@dataclass(frozen=True)
+class SimulationSection:
+    """Forward simulation with SUNDIALS CVODES."""
+
+    rtol: float = _key("Relative tolerance of the integrator", default=1e-6, minimum=1e-14, maximum=1e-2)
+    atol: float = _key("Absolute tolerance on the scaled states (1 = ~100 Pa, 1 K, nominal mass flow)",
+                       default=1e-6, minimum=1e-16, maximum=1e-1)
+    duration_s: float = _key("Longest simulated time (the run also stops at the end of the stroke)", "s",
+                             default=8.0, minimum=0.0, maximum=600.0, exclusive_minimum=True)
+    output_step_s: float = _key("Spacing of the output time grid", "s", default=0.002, minimum=1e-6,
+                                maximum=1.0)
+    max_order: int = _key("Largest BDF order of CVODES (2 is fastest on the acoustic modes)", default=2,
+                          minimum=1, maximum=5)
+
+
+@dataclass(frozen=True)
+class SmoothingSection:
+    """Widths of the smooth forms of non-smooth laws (0 = exact law)."""
+
+    dp_width_pa: float = _key("Width for sqrt/sign laws in dp (leakage, valve flow)", "Pa", default=1.0,
+                              minimum=0.0, maximum=100.0)
+    velocity_width_m_per_s: float = _key("Width for sign(v) and |v| (rolling resistance, cable drag, friction)",
+                                         "m/s", default=1e-3, minimum=0.0, maximum=1.0)
+    valve_width_pa: float = _key("Width of the smooth valve opening used by the optimiser", "Pa", default=10.0,
+                                 minimum=0.0, maximum=1e4, exclusive_minimum=True)
+
+
+_SECTIONS: dict[str, type] = {
+    "meta": MetaSection,
+    "gas": GasSection,
+    "flow": FlowSection,
+    "upstream": UpstreamSection,
+    "cylinder": CylinderSection,
+    "piston": PistonSection,
+    "cable": CableSection,
+    "motor": MotorSection,
+    "leakage": LeakageSection,
+    "check_valve": CheckValveSection,
+    "inverter": InverterSection,
+    "baseline": BaselineSection,
+    "limits": LimitsSection,
+    "grid": GridSection,
+    "simulation": SimulationSection,
+    "smoothing": SmoothingSection,
+}
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A validated problem: one frozen section per component, plus where it came from."""
+
+    meta: MetaSection
+    gas: GasSection
+    flow: FlowSection
+    upstream: UpstreamSection
+    cylinder: CylinderSection
+    piston: PistonSection
+    cable: CableSection
+    motor: MotorSection
+    leakage: LeakageSection
+    check_valve: CheckValveSection
+    inverter: InverterSection
+    baseline: BaselineSection
+    limits: LimitsSection
+    grid: GridSection
+    simulation: SimulationSection
+    smoothing: SmoothingSection
+    source: str = ""
+    sha256: str = ""
+    overrides: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        """Problem name (``[meta] name`` or the file stem)."""
+        return self.meta.name or (Path(self.source).stem if self.source else "problem")
+
+    def get(self, dotted_key: str) -> Any:
+        """Value of ``section.key``."""
+        section, key = _split_key(dotted_key, self.source or "<problem>")
+        return getattr(getattr(self, section), key)
+
+    def replace(self, **dotted_values: Any) -> "Problem":
+        """Copy with values changed, given as ``{"section.key": value}`` (validated)."""
+        return with_values(self, dotted_values, origin="replace()")
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """All values as a TOML-/JSON-safe nested dict."""
+        return {name: dataclasses.asdict(getattr(self, name)) for name in _SECTIONS}
+
+
+def _split_key(dotted_key: str, origin: str) -> tuple[str, str]:
+    parts = dotted_key.split(".")
+    if len(parts) != 2:
+        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'motor.current_a'")
+    section, key = parts
+    if section not in _SECTIONS:
+        raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
+    names = {f.name for f in dataclasses.fields(_SECTIONS[section])}
+    if key not in names:
+        raise ProblemFileError(f"{origin}: unknown key [{section}] {key}{_suggest(key, names)}")
+    return section, key
+
+
+def _suggest(word: str, options) -> str:
+    close = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _describe_range(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta["minimum"] is not None:
+        parts.append(("> " if meta["exclusive_minimum"] else ">= ") + f"{meta['minimum']:g}")
+    if meta["maximum"] is not None:
+        parts.append(f"<= {meta['maximum']:g}")
+    return " and ".join(parts)
+
+
+def _convert(value: Any, f: dataclasses.Field, where: str) -> Any:
+    """Check type and range of one value against its declaration."""
+    meta = f.metadata
+    kind = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str}[f.type]
+    if kind is str:
+        if not isinstance(value, str):
+            raise ProblemFileError(f"{where}: expected a string, got {value!r}")
+        if meta["choices"] and value not in meta["choices"]:
+            raise ProblemFileError(f"{where}: expected one of {', '.join(meta['choices'])}; got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProblemFileError(f"{where}: expected a number, got {value!r}")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise ProblemFileError(f"{where}: expected an integer, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ProblemFileError(f"{where}: expected a finite number, got {value!r}")
+    lo, hi = meta["minimum"], meta["maximum"]
+    bad = (lo is not None and (value <= lo if meta["exclusive_minimum"] else value < lo)) or (
+        hi is not None and value > hi)
+    if bad:
+        unit = "" if meta["unit"] == "-" else f" {meta['unit']}"
+        raise ProblemFileError(f"{where}: expected a value {_describe_range(meta)}{unit}, got {value!r}")
+    return value
+
+
+def _build(raw: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    """Validate a raw nested mapping into section objects (no cross-checks yet)."""
+    for section, table in raw.items():
+        if section not in _SECTIONS:
+            raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
+        if not isinstance(table, dict):
+            raise ProblemFileError(f"{origin}: [{section}] must be a table of keys, got {table!r}")
+    sections = {}
+    for section, cls in _SECTIONS.items():
+        table = raw.get(section, {})
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        for key in table:
+            if key not in fields:
+                raise ProblemFileError(f"{origin}: unknown key [{section}] {key}{_suggest(key, fields)}")
+        values = {}
+        for name, f in fields.items():
+            where = f"{origin}: [{section}] {name}"
+            if name in table:
+                values[name] = _convert(table[name], f, where)
+            elif f.default is dataclasses.MISSING:
+                raise ProblemFileError(f"{where}: missing required key ({f.metadata['description']})")
+        sections[section] = cls(**values)
+    return sections
+
+
+def _cross_check(s: Mapping[str, Any], origin: str) -> None:
+    """Relations between keys that single-key ranges cannot express."""
+    cyl = s["cylinder"]
+    if cyl.start_position_m >= cyl.end_of_measurement_m:
+        raise ProblemFileError(f"{origin}: [cylinder] start_position_m: expected a value below "
+                               f"end_of_measurement_m = {cyl.end_of_measurement_m:g} m, got {cyl.start_position_m:g}")
+    if cyl.end_of_measurement_m > cyl.stroke_m:
+        raise ProblemFileError(f"{origin}: [cylinder] end_of_measurement_m: expected a value <= stroke_m = "
+                               f"{cyl.stroke_m:g} m, got {cyl.end_of_measurement_m:g}")
+    motor = s["motor"]
+    current_at_min = motor.current_per_volt_a_per_v * s["inverter"].min_voltage_v
+    if motor.magnetizing_current_a >= current_at_min:
+        raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below the motor current "
+                               f"at the lowest inverter voltage ({current_at_min:g} A = current_per_volt_a_per_v x "
+                               f"[inverter] min_voltage_v), got {motor.magnetizing_current_a:g}")
+    valve = s["check_valve"]
+    if valve.close_dp_pa >= valve.open_dp_pa:
+        raise ProblemFileError(f"{origin}: [check_valve] close_dp_pa: expected a value below open_dp_pa = "
+                               f"{valve.open_dp_pa:g} Pa, got {valve.close_dp_pa:g}")
+    inv = s["inverter"]
+    if inv.min_voltage_v >= inv.max_voltage_v:
+        raise ProblemFileError(f"{origin}: [inverter] min_voltage_v: expected a value below max_voltage_v = "
+                               f"{inv.max_voltage_v:g} V, got {inv.min_voltage_v:g}")
+    u0 = s["baseline"].voltage_v
+    if not inv.min_voltage_v <= u0 <= inv.max_voltage_v:
+        raise ProblemFileError(f"{origin}: [baseline] voltage_v: expected a value within the inverter range "
+                               f"[{inv.min_voltage_v:g}, {inv.max_voltage_v:g}] V, got {u0:g}")
+    leak = s["leakage"]
+    if leak.model == "sqrt-law" and leak.a_m3_per_s_sqrt_pa == 0 and leak.b_m3_per_s == 0:
+        pass  # a leak-free piston is allowed (the check valve still passes the flow at rest)
+
+
+def _parse_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ProblemFileError(f"{path}: problem file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProblemFileError(f"{path}: cannot read problem file ({exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemFileError(f"{path}: malformed TOML: {exc}") from None
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``section.key=value`` (value as a TOML literal, else a bare string)."""
+    if "=" not in text:
+        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. motor.current_a=8.5")
+    key, value = text.split("=", 1)
+    key, value = key.strip(), value.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def _merge(raw: dict[str, Any], dotted: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
+    for dotted_key, value in dotted.items():
+        section, key = _split_key(dotted_key, origin)
+        merged.setdefault(section, {})[key] = value
+    return merged
+
+
+def load_problem(path: str | Path, overrides: Sequence[str] = (),
+                 params_files: Sequence[str | Path] = ()) -> Problem:
+    """Read, merge and validate a problem file.
+
+    Parameters
+    ----------
+    path : the TOML problem file.
+    overrides : ``section.key=value`` strings (CLI ``--set``), applied last.
+    params_files : TOML fragments (e.g. ``fitted.toml`` from ``fcopt fit``) merged in order
+        before the overrides; each is validated against the same schema.
+    """
+    path = Path(path)
+    raw = _parse_toml(path)
+    for frag in params_files:
+        frag_path = Path(frag)
+        frag_raw = _parse_toml(frag_path)
+        flat = {}
+        for section, table in frag_raw.items():
+            if not isinstance(table, dict):
+                raise ProblemFileError(f"{frag_path}: [{section}] must be a table of keys")
+            for key, value in table.items():
+                flat[f"{section}.{key}"] = value
+        raw = _merge(raw, flat, str(frag_path))
+    parsed = {}
+    for text in overrides:
+        key, value = parse_override(text)
+        parsed[key] = value
+    raw = _merge(raw, parsed, "--set")
+    origin = str(path)
+    sections = _build(raw, origin)
+    _cross_check(sections, origin)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return Problem(**sections, source=str(path), sha256=digest, overrides=tuple(overrides))
+
+
+def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str = "override") -> Problem:
+    """Copy of ``problem`` with ``section.key`` values replaced and validated."""
+    raw = _merge(problem.to_dict(), dotted_values, origin)
+    sections = _build(raw, origin)
+    _cross_check(sections, origin)
+    extra = tuple(f"{k}={v!r}" for k, v in dotted_values.items())
+    return Problem(**sections, source=problem.source, sha256=problem.sha256, overrides=problem.overrides + extra)
+
+
+def schema_markdown() -> str:
+    """The reference of every problem-file key, as Markdown (docs/problem-files.md)."""
+    lines = [
+        "# Problem files",
+        "",
+        "A problem file is TOML with one table per component. Units are SI; where a unit could be",
+        "doubted it is part of the key. Unknown keys, wrong types and values outside the ranges",
+        "below are errors that name the file and the key (exit code 2). Any key can be overridden",
+        "from the command line with `--set section.key=value`, and fitted coefficients are merged",
+        "with `--params fitted.toml`.",
+        "",
+        "This page is generated from the schema in `src/fcopt/problem.py`",
+        "(`python -m fcopt.problem > docs/problem-files.md`).",
+        "",
+    ]
+    for section, cls in _SECTIONS.items():
+        lines += [f"## [{section}]", "", (cls.__doc__ or "").strip(), "",
+                  "| key | unit | default | allowed | meaning |", "| --- | --- | --- | --- | --- |"]
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            default = "required" if f.default is dataclasses.MISSING else (
+                f"`{f.default!r}`" if not isinstance(f.default, str) else f'`"{f.default}"`')
+            allowed = ", ".join(f"`{c}`" for c in meta["choices"]) if meta["choices"] else _describe_range(meta)
+            ftype = f.type if isinstance(f.type, str) else f.type.__name__
+            lines.append(f"| `{f.name}` | {meta['unit']} | {default} | {ftype} {allowed} | {meta['description']} |")
+        lines.append("")
+    lines += ["Cross-checks: `start_position_m < end_of_measurement_m <= stroke_m`, "
+              "`magnetizing_current_a < current_a`, `close_dp_pa < open_dp_pa`, "
+              "`min_voltage_v < max_voltage_v`, and the baseline voltage inside the inverter range.", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation generator
+    print(schema_markdown(), end="")

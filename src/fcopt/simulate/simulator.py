@@ -1,0 +1,255 @@
+"""Forward simulation of the plant with SUNDIALS CVODES (through CasADi), with events.
+
+The check valve's hysteresis is exact: the valve state is an integrator state with zero
+derivative that a zero-crossing event toggles (opens at ``open_dp_pa``, closes at
+``close_dp_pa``). The end of the stroke (or a piston running back into the inlet's dead
+volume) is a terminal event: a ``stopped`` flag freezes every state, and the outputs are cut
+at the stop time. The same plant Function as the optimiser's is integrated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fcopt.errors import InputError, SolverError
+from fcopt.plant.model import OUTPUT_NAMES, Plant
+
+_VALVE_SCALE_PA = 100.0
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Integrator settings.
+
+    Attributes
+    ----------
+    rtol, atol : CVODES tolerances (atol on the scaled states, 1 ~ 100 Pa, 1 K, nominal flow).
+    duration_s : end of the output grid.
+    output_step_s : spacing of the output grid.
+    max_order : largest BDF order (2 damps the acoustic modes best; DESIGN.md §7).
+    max_num_steps : CVODES steps allowed per output interval.
+    stop_position_m : terminal event where the piston reaches this position (end of stroke).
+    min_position_m : terminal event where it runs back below this position.
+    """
+
+    rtol: float = 1e-6
+    atol: float = 1e-6
+    duration_s: float = 8.0
+    output_step_s: float = 0.002
+    max_order: int = 2
+    max_num_steps: int = 20000
+    stop_position_m: float = float("inf")
+    min_position_m: float = -float("inf")
+
+    @classmethod
+    def from_problem(cls, problem, **changes) -> "SimulationOptions":
+        """Options from the problem's ``[simulation]`` table and its geometry."""
+        sim = problem.simulation
+        values = dict(rtol=sim.rtol, atol=sim.atol, duration_s=sim.duration_s, output_step_s=sim.output_step_s,
+                      max_order=sim.max_order, stop_position_m=problem.cylinder.stroke_m,
+                      min_position_m=-0.5 * problem.cylinder.dead_length_m)
+        values.update(changes)
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Time series of one simulation.
+
+    Attributes
+    ----------
+    t_s : output times (up to the stop time).
+    x : scaled states, one column per time.
+    outputs : name -> array of plant outputs (see :data:`fcopt.plant.OUTPUT_NAMES`).
+    stopped : True if a terminal event ended the run, with its time in ``stop_time_s``.
+    stop_reason : "end of stroke", "piston ran back", or "duration".
+    n_events : number of event transitions (valve switches and stops).
+    stats : integrator statistics (steps, function evaluations, wall time).
+    """
+
+    t_s: np.ndarray
+    x: np.ndarray
+    outputs: dict
+    stopped: bool
+    stop_time_s: float
+    stop_reason: str
+    n_events: int
+    stats: dict
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.outputs[name]
+
+
+class Simulator:
+    """A built integrator for one plant and one schedule structure.
+
+    Events are handled here rather than by CasADi's experimental event support (which failed
+    to interpolate back across several CVODES steps on this model): the run is integrated in
+    chunks on the output grid, event indicators are checked at every output time, and a
+    crossing is located by a secant (Illinois) iteration on the length of one integration step
+    from the last output before it, to ``event_tol_s``. The ODE is integrated in normalised
+    time with the chunk length as a parameter, so two built integrators serve every chunk.
+
+    Parameters
+    ----------
+    plant : the built model.
+    schedule : a voltage schedule (its structure: kind and knots; the voltages are run-time).
+    options : integrator settings.
+    """
+
+    #: Output intervals per integrator call: long enough that restarting CVODES is rare, short
+    #: enough that the work wasted past an event (redone from the event) stays small.
+    CHUNK_OUTPUTS = 100
+    EVENT_TOL_S = 1e-9
+
+    def __init__(self, plant: Plant, schedule, options: SimulationOptions):
+        if options.output_step_s <= 0 or options.duration_s <= 0:
+            raise InputError("simulation: duration_s and output_step_s must be > 0")
+        self.plant = plant
+        self.schedule = schedule
+        self.options = options
+        t_build = time.perf_counter()
+        nx = plant.nx
+        xa = ca.SX.sym("xa", nx + 1)           # plant state, valve target (0 closed, 1 open)
+        x, valve = xa[:nx], xa[nx]
+        pp = ca.SX.sym("p", plant.p_nominal.size)
+        u_expr, q = schedule.expression(x[0], x[1])
+        self._nq = q.numel()
+        h = ca.SX.sym("h")
+        params = ca.vertcat(pp, q, h)
+        ode = ca.vertcat(h * plant.f(x, u_expr, pp, valve), 0.0)
+        names = plant.parameter_names
+        open_dp = pp[names.index("check_valve.open_dp_pa")]
+        close_dp = pp[names.index("check_valve.close_dp_pa")]
+        dp = plant.dp(x, pp)
+        if plant.config.valve_enabled:
+            valve_zero = (valve * (dp - close_dp) + (1.0 - valve) * (open_dp - dp)) / _VALVE_SCALE_PA
+        else:
+            valve_zero = 1.0 + 0.0 * dp
+        s = x[1]
+        zero = ca.vertcat(valve_zero, options.stop_position_m - s, s - options.min_position_m)
+        self._zero = ca.Function("event_indicators", [xa, params], [zero])
+        self._zero_map = self._zero.map(self.CHUNK_OUTPUTS)
+        dae = {"x": xa, "p": params, "ode": ode}
+        opts = {"abstol": options.atol, "reltol": options.rtol, "max_order": options.max_order,
+                "max_num_steps": options.max_num_steps, "disable_internal_warnings": True}
+        grid = [(k + 1) / self.CHUNK_OUTPUTS for k in range(self.CHUNK_OUTPUTS)]
+        self._chunk = ca.integrator("fcopt_sim_chunk", "cvodes", dae, 0.0, grid, opts)
+        self._step = ca.integrator("fcopt_sim_step", "cvodes", dae, 0.0, 1.0, opts)
+        y = plant.outputs(x, u_expr, pp, valve)
+        self._outputs = ca.Function("sim_outputs", [xa, params], [y])
+        self.build_time_s = time.perf_counter() - t_build
+
+    def _call(self, integrator, xa0, params):
+        try:
+            res = integrator(x0=xa0, p=params)
+        except RuntimeError as exc:
+            raise SolverError(f"simulation: CVODES failed ({_first_line(exc)})") from None
+        st = integrator.stats()
+        self._n_steps += int(st.get("nsteps", 0))
+        self._n_rhs += int(st.get("nfevals", 0))
+        return np.array(res["xf"])
+
+    def _locate(self, xa_left, t_left, h_max, base, which):
+        """Time and state where indicator ``which`` crosses zero within (0, h_max] after t_left."""
+        g_left = float(self._zero(xa_left, np.r_[base, 0.0])[which])
+        lo, g_lo = 0.0, g_left
+        hi = h_max
+        x_hi = self._call(self._step, xa_left, np.r_[base, hi])[:, -1]
+        g_hi = float(self._zero(x_hi, np.r_[base, 0.0])[which])
+        side = 0
+        for _ in range(60):
+            if hi - lo <= self.EVENT_TOL_S:
+                break
+            # Illinois variant of regula falsi: robust and superlinear
+            mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
+            mid = min(max(mid, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
+            x_mid = self._call(self._step, xa_left, np.r_[base, mid])[:, -1]
+            g_mid = float(self._zero(x_mid, np.r_[base, 0.0])[which])
+            if g_mid > 0:
+                lo, g_lo = mid, g_mid
+                if side == -1:
+                    g_hi *= 0.5
+                side = -1
+            else:
+                hi, g_hi, x_hi = mid, g_mid, x_mid
+                if side == 1:
+                    g_lo *= 0.5
+                side = 1
+        return t_left + hi, x_hi
+
+    def run(self, p: np.ndarray, x0: np.ndarray, valve_open0: float, q: np.ndarray | None = None) -> Trajectory:
+        """Integrate from ``x0`` (scaled) with parameters ``p`` and schedule values ``q``."""
+        q = self.schedule.values() if q is None else np.asarray(q, dtype=float)
+        if q.size != self._nq:
+            raise InputError(f"simulation: schedule needs {self._nq} values, got {q.size}")
+        base = np.concatenate([np.asarray(p, dtype=float), q])
+        opt = self.options
+        nx = self.plant.nx
+        self._n_steps = self._n_rhs = 0
+        wall0 = time.perf_counter()
+        xa = np.concatenate([np.asarray(x0, dtype=float), [float(valve_open0)]])
+        t = 0.0
+        times, states = [0.0], [xa.copy()]
+        n_events, stopped, reason = 0, False, "duration"
+        K = self.CHUNK_OUTPUTS
+        dt = opt.output_step_s
+        g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
+        if g_prev[0] <= 0:               # valve state inconsistent with the initial dp
+            xa[nx] = 1.0 - xa[nx]
+            n_events += 1
+            g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
+        while t < opt.duration_s - 1e-12 and not stopped:
+            h = min(K * dt, opt.duration_s - t)
+            chunk = self._call(self._chunk, xa, np.r_[base, h])
+            g = np.array(self._zero_map(chunk, np.r_[base, 0.0]))
+            crossed = np.nonzero(np.any((g <= 0) & (np.hstack([g_prev[:, None], g[:, :-1]]) > 0), axis=0))[0]
+            if crossed.size == 0:
+                t_chunk = t + h * np.arange(1, K + 1) / K
+                times.extend(t_chunk)
+                states.extend(chunk.T)
+                t, xa, g_prev = t + h, chunk[:, -1].copy(), g[:, -1]
+                continue
+            k = int(crossed[0])
+            t_left = t + h * k / K
+            x_left = xa if k == 0 else chunk[:, k - 1]
+            g_left = g_prev if k == 0 else g[:, k - 1]
+            times.extend(t + h * np.arange(1, k + 1) / K)
+            states.extend(chunk[:, :k].T)
+            which_all = [i for i in range(g.shape[0]) if g[i, k] <= 0 < g_left[i]]
+            located = [self._locate(x_left, t_left, h / K, base, i) + (i,) for i in which_all]
+            t_event, x_event, which = min(located, key=lambda item: item[0])
+            times.append(t_event)
+            states.append(x_event.copy())
+            n_events += 1
+            xa = x_event.copy()
+            t = t_event
+            if which == 0:
+                xa[nx] = 1.0 - xa[nx]
+                times.append(t_event)      # the state right after the switch, same time
+                states.append(xa.copy())
+            else:
+                stopped = True
+                reason = "end of stroke" if which == 1 else "piston ran back"
+            g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
+        wall = time.perf_counter() - wall0
+        t_arr = np.asarray(times)
+        xa_arr = np.array(states).T
+        if not np.all(np.isfinite(xa_arr)):
+            raise SolverError("simulation: non-finite state (the integrator diverged)")
+        y = np.array(self._outputs.map(t_arr.size)(xa_arr, np.r_[base, 0.0]))
+        outputs = {name: y[i].copy() for i, name in enumerate(OUTPUT_NAMES)}
+        outputs["t_s"] = t_arr
+        info = {"wall_time_s": wall, "n_steps": self._n_steps, "n_rhs": self._n_rhs,
+                "n_events": n_events, "build_time_s": self.build_time_s}
+        return Trajectory(t_s=t_arr, x=xa_arr[:nx], outputs=outputs, stopped=stopped, stop_time_s=float(t_arr[-1]),
+                          stop_reason=reason, n_events=n_events, stats=info)
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
