@@ -67,7 +67,7 @@ def _solve(plant: Plant, p: np.ndarray, s0: float, v0: float, valve_open: float,
 
 
 def steady_initial_state(plant: Plant, p: np.ndarray | None = None, *, s0_m: float, u_v: float = 1.0,
-                         v0_m_per_s: float = 0.0, tolerance: float = 1e-8) -> InitialState:
+                         v0_m_per_s: float = 0.0, tolerance: float = 1e-6) -> InitialState:
     """Steady state of the gas with the piston held at ``s0_m`` (or moving at ``v0_m_per_s``).
 
     Parameters
@@ -78,7 +78,8 @@ def steady_initial_state(plant: Plant, p: np.ndarray | None = None, *, s0_m: flo
     u_v : voltage (irrelevant while the piston is held: it only enters the piston equation).
     v0_m_per_s : piston velocity; 0 for the held piston. A prescribed-velocity plant (tests)
         has no steady state, since its volumes change; the solve then fails loudly.
-    tolerance : largest scaled derivative accepted as steady.
+    tolerance : largest scaled derivative accepted as steady (1e-6: 1e-4 Pa/s; at 50 bar the
+        rounding floor of the scaled right-hand side is ~1e-7).
     """
     p = plant.p_nominal if p is None else np.asarray(p, dtype=float)
     guess = np.zeros(plant.nx)

@@ -1,0 +1,71 @@
+"""`fcopt simulate`: the rig's response to a voltage profile."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table,
+                                    handle_errors, load, out_dir, status)
+from fcopt.errors import InputError
+
+
+@handle_errors
+def simulate(
+    problem: ProblemArg,
+    out: OutOpt = None,
+    constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="Constant control voltage "
+                                                              "in V (default: the problem's [baseline] voltage_v)")] = None,
+    voltage: Annotated[Optional[Path], typer.Option("--voltage", help="Voltage profile CSV with columns t_s,u_v "
+                                                    "(by time) or s_m,u_v (by piston position)")] = None,
+    set_: SetOpt = None,
+    params: ParamsOpt = None,
+    quiet: QuietOpt = False,
+):
+    """Simulate the rig's response to a voltage profile; write CSV, JSON and plots."""
+    from fcopt.plots import save_simulation_plots
+    from fcopt.results import write_result_folder
+    from fcopt.simulate import ConstantVoltage, read_voltage_profile, simulate_problem
+
+    if constant_voltage is not None and voltage is not None:
+        raise InputError("--constant-voltage and --voltage: give one of them, not both")
+    prob = load(problem, set_, params)
+    inv = prob.inverter
+    if voltage is not None:
+        schedule = read_voltage_profile(voltage, min_voltage_v=inv.min_voltage_v, max_voltage_v=inv.max_voltage_v)
+    else:
+        u = prob.baseline.voltage_v if constant_voltage is None else constant_voltage
+        if not inv.min_voltage_v <= u <= inv.max_voltage_v:
+            raise InputError(f"--constant-voltage {u:g}: expected a voltage within the inverter range "
+                             f"[{inv.min_voltage_v:g}, {inv.max_voltage_v:g}] V")
+        schedule = ConstantVoltage(u)
+    folder = out_dir(out, prob.name, "simulate")
+    with status("simulating ...", quiet):
+        result = simulate_problem(prob, schedule)
+
+    def write(tmp: Path):
+        result.write(tmp)
+        save_simulation_plots(result, tmp)
+
+    write_result_folder(folder, write)
+    w = result.window
+    if not quiet:
+        console.print(figures_table(f"fcopt simulate {prob.name} ({schedule.describe()})", [
+            ("measuring time", f"{w.duration_s:.3f} s  (|Δp| ≤ {prob.limits.dp_max_pa:g} Pa)"),
+            ("window", f"{w.start_s:.3f} s .. {w.end_s:.3f} s, s = {w.start_position_m:.3f} .. "
+                       f"{w.end_position_m:.3f} m, ended by {w.end_reason}" if w.duration_s > 0 else "never in band"),
+            ("peak / end velocity", f"{result.peak_velocity_m_per_s:.4f} / {result.end_velocity_m_per_s:.4f} m/s"),
+            ("initial Δp", f"{result.initial.dp_pa:.1f} Pa (valve {'open' if result.initial.valve_open else 'closed'})"),
+            ("run", f"stopped by {result.trajectory.stop_reason} at {result.trajectory.stop_time_s:.3f} s, "
+                    f"{result.trajectory.stats['n_steps']} steps, {result.wall_time_s:.2f} s wall"),
+        ]))
+    console.print(f"measuring_time_s={w.duration_s:.4f} results={folder}")
+
+
+
+
+def register(app: typer.Typer) -> None:
+    """Add the command to the app."""
+    app.command()(simulate)

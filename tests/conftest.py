@@ -1,0 +1,34 @@
+"""Shared fixtures: the reference problems, built once per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+
+
+@pytest.fixture(scope="session")
+def problem_116():
+    """The prototype at 116 m3/h (the reference rig)."""
+    from fcopt.problem import load_problem
+
+    return load_problem(PROBLEMS / "prototype-116.toml")
+
+
+@pytest.fixture(scope="session")
+def plant_116(problem_116):
+    """The plant of the reference rig, 8 cells per volume."""
+    from fcopt.plant import build_plant
+
+    return build_plant(problem_116)
+
+
+@pytest.fixture(scope="session")
+def baseline_116(problem_116, plant_116):
+    """The constant-voltage baseline run at 116 m3/h."""
+    from fcopt.simulate import simulate_problem
+
+    return simulate_problem(problem_116, plant=plant_116)
