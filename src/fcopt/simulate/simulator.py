@@ -114,14 +114,16 @@ class Simulator:
         self.options = options
         t_build = time.perf_counter()
         nx = plant.nx
-        xa = ca.SX.sym("xa", nx + 1)           # plant state, valve target (0 closed, 1 open)
-        x, valve = xa[:nx], xa[nx]
+        x = ca.SX.sym("x", nx)
         pp = ca.SX.sym("p", plant.p_nominal.size)
         u_expr, q = schedule.expression(x[0], x[1])
         self._nq = q.numel()
+        # the valve target (0 closed, 1 open) is a parameter of each integrator call: it is
+        # piecewise constant between events, and as a state it would pick up rounding drift
+        valve = ca.SX.sym("valve_target")
         h = ca.SX.sym("h")
-        params = ca.vertcat(pp, q, h)
-        ode = ca.vertcat(h * plant.f(x, u_expr, pp, valve), 0.0)
+        params = ca.vertcat(pp, q, valve, h)
+        ode = h * plant.f(x, u_expr, pp, valve)
         names = plant.parameter_names
         open_dp = pp[names.index("check_valve.open_dp_pa")]
         close_dp = pp[names.index("check_valve.close_dp_pa")]
@@ -132,16 +134,16 @@ class Simulator:
             valve_zero = 1.0 + 0.0 * dp
         s = x[1]
         zero = ca.vertcat(valve_zero, options.stop_position_m - s, s - options.min_position_m)
-        self._zero = ca.Function("event_indicators", [xa, params], [zero])
+        self._zero = ca.Function("event_indicators", [x, params], [zero])
         self._zero_map = self._zero.map(self.CHUNK_OUTPUTS)
-        dae = {"x": xa, "p": params, "ode": ode}
+        dae = {"x": x, "p": params, "ode": ode}
         opts = {"abstol": options.atol, "reltol": options.rtol, "max_order": options.max_order,
                 "max_num_steps": options.max_num_steps, "disable_internal_warnings": True}
         grid = [(k + 1) / self.CHUNK_OUTPUTS for k in range(self.CHUNK_OUTPUTS)]
         self._chunk = ca.integrator("fcopt_sim_chunk", "cvodes", dae, 0.0, grid, opts)
         self._step = ca.integrator("fcopt_sim_step", "cvodes", dae, 0.0, 1.0, opts)
         y = plant.outputs(x, u_expr, pp, valve)
-        self._outputs = ca.Function("sim_outputs", [xa, params], [y])
+        self._outputs = ca.Function("sim_outputs", [x, params], [y])
         self.build_time_s = time.perf_counter() - t_build
 
     def _call(self, integrator, xa0, params):
@@ -154,12 +156,14 @@ class Simulator:
         self._n_rhs += int(st.get("nfevals", 0))
         return np.array(res["xf"])
 
-    def _locate(self, xa_left, t_left, h_max, base, which):
-        """Time and state where indicator ``which`` crosses zero within (0, h_max] after t_left."""
-        g_left = float(self._zero(xa_left, np.r_[base, 0.0])[which])
-        lo, g_lo = 0.0, g_left
-        hi = h_max
-        x_hi = self._call(self._step, xa_left, np.r_[base, hi])[:, -1]
+    def _locate(self, x_left, t_left, h_max, base, which):
+        """Time and state where indicator ``which`` crosses zero within (0, h_max] after t_left.
+
+        ``base`` = [p, q, valve_target]; the step length is the last parameter.
+        """
+        g_lo = float(self._zero(x_left, np.r_[base, 0.0])[which])
+        lo, hi = 0.0, h_max
+        x_hi = self._call(self._step, x_left, np.r_[base, hi])[:, -1]
         g_hi = float(self._zero(x_hi, np.r_[base, 0.0])[which])
         side = 0
         for _ in range(60):
@@ -168,7 +172,7 @@ class Simulator:
             # Illinois variant of regula falsi: robust and superlinear
             mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
             mid = min(max(mid, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
-            x_mid = self._call(self._step, xa_left, np.r_[base, mid])[:, -1]
+            x_mid = self._call(self._step, x_left, np.r_[base, mid])[:, -1]
             g_mid = float(self._zero(x_mid, np.r_[base, 0.0])[which])
             if g_mid > 0:
                 lo, g_lo = mid, g_mid
@@ -183,70 +187,89 @@ class Simulator:
         return t_left + hi, x_hi
 
     def run(self, p: np.ndarray, x0: np.ndarray, valve_open0: float, q: np.ndarray | None = None) -> Trajectory:
-        """Integrate from ``x0`` (scaled) with parameters ``p`` and schedule values ``q``."""
+        """Integrate from ``x0`` (scaled) with parameters ``p`` and schedule values ``q``.
+
+        ``valve_open0`` is the initial valve target (1 open, 0 closed); it is made consistent
+        with the initial dp first (an event at t = 0 if it is not).
+        """
         q = self.schedule.values() if q is None else np.asarray(q, dtype=float)
         if q.size != self._nq:
             raise InputError(f"simulation: schedule needs {self._nq} values, got {q.size}")
-        base = np.concatenate([np.asarray(p, dtype=float), q])
+        pq = np.concatenate([np.asarray(p, dtype=float), q])
         opt = self.options
         nx = self.plant.nx
         self._n_steps = self._n_rhs = 0
         wall0 = time.perf_counter()
-        xa = np.concatenate([np.asarray(x0, dtype=float), [float(valve_open0)]])
+        x = np.asarray(x0, dtype=float).copy()
+        valve = 1.0 if valve_open0 > 0.5 else 0.0
         t = 0.0
-        times, states = [0.0], [xa.copy()]
+        times, states, targets = [0.0], [x.copy()], [valve]
         n_events, stopped, reason = 0, False, "duration"
         K = self.CHUNK_OUTPUTS
         dt = opt.output_step_s
-        g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
-        if g_prev[0] <= 0:               # valve state inconsistent with the initial dp
-            xa[nx] = 1.0 - xa[nx]
+
+        def indicators(xx, vv):
+            return np.array(self._zero(xx, np.r_[pq, vv, 0.0])).ravel()
+
+        g_prev = indicators(x, valve)
+        if g_prev[0] <= 0:               # valve target inconsistent with the initial dp
+            valve = 1.0 - valve
             n_events += 1
-            g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
+            times.append(0.0)
+            states.append(x.copy())
+            targets.append(valve)
+            g_prev = indicators(x, valve)
         while t < opt.duration_s - 1e-12 and not stopped:
             h = min(K * dt, opt.duration_s - t)
-            chunk = self._call(self._chunk, xa, np.r_[base, h])
+            base = np.r_[pq, valve]
+            chunk = self._call(self._chunk, x, np.r_[base, h])
             g = np.array(self._zero_map(chunk, np.r_[base, 0.0]))
             crossed = np.nonzero(np.any((g <= 0) & (np.hstack([g_prev[:, None], g[:, :-1]]) > 0), axis=0))[0]
             if crossed.size == 0:
-                t_chunk = t + h * np.arange(1, K + 1) / K
-                times.extend(t_chunk)
+                times.extend(t + h * np.arange(1, K + 1) / K)
                 states.extend(chunk.T)
-                t, xa, g_prev = t + h, chunk[:, -1].copy(), g[:, -1]
+                targets.extend([valve] * K)
+                t, x, g_prev = t + h, chunk[:, -1].copy(), g[:, -1]
                 continue
             k = int(crossed[0])
             t_left = t + h * k / K
-            x_left = xa if k == 0 else chunk[:, k - 1]
+            x_left = x if k == 0 else chunk[:, k - 1]
             g_left = g_prev if k == 0 else g[:, k - 1]
             times.extend(t + h * np.arange(1, k + 1) / K)
             states.extend(chunk[:, :k].T)
+            targets.extend([valve] * k)
             which_all = [i for i in range(g.shape[0]) if g[i, k] <= 0 < g_left[i]]
             located = [self._locate(x_left, t_left, h / K, base, i) + (i,) for i in which_all]
             t_event, x_event, which = min(located, key=lambda item: item[0])
             times.append(t_event)
             states.append(x_event.copy())
+            targets.append(valve)
             n_events += 1
-            xa = x_event.copy()
-            t = t_event
+            x, t = x_event.copy(), t_event
             if which == 0:
-                xa[nx] = 1.0 - xa[nx]
-                times.append(t_event)      # the state right after the switch, same time
-                states.append(xa.copy())
+                valve = 1.0 - valve
+                times.append(t_event)      # the state right after the switch, same instant
+                states.append(x.copy())
+                targets.append(valve)
             else:
                 stopped = True
                 reason = "end of stroke" if which == 1 else "piston ran back"
-            g_prev = np.array(self._zero(xa, np.r_[base, 0.0])).ravel()
+            g_prev = indicators(x, valve)
         wall = time.perf_counter() - wall0
         t_arr = np.asarray(times)
-        xa_arr = np.array(states).T
-        if not np.all(np.isfinite(xa_arr)):
+        x_arr = np.array(states).T
+        v_arr = np.asarray(targets)
+        if not np.all(np.isfinite(x_arr)):
             raise SolverError("simulation: non-finite state (the integrator diverged)")
-        y = np.array(self._outputs.map(t_arr.size)(xa_arr, np.r_[base, 0.0]))
+        n = t_arr.size
+        params = np.vstack([np.tile(pq[:, None], (1, n)), v_arr[None, :], np.zeros((1, n))])
+        y = np.array(self._outputs.map(n)(x_arr, params))
         outputs = {name: y[i].copy() for i, name in enumerate(OUTPUT_NAMES)}
         outputs["t_s"] = t_arr
+        outputs["valve_target"] = v_arr
         info = {"wall_time_s": wall, "n_steps": self._n_steps, "n_rhs": self._n_rhs,
                 "n_events": n_events, "build_time_s": self.build_time_s}
-        return Trajectory(t_s=t_arr, x=xa_arr[:nx], outputs=outputs, stopped=stopped, stop_time_s=float(t_arr[-1]),
+        return Trajectory(t_s=t_arr, x=x_arr, outputs=outputs, stopped=stopped, stop_time_s=float(t_arr[-1]),
                           stop_reason=reason, n_events=n_events, stats=info)
 
 
