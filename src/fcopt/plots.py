@@ -63,13 +63,16 @@ def plot_dp(runs: Sequence[tuple[str, object]], *, ax=None, dp_max_pa: float | N
     """
     ax = _axes(ax)
     windows = list(windows) if windows is not None else [None] * len(runs)
+    n_marked = 0
     for (label, tr), win in zip(runs, windows):
         t, cols = _columns(tr)
         line, = ax.plot(t, cols["dp_pa"], label=label)
         if win is not None and win.duration_s > 0:
             ax.axvspan(win.start_s, win.end_s, color=line.get_color(), alpha=0.12)
-            ax.annotate(f"{win.duration_s:.2f} s", xy=(0.5 * (win.start_s + win.end_s), 0.0),
-                        color=line.get_color(), ha="center", va="bottom", fontsize="small")
+            ax.annotate(f"{win.duration_s:.2f} s", xy=(win.end_s, 0.0), xytext=(-4, 6 + 14 * n_marked),
+                        textcoords="offset points", color=line.get_color(), ha="right", va="bottom",
+                        fontsize="small")
+            n_marked += 1
     if dp_max_pa is not None:
         for sign in (1, -1):
             ax.axhline(sign * dp_max_pa, color="k", ls=":", lw=1)
@@ -141,3 +144,46 @@ def _columns(tr):
     if hasattr(tr, "outputs"):
         return tr.t_s, tr.outputs
     return tr["t_s"], tr
+
+
+def save_optimize_plots(result, out_dir: Path | str) -> list[Path]:
+    """Figures like the paper's 12-14: voltage, velocity and dp, optimised against baseline.
+
+    Writes ``voltage.png``, ``velocity.png``, ``dp.png`` and ``overview.png``.
+    """
+    plt = _plt()
+    out_dir = Path(out_dir)
+    opt_label = f"optimised ({result.method}): {result.measuring_time_s:.3f} s"
+    base_label = f"baseline {result.problem.baseline.voltage_v:g} V: {result.baseline.measuring_time_s:.3f} s"
+    runs = [(opt_label, result.simulation.trajectory), (base_label, result.baseline.trajectory)]
+    windows = [result.simulation.window, result.baseline.window]
+    v_gas = float(result.simulation.trajectory["gas_velocity_m_per_s"][0])
+    dp_max = result.problem.limits.dp_max_pa
+    paths = []
+    for name, draw in (("voltage.png", lambda ax: plot_voltage(runs, ax=ax)),
+                       ("velocity.png", lambda ax: plot_velocity(runs, ax=ax, gas_velocity_m_per_s=v_gas)),
+                       ("dp.png", lambda ax: plot_dp(runs, ax=ax, dp_max_pa=dp_max, windows=windows))):
+        ax = draw(None)
+        ax.set_title(f"{result.problem.name}: {name[:-4]}")
+        paths.append(out_dir / name)
+        ax.figure.savefig(paths[-1], dpi=120)
+        plt.close(ax.figure)
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.5), sharex=True, constrained_layout=True)
+    plot_voltage(runs, ax=axes[0])
+    plot_velocity(runs, ax=axes[1], gas_velocity_m_per_s=v_gas)
+    plot_dp(runs, ax=axes[2], dp_max_pa=dp_max, windows=windows)
+    verdict = "verified" if result.verified else "NOT VERIFIED"
+    axes[0].set_title(f"{result.problem.name}: {result.measuring_time_s:.3f} s ({verdict}); best constant "
+                      f"{result.best_constant.voltage_v:.3f} V: {result.best_constant.measuring_time_s:.3f} s; "
+                      f"bound {result.bound.bound_s:.3f} s", fontsize="medium")
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    paths.append(out_dir / "overview.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    ax = plot_voltage([(opt_label, result.simulation.trajectory)], by="position")
+    ax.set_title(f"{result.problem.name}: profile by piston position (inverter input)")
+    paths.append(out_dir / "voltage_by_position.png")
+    ax.figure.savefig(paths[-1], dpi=120)
+    plt.close(ax.figure)
+    return paths

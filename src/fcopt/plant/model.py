@@ -172,6 +172,8 @@ class Plant:
     f_smooth : ``(x, u, p) -> xdot`` with the smooth valve.
     outputs : ``(x, u, p, valve_target) -> y`` (see :data:`OUTPUT_NAMES`).
     dp : ``(x, p) -> dp_pa`` across the piston.
+    leak_volume_flow : ``(dp_pa, v_m_per_s, p) -> m3/s`` by the configured leakage law at the
+        nominal supply density and viscosity.
     """
 
     config: PlantConfig
@@ -183,6 +185,7 @@ class Plant:
     outputs: ca.Function
     outputs_smooth: ca.Function
     dp: ca.Function
+    leak_volume_flow: ca.Function
     index: dict = field(repr=False)
     nominal_mass_flow_kg_per_s: float = 0.0
 
@@ -327,9 +330,9 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
     # from meeting a vanishing volume
     len1 = ca.fmax(dead + s, 0.25 * dead) / N          # cell length, volume 1
     len2 = ca.fmax(dead + L - s, 0.25 * dead) / N      # cell length, volume 2
+    mu_ref = float(props(rho_ref, T_ref)[6])
     dlen1 = ca.if_else(dead + s > 0.25 * dead, v / N, 0.0)
     dlen2 = ca.if_else(dead + L - s > 0.25 * dead, -v / N, 0.0)
-    mu_ref = float(props(rho_ref, T_ref)[6])
 
     def cells(rho_slice, T_slice):
         rho = x[rho_slice]
@@ -411,16 +414,19 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
     rho_gap = 0.5 * (rho1[N - 1] + rho2[0])
     h_gap = 0.5 * (h1[N - 1] + h2[0])
     mu_gap = 0.5 * (mu1[N - 1] + mu2[0])
-    if cfg.leakage_enabled:
+    def leak_volume(dp, vel, rho, mu):
+        """Leakage volume flow past the piston by the configured law."""
+        if not cfg.leakage_enabled:
+            return 0.0 * vel
         if cfg.leakage_model == "sqrt-law":
-            leak_vol = leakage.leak_volume_flow_sqrt_law(dp_piston, P["leakage.a_m3_per_s_sqrt_pa"],
-                                                         P["leakage.b_m3_per_s"], dpw)
-        else:
-            leak_vol = leakage.leak_volume_flow_annular_gap(
-                dp_piston, v, mu_gap, rho_gap, D_c, P["leakage.gap_m"], P["piston.length_m"],
-                P["leakage.gap_eccentricity"], P["leakage.gap_entry_zeta"], dpw)
-    else:
-        leak_vol = 0.0 * v
+            return leakage.leak_volume_flow_sqrt_law(dp, P["leakage.a_m3_per_s_sqrt_pa"], P["leakage.b_m3_per_s"], dpw)
+        return leakage.leak_volume_flow_annular_gap(dp, vel, mu, rho, D_c, P["leakage.gap_m"], P["piston.length_m"],
+                                                    P["leakage.gap_eccentricity"], P["leakage.gap_entry_zeta"], dpw)
+
+    leak_vol = leak_volume(dp_piston, v, rho_gap, mu_gap)
+    dp_sym, v_sym = ca.SX.sym("dp"), ca.SX.sym("v")
+    leak_fun = ca.Function("leak_volume_flow", [dp_sym, v_sym, p], [leak_volume(dp_sym, v_sym, rho_ref, mu_ref)],
+                           ["dp_pa", "v_m_per_s", "p"], ["leak_m3_per_s"])
     leak_mass = rho_gap * leak_vol
 
     def valve_mass(open_fraction):
@@ -551,6 +557,7 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
     p_nominal = np.array([float(problem.get(k)) for k in PARAMETER_KEYS])
     return Plant(config=cfg, states=tuple(infos), parameter_names=PARAMETER_KEYS, p_nominal=p_nominal,
                  f=f, f_smooth=f_smooth, outputs=outputs, outputs_smooth=outputs_smooth, dp=dp_fun,
+                 leak_volume_flow=leak_fun,
                  index=idx, nominal_mass_flow_kg_per_s=mdot_ref)
 
 

@@ -1,0 +1,176 @@
+"""`fcopt optimize`: the verified voltage profile that maximises the measuring time.
+
+Steps: baselines (nominal and best constant voltage), the kinematic bound, the optimum (by
+collocation or by the shooting search), verification by forward simulation, and the
+profiles by time and by piston position. Every optimum is verified before it is reported;
+a result that fails verification says so (``verified = False``) and the CLI exits with 3.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from fcopt.design.baselines import BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound
+from fcopt.design.runs import RigRuns
+from fcopt.design.shooting import ShootingResult, shooting_search
+from fcopt.design.verification import VerificationReport, verify_profile
+from fcopt.errors import OptionError
+from fcopt.problem import Problem
+from fcopt.results import provenance, write_csv, write_json
+from fcopt.simulate import CSV_COLUMNS, ConstantVoltage, SimulationResult, VoltageProfile, write_voltage_profile
+
+METHODS = ("collocation", "shooting")
+
+Progress = Callable[[str, dict], None]
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """A verified (or failed) optimum with everything it is compared against.
+
+    Attributes
+    ----------
+    problem, method : what was solved and how.
+    measuring_time_s : the verified (simulated) measuring time of the optimum.
+    verified : the verification verdict; ``verification`` has the details.
+    profile_time, profile_position : the optimal profile by time and by piston position.
+    simulation : the simulation of the optimum on the problem grid.
+    baseline : the nominal constant-voltage run.
+    best_constant : the best constant voltage.
+    bound : the kinematic bound.
+    solver : method-specific statistics (collocation: status, iterations, build and solve
+        times, NLP size, mesh, max |dp| between nodes; shooting: simulations, wall time).
+    shooting : the shape search, when it ran.
+    wall_time_s : the whole command.
+    """
+
+    problem: Problem
+    method: str
+    measuring_time_s: float
+    verified: bool
+    verification: VerificationReport
+    profile_time: VoltageProfile
+    profile_position: VoltageProfile
+    simulation: SimulationResult
+    baseline: SimulationResult
+    best_constant: BestConstantVoltage
+    bound: KinematicBound
+    solver: dict
+    shooting: ShootingResult | None
+    wall_time_s: float
+
+    def summary(self) -> dict:
+        """JSON-safe summary with provenance (``summary.json``)."""
+        b = self.bound
+        best = self.best_constant
+        gain_best = self.measuring_time_s / best.measuring_time_s if best.measuring_time_s > 0 else float("nan")
+        w = self.simulation.window
+        return {
+            "command": "optimize",
+            "problem": self.problem.name,
+            "method": self.method,
+            "measuring_time_s": self.measuring_time_s,
+            "verified": self.verified,
+            "verification_message": self.verification.message,
+            "baseline_voltage_v": self.problem.baseline.voltage_v,
+            "baseline_measuring_time_s": self.baseline.measuring_time_s,
+            "best_constant_voltage_v": best.voltage_v,
+            "best_constant_measuring_time_s": best.measuring_time_s,
+            "kinematic_bound_s": b.bound_s,
+            "kinematic_bound_with_leak_s": b.bound_with_leak_s,
+            "fraction_of_kinematic_bound": self.measuring_time_s / b.bound_s if b.bound_s > 0 else None,
+            "gain_vs_best_constant": gain_best,
+            "gain_vs_baseline": (self.measuring_time_s / self.baseline.measuring_time_s
+                                 if self.baseline.measuring_time_s > 0 else None),
+            "max_abs_dp_window_pa": w.max_abs_dp_pa,
+            "window": w.to_dict(),
+            "verification": {
+                "tolerance": self.verification.tolerance,
+                "spread": self.verification.spread,
+                "predicted_measuring_time_s": self.verification.predicted_measuring_time_s,
+                "runs": [r.__dict__ for r in self.verification.runs],
+            },
+            "kinematic_bound": b.__dict__,
+            "solver": self.solver,
+            "shooting": None if self.shooting is None else {
+                "measuring_time_s": self.shooting.measuring_time_s, "profile": self.shooting.profile.describe(),
+                "parameters": dict(zip(("u_peak_v", "peak_start_s", "peak_end_s", "u_return_v", "ramp_v_per_s"),
+                                       self.shooting.profile.values().tolist())),
+                "n_simulations": self.shooting.n_simulations, "wall_time_s": self.shooting.wall_time_s},
+            "provenance": provenance(self.problem, solver=self.solver.get("settings", {}),
+                                     discretisation=self.solver.get("discretisation", {}),
+                                     wall_time_s=self.wall_time_s),
+        }
+
+    def write(self, out_dir: Path) -> None:
+        """Profiles, trajectory and summary into ``out_dir`` (which exists)."""
+        out_dir = Path(out_dir)
+        write_voltage_profile(out_dir / "profile_time.csv", self.profile_time)
+        write_voltage_profile(out_dir / "profile_position.csv", self.profile_position)
+        write_csv(out_dir / "trajectory.csv", {n: self.simulation.trajectory.outputs[n] for n in CSV_COLUMNS})
+        write_csv(out_dir / "baseline.csv", {n: self.baseline.trajectory.outputs[n] for n in CSV_COLUMNS})
+        write_json(out_dir / "summary.json", self.summary())
+
+
+def optimize_problem(problem: Problem, *, method: str = "collocation", progress: Progress | None = None,
+                     options: dict | None = None) -> OptimizeResult:
+    """Find, verify and report the profile that maximises the measuring time.
+
+    Parameters
+    ----------
+    problem : the validated problem.
+    method : "collocation" (default) or "shooting".
+    progress : callback(stage, info) for live display.
+    options : method options (collocation: see :mod:`fcopt.design.collocation`; shooting:
+        ``max_simulations``).
+    """
+    if method not in METHODS:
+        raise OptionError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    options = dict(options or {})
+    t0 = time.perf_counter()
+    say = progress or (lambda stage, info: None)
+    runs = RigRuns(problem)
+    say("baseline", {})
+    baseline = runs.run(ConstantVoltage(problem.baseline.voltage_v))
+    say("best-constant", {})
+    best = best_constant_voltage(runs)
+    bound = kinematic_bound(runs)
+    shooting = None
+    if method == "shooting":
+        budget = int(options.pop("max_simulations", 250))
+        _refuse_unknown(options, "shooting")
+        shooting = shooting_search(runs, max_simulations=budget,
+                                   progress=lambda n, t: say("shooting", {"simulations": n, "best_s": t,
+                                                                          "budget": budget}))
+        duration = problem.simulation.duration_s
+        profile_time = shooting.profile.to_profile(duration)
+        predicted = float("nan")
+        solver = {"method": "shooting", "n_simulations": shooting.n_simulations,
+                  "wall_time_s": shooting.wall_time_s, "search": "bounded Nelder-Mead with restarts",
+                  "settings": {"max_simulations": budget}, "discretisation": {
+                      "cells_per_volume": problem.grid.cells_per_volume, "cells_pipe": problem.grid.cells_pipe}}
+    else:
+        from fcopt.design.collocation import solve_measuring_time
+
+        say("collocation", {"stage": "start"})
+        colloc = solve_measuring_time(problem, runs=runs, progress=say, **options)
+        profile_time = colloc.profile_time
+        predicted = colloc.predicted_measuring_time_s
+        solver = colloc.stats
+        shooting = colloc.shooting
+    say("verify", {})
+    report, sim, prof_pos = verify_profile(problem, profile_time, runs=runs, predicted_measuring_time_s=predicted)
+    return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
+                          verified=report.verified, verification=report, profile_time=profile_time,
+                          profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,
+                          bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0)
+
+
+def _refuse_unknown(options: dict[str, Any], method: str) -> None:
+    if options:
+        raise OptionError(f"optimize --method {method}: unknown option(s) {', '.join(sorted(options))}")

@@ -1,0 +1,62 @@
+"""Repeated simulations of one rig: the plant, its initial state and built simulators, cached."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+
+from fcopt.plant import PlantConfig, build_plant, steady_initial_state
+from fcopt.problem import Problem
+from fcopt.simulate import SimulationOptions, SimulationResult, Simulator, simulate_problem
+
+
+class RigRuns:
+    """Simulate many schedules on one rig without rebuilding anything.
+
+    Parameters
+    ----------
+    problem : the problem.
+    cells_per_volume : grid of the simulation model (default: the problem's).
+    options : integrator settings (default: the problem's).
+    """
+
+    def __init__(self, problem: Problem, *, cells_per_volume: int | None = None,
+                 options: SimulationOptions | None = None):
+        self.problem = problem
+        cfg = PlantConfig.from_problem(problem)
+        if cells_per_volume is not None:
+            cfg = replace(cfg, cells_per_volume=cells_per_volume)
+        self.plant = build_plant(problem, cfg)
+        self.p = self.plant.parameters(problem)
+        self.options = options or SimulationOptions.from_problem(problem)
+        self.initial = steady_initial_state(self.plant, self.p, s0_m=problem.cylinder.start_position_m)
+        self._simulators: dict = {}
+        self.n_runs = 0
+
+    def _key(self, schedule):
+        knots = getattr(schedule, "knots", None)
+        return (type(schedule).__name__, getattr(schedule, "by", None), knots,
+                getattr(schedule, "slew_rate_v_per_s", None))
+
+    def simulator(self, schedule) -> Simulator:
+        """A built simulator for the schedule's structure (built once per structure)."""
+        key = self._key(schedule)
+        if key not in self._simulators:
+            self._simulators[key] = Simulator(self.plant, schedule, self.options)
+        return self._simulators[key]
+
+    def run(self, schedule) -> SimulationResult:
+        """Simulate one schedule from the steady initial state."""
+        self.n_runs += 1
+        return simulate_problem(self.problem, schedule, simulator=self.simulator(schedule), initial=self.initial,
+                                p=self.p)
+
+    def measuring_time(self, schedule) -> float:
+        """Measuring time of one schedule (0 if the integrator fails for it)."""
+        try:
+            return self.run(schedule).measuring_time_s
+        except Exception:   # a search may propose a schedule the model cannot follow
+            return 0.0
+
+
+__all__ = ["RigRuns"]
