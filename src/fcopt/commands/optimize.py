@@ -73,6 +73,8 @@ def optimize(
     out: OutOpt = None,
     method: Annotated[Method, typer.Option("--method", help="collocation (direct collocation + IPOPT) or shooting "
                                            "(the paper's peak-return-ramp shape tuned by simulations)")] = Method.collocation,
+    shooting_budget: Annotated[int, typer.Option("--shooting-budget", min=10, help="Simulations the shooting "
+                                                 "search may run (--method shooting)")] = 250,
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
@@ -85,7 +87,8 @@ def optimize(
     prob = load(problem, set_, params)
     folder = out_dir(out, prob.name, "optimize")
     with _ProgressView(quiet) as view:
-        result = optimize_problem(prob, method=method.value, progress=view)
+        options = {"max_simulations": shooting_budget} if method is Method.shooting else {}
+        result = optimize_problem(prob, method=method.value, progress=view, options=options)
 
     def write(tmp: Path):
         result.write(tmp)

@@ -132,6 +132,9 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     if method not in METHODS:
         raise OptionError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
     options = dict(options or {})
+    if method == "shooting":
+        budget = int(options.pop("max_simulations", 250))
+        _refuse_unknown(options, "shooting")
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
     runs = RigRuns(problem)
@@ -142,8 +145,6 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     bound = kinematic_bound(runs)
     shooting = None
     if method == "shooting":
-        budget = int(options.pop("max_simulations", 250))
-        _refuse_unknown(options, "shooting")
         shooting = shooting_search(runs, max_simulations=budget,
                                    progress=lambda n, t: say("shooting", {"simulations": n, "best_s": t,
                                                                           "budget": budget}))

@@ -1,0 +1,230 @@
+"""IPOPT through CasADi: option checks, live iteration callback, solver statistics."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from fcopt.errors import OptionError, SolverError
+
+#: Linear solvers that work in this CasADi build (tested: tests/test_ocp_solver.py).
+LINEAR_SOLVERS = ("mumps", "spral")
+_REFUSED = {
+    "pardiso": "linear_solver 'pardiso' crashes the process in this CasADi build; use 'mumps'",
+    **{
+        k: f"linear_solver {k!r} needs the HSL library, which is not installed; use 'mumps'"
+        for k in ("ma27", "ma57", "ma77", "ma86", "ma97")
+    },
+}
+
+#: IPOPT defaults of this layer. MUMPS' default scaling (permuting_scaling 7, scaling 77) gave
+#: wrong inertia on collocation KKT systems here (a 20-state chain: ~18 refactorisations per
+#: iteration, 10-20x slower); with permuting_scaling 0 each iteration factorises once.
+DEFAULT_IPOPT_OPTIONS: Mapping[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "mumps_permuting_scaling": 0,
+}
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
+
+
+def check_linear_solver(name: str) -> str:
+    """Return ``name`` if IPOPT may use it here, else raise :class:`OptionError`."""
+    if not isinstance(name, str):
+        raise OptionError(f"linear_solver must be a string, got {name!r}")
+    key = name.strip().lower()
+    if key in _REFUSED:
+        raise OptionError(_REFUSED[key])
+    if key not in LINEAR_SOLVERS:
+        raise OptionError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {name!r}")
+    return key
+
+
+def ipopt_options(linear_solver: str, user: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Merged IPOPT options (keys without the ``ipopt.`` prefix) after validation."""
+    solver = check_linear_solver(linear_solver)
+    opts = {
+        k: v for k, v in DEFAULT_IPOPT_OPTIONS.items()
+        if solver == "mumps" or not k.startswith("mumps_")
+    }
+    if user is not None:
+        if not isinstance(user, Mapping):
+            raise OptionError("ipopt_options must be a mapping")
+        for k, v in user.items():
+            if not isinstance(k, str):
+                raise OptionError(f"ipopt_options keys must be strings, got {k!r}")
+            key = k.removeprefix("ipopt.")
+            if key == "linear_solver":
+                raise OptionError("pass the linear solver as linear_solver=, not in ipopt_options")
+            opts[key] = v
+    opts["linear_solver"] = solver
+    return opts
+
+
+@dataclass(frozen=True)
+class IterationInfo:
+    """One IPOPT iteration, as passed to a progress callback."""
+
+    iteration: int
+    objective: float
+    inf_pr: float
+    inf_du: float
+    mu: float
+
+
+IterationHook = Callable[[IterationInfo], Any]
+
+
+class _IterationCallback(ca.Callback):
+    """CasADi iteration callback that forwards IPOPT's live iteration record to a hook.
+
+    The NLP outputs CasADi hands over carry no mu or dual infeasibility, but the solver's
+    ``stats()`` holds the iteration record while it runs, so the hook reads it there.
+    """
+
+    def __init__(self, nx: int, ng: int, npar: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": npar}
+        self.hook: IterationHook | None = None
+        self.solver: ca.Function | None = None
+        self.error: BaseException | None = None
+        self.construct("ocp_iteration", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = self._sizes[ca.nlpsol_out(i)]
+        return ca.Sparsity.dense(n, 1) if n != 1 else ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg: list) -> list:
+        if self.hook is None or self.solver is None:
+            return [0]
+        try:
+            rec = self.solver.stats().get("iterations", {})
+            mu = rec.get("mu", [])
+            k = len(mu) - 1
+            info = IterationInfo(
+                iteration=max(k, 0),
+                objective=float(rec["obj"][k]) if k >= 0 else float(arg[1]),
+                inf_pr=float(rec["inf_pr"][k]) if k >= 0 else float("nan"),
+                inf_du=float(rec["inf_du"][k]) if k >= 0 else float("nan"),
+                mu=float(mu[k]) if k >= 0 else float("nan"),
+            )
+            stop = self.hook(info)
+        except Exception as exc:  # the user's hook may raise anything; re-raised after the solve
+            self.error = exc
+            return [1]
+        return [1 if stop is True else 0]
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """Outcome of one NLP solve.
+
+    ``time_per_iteration`` is ``solve_time / max(iterations, 1)``; ``function_time`` is
+    CasADi's wall time in NLP function and derivative evaluations (the rest is IPOPT and
+    the linear solver).
+    """
+
+    status: str
+    success: bool
+    iterations: int
+    objective: float
+    build_time: float
+    solve_time: float
+    function_time: float
+    n_variables: int
+    n_constraints: int
+    linear_solver: str
+
+    @property
+    def time_per_iteration(self) -> float:
+        """Wall time per IPOPT iteration (s)."""
+        return self.solve_time / max(self.iterations, 1)
+
+    @property
+    def infeasible(self) -> bool:
+        """True when IPOPT reported the problem locally infeasible."""
+        return self.status in INFEASIBLE_STATUSES
+
+
+def stats_from(
+    raw: Mapping[str, Any], *, objective: float, build_time: float, solve_time: float,
+    n_variables: int, n_constraints: int, linear_solver: str,
+) -> SolverStats:
+    """:class:`SolverStats` from ``solver.stats()``."""
+    status = str(raw.get("return_status", "unknown"))
+    ftime = sum(
+        float(v) for k, v in raw.items()
+        if k.startswith("t_wall_nlp_") and isinstance(v, (int, float))
+    )
+    return SolverStats(
+        status=status,
+        success=bool(raw.get("success", False)) and status in SUCCESS_STATUSES,
+        iterations=int(raw.get("iter_count", 0)),
+        objective=objective,
+        build_time=build_time,
+        solve_time=solve_time,
+        function_time=ftime,
+        n_variables=n_variables,
+        n_constraints=n_constraints,
+        linear_solver=linear_solver,
+    )
+
+
+def default_jit_cache() -> Path:
+    """Directory for compiled NLPs: ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``."""
+    env = os.environ.get("FCOPT_JIT_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "fcopt" / "ocp"
+
+
+def compile_nlp(solver: ca.Function, cache_dir: Path, flags: tuple[str, ...]) -> Path:
+    """Generate C for the NLP functions of ``solver`` and compile it, cached by source hash.
+
+    Returns the shared library; a second build of the same transcription reuses it.
+    """
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise OptionError("jit=True needs gcc (or cc) on PATH")
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            solver.generate_dependencies("ocp_nlp.c")
+        finally:
+            os.chdir(cwd)
+        src = Path(tmp) / "ocp_nlp.c"
+        text = src.read_bytes()
+        key = hashlib.sha256(text + " ".join(flags).encode()).hexdigest()[:20]
+        lib = cache_dir / f"ocp_nlp_{key}.so"
+        if lib.exists():
+            return lib
+        part = cache_dir / f".{lib.name}.{os.getpid()}.tmp"
+        cmd = [cc, *flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if res.returncode != 0:
+            raise SolverError(f"compiling the NLP failed: {res.stderr.strip()[:300]}")
+        part.replace(lib)  # atomic, so parallel builds never load a half-written library
+    return lib

@@ -1,0 +1,103 @@
+"""The measuring-time design problem: baselines, bound, shapes, shooting, verification."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fcopt.cli import app
+from fcopt.design.baselines import best_constant_voltage, kinematic_bound
+from fcopt.design.optimize import optimize_problem
+from fcopt.design.runs import RigRuns
+from fcopt.design.shapes import PeakReturnRamp
+from fcopt.design.verification import position_profile
+from fcopt.errors import OptionError
+from fcopt.simulate import ConstantVoltage, read_voltage_profile, simulate_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+P116 = str(ROOT / "problems" / "prototype-116.toml")
+
+
+@pytest.fixture(scope="module")
+def runs_116(problem_116):
+    return RigRuns(problem_116)
+
+
+@pytest.mark.parametrize("shape", [(3.821, 0.452, 0.535, 1.795, 0.0402), (2.8, 0.4, 0.9, 1.95, 0.04),
+                                   (1.5, 0.4, 0.9, 1.95, -0.04)])
+def test_shape_profile_knots_are_exact(shape):
+    """The piecewise-linear knots reproduce the closed form everywhere (rounding only)."""
+    prof = PeakReturnRamp(*shape, slew_rate_v_per_s=10.0)
+    t = np.linspace(0.0, 8.0, 20001)
+    exact = prof.voltage_at(t)
+    assert np.max(np.abs(prof.to_profile(8.0).voltage_at(t, None) - exact)) < 1e-12
+    # slew-limited: no slope steeper than the inverter allows
+    assert np.max(np.abs(np.diff(exact) / np.diff(t))) <= 10.0 + 1e-9
+
+
+def test_best_constant_and_bound(runs_116, baseline_116):
+    best = best_constant_voltage(runs_116)
+    assert best.measuring_time_s >= baseline_116.measuring_time_s - 1e-9
+    assert runs_116.problem.inverter.min_voltage_v <= best.voltage_v <= runs_116.problem.inverter.max_voltage_v
+    # the reported best is one of the evaluated points and the largest of them
+    assert best.measuring_time_s == max(e.measuring_time_s for e in best.evaluations)
+    bound = kinematic_bound(runs_116)
+    prob = runs_116.problem
+    assert prob.cylinder.start_position_m < bound.accel_position_m < 1.0
+    assert bound.bound_s == pytest.approx((prob.cylinder.end_of_measurement_m - bound.accel_position_m)
+                                          / bound.gas_velocity_m_per_s, rel=1e-12)
+    assert bound.bound_with_leak_s > bound.bound_s
+    assert best.measuring_time_s < bound.bound_s
+
+
+def test_position_profile_reproduces_time_profile(runs_116):
+    """Driving the inverter by piston position reproduces the run driven by time (0.2 %)."""
+    shape = PeakReturnRamp(2.6, 0.45, 0.55, 1.8, 0.04, 10.0).to_profile(8.0)
+    by_time = runs_116.run(shape)
+    by_pos = runs_116.run(position_profile(by_time))
+    assert by_time.measuring_time_s > 3.0
+    assert by_pos.measuring_time_s == pytest.approx(by_time.measuring_time_s, rel=2e-3)
+
+
+def test_shooting_improves_and_verifies(problem_116):
+    """A short shooting search beats its start and the best constant; verification passes."""
+    res = optimize_problem(problem_116, method="shooting", options={"max_simulations": 40})
+    assert res.verified, res.verification.message
+    assert res.shooting.measuring_time_s >= res.shooting.start_measuring_time_s
+    assert res.measuring_time_s > 1.5 * res.best_constant.measuring_time_s
+    # the shape and its exported knots are the same function; the two runs differ only by the
+    # integrator's step sequence (rtol 1e-6)
+    assert res.measuring_time_s == pytest.approx(res.shooting.measuring_time_s, rel=1e-6)
+    assert all(abs(r.measuring_time_s - res.measuring_time_s) <= 0.01 * res.measuring_time_s
+               for r in res.verification.runs)
+
+
+def test_unknown_method_and_options(problem_116):
+    with pytest.raises(OptionError, match="--method 'newton'"):
+        optimize_problem(problem_116, method="newton")
+    with pytest.raises(OptionError, match="unknown option"):
+        optimize_problem(problem_116, method="shooting", options={"max_simulations": 10, "bogus": 1})
+
+
+def test_cli_optimize_shooting_profiles_reproduce(tmp_path):
+    """Both exported profiles give the verified measuring time through `fcopt simulate`."""
+    out = tmp_path / "opt"
+    res = CliRunner().invoke(app, ["optimize", P116, "--method", "shooting", "--shooting-budget", "25",
+                                   "--out", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("measuring_time_s", "baseline_measuring_time_s", "best_constant_voltage_v",
+                "best_constant_measuring_time_s", "kinematic_bound_s", "verified", "max_abs_dp_window_pa"):
+        assert key in summary
+    assert summary["verified"] is True
+    for name in ("profile_time.csv", "profile_position.csv"):
+        sim_out = tmp_path / name.replace(".csv", "")
+        r = CliRunner().invoke(app, ["simulate", P116, "--voltage", str(out / name), "--out", str(sim_out), "-q"])
+        assert r.exit_code == 0, r.output
+        t = json.loads((sim_out / "summary.json").read_text())["measuring_time_s"]
+        assert t == pytest.approx(summary["measuring_time_s"], rel=5e-3)
+    assert read_voltage_profile(out / "profile_position.csv").by == "position"
