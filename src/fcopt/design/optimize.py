@@ -159,7 +159,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
         from fcopt.design.collocation import solve_measuring_time
 
         say("collocation", {"stage": "start"})
-        colloc = solve_measuring_time(problem, runs=runs, progress=say, **options)
+        colloc = solve_measuring_time(problem, runs=runs, best_voltage_v=best.voltage_v, progress=say, **options)
         profile_time = colloc.profile_time
         predicted = colloc.predicted_measuring_time_s
         solver = colloc.stats

@@ -16,16 +16,18 @@ class RigRuns:
     Parameters
     ----------
     problem : the problem.
-    cells_per_volume : grid of the simulation model (default: the problem's).
+    cells_per_volume, cells_pipe : grid of the simulation model (default: the problem's).
     options : integrator settings (default: the problem's).
     """
 
-    def __init__(self, problem: Problem, *, cells_per_volume: int | None = None,
+    def __init__(self, problem: Problem, *, cells_per_volume: int | None = None, cells_pipe: int | None = None,
                  options: SimulationOptions | None = None):
         self.problem = problem
         cfg = PlantConfig.from_problem(problem)
         if cells_per_volume is not None:
             cfg = replace(cfg, cells_per_volume=cells_per_volume)
+        if cells_pipe is not None:
+            cfg = replace(cfg, cells_pipe=cells_pipe)
         self.plant = build_plant(problem, cfg)
         self.p = self.plant.parameters(problem)
         self.options = options or SimulationOptions.from_problem(problem)

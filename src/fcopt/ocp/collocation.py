@@ -146,10 +146,14 @@ def _check(degree: int, scheme: str) -> None:
         raise OptionError(f"degree must be in 1..{MAX_DEGREE}, got {degree}")
 
 
-@lru_cache(maxsize=64)
 def collocation(degree: int = 3, scheme: str = "radau") -> Collocation:
     """The :class:`Collocation` of ``scheme`` and ``degree`` (cached)."""
-    _check(degree, scheme)
+    _check(degree, scheme)  # before the cache: True would hit the entry of 1
+    return _collocation(int(degree), scheme)
+
+
+@lru_cache(maxsize=64)
+def _collocation(degree: int, scheme: str) -> Collocation:
     pts = collocation_points(degree, scheme)
     nodes = np.concatenate([[0.0], pts])
     dmat = lagrange_basis_derivative(nodes, pts)

@@ -9,9 +9,11 @@ Three measures per interval, evaluated at the midpoints between collocation node
 - ``path``: violation of path constraints (over their ``ref``) and of state bounds (over the
   state scale) between the nodes, where they are not enforced.
 - ``control``: the change of each control across the interval (piecewise linear) or at its
-  ends (piecewise constant), over the control scale. It localises switches of bang-bang
-  controls, which the residual cannot see (the polynomial satisfies the ODE exactly for a
-  constant control).
+  ends (piecewise constant), over the control scale, times the interval's fraction of the
+  phase: the area between a switching control and its piecewise approximation. It
+  localises switches of bang-bang controls, which the residual cannot see (for a constant
+  control the polynomial of a double integrator satisfies the ODE exactly), and it shrinks
+  as the intervals around a switch shrink (like h) and on smooth arcs like h^2.
 
 Intervals over tolerance are split into equal parts, and the OCP is rebuilt and re-solved
 warm-started from the previous solution, until all measures pass or ``max_iter``.
@@ -139,14 +141,15 @@ def _control_measure(problem: Problem, ph: Any) -> np.ndarray:
     if problem.n_u == 0:
         return np.zeros(N)
     U = ph.controls / np.abs(problem._u_scale)[None, :]
+    frac = ph.fractions
     if ph.control_form == "linear":
-        return np.abs(np.diff(U, axis=0)).max(axis=1)
-    jumps = np.abs(np.diff(U, axis=0)).max(axis=1) if N > 1 else np.zeros(0)
+        return np.abs(np.diff(U, axis=0)).max(axis=1) * frac
     m = np.zeros(N)
     if N > 1:
+        jumps = np.abs(np.diff(U, axis=0)).max(axis=1)
         m[1:] = np.maximum(m[1:], jumps)
         m[:-1] = np.maximum(m[:-1], jumps)
-    return m
+    return m * frac
 
 
 def split_mesh(

@@ -29,10 +29,13 @@ _REFUSED = {
 #: IPOPT defaults of this layer. MUMPS' default scaling (permuting_scaling 7, scaling 77) gave
 #: wrong inertia on collocation KKT systems here (a 20-state chain: ~18 refactorisations per
 #: iteration, 10-20x slower); with permuting_scaling 0 each iteration factorises once.
+#: SPRAL's default matching-based scaling was ~20x slower per iteration on the same chain
+#: (2.7 s vs 0.10 s with Ruiz scaling); SPRAL stays 2-5x slower than MUMPS there.
 DEFAULT_IPOPT_OPTIONS: Mapping[str, Any] = {
     "print_level": 0,
     "sb": "yes",
     "mumps_permuting_scaling": 0,
+    "spral_scaling": "ruiz",
 }
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -54,10 +57,8 @@ def check_linear_solver(name: str) -> str:
 def ipopt_options(linear_solver: str, user: Mapping[str, Any] | None) -> dict[str, Any]:
     """Merged IPOPT options (keys without the ``ipopt.`` prefix) after validation."""
     solver = check_linear_solver(linear_solver)
-    opts = {
-        k: v for k, v in DEFAULT_IPOPT_OPTIONS.items()
-        if solver == "mumps" or not k.startswith("mumps_")
-    }
+    other = "spral_" if solver == "mumps" else "mumps_"
+    opts = {k: v for k, v in DEFAULT_IPOPT_OPTIONS.items() if not k.startswith(other)}
     if user is not None:
         if not isinstance(user, Mapping):
             raise OptionError("ipopt_options must be a mapping")

@@ -191,10 +191,12 @@ class Problem:
     nlpsol_options
         Further CasADi ``nlpsol`` options (e.g. ``{"print_time": True}``).
     expand
-        Expand the MX graph to SX before IPOPT (faster evaluation, slower build).
+        Expand the MX graph to SX before IPOPT: faster evaluation, slower build. Default:
+        True, or False with ``jit`` (expanded C is fully unrolled; gcc needs minutes).
     jit
-        Generate C for the NLP functions and compile with gcc, cached in ``jit_cache``
-        by source hash, so an identical transcription builds without recompiling.
+        Generate C for the (unexpanded) NLP functions and compile them with gcc, cached in
+        ``jit_cache`` (default ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``) by source
+        hash, so an identical transcription builds again without compiling.
     jit_flags
         Compiler flags for ``jit``.
     live
@@ -211,7 +213,7 @@ class Problem:
         linear_solver: str = "mumps",
         ipopt_options: Mapping[str, Any] | None = None,
         nlpsol_options: Mapping[str, Any] | None = None,
-        expand: bool = True,
+        expand: bool | None = None,
         jit: bool = False,
         jit_flags: Sequence[str] = ("-O1",),
         jit_cache: str | Path | None = None,
@@ -232,6 +234,10 @@ class Problem:
         self._prepare_functions()
         self._make_variables()
         self._make_nlp()
+        if expand is None:
+            expand = not jit
+        if jit and expand:
+            raise OptionError("jit=True needs expand=False: expanded C is unrolled and takes gcc minutes")
         self._make_solver(nlpsol_options, bool(expand), bool(jit), tuple(jit_flags), jit_cache, bool(live))
         self.build_time = perf_counter() - t_start
 

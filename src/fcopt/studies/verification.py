@@ -65,9 +65,25 @@ def _unique_samples(t: np.ndarray) -> np.ndarray:
 
 
 def _on_grid(tr, name: str, t_grid: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``tr[name]`` on ``t_grid``, never across an event.
+
+    A run records an event time twice (before and after the switch); each piece between events
+    is interpolated on its own, and at an event time the value after it is taken.
+    """
     t = np.asarray(tr.t_s, dtype=float)
-    keep = _unique_samples(t)
-    return np.interp(t_grid, t[keep], np.asarray(tr[name], dtype=float)[keep])
+    y = np.asarray(tr[name], dtype=float)
+    events = np.nonzero(np.diff(t) == 0)[0]
+    starts, ends = np.r_[0, events + 1], np.r_[events, t.size - 1]
+    out = np.empty(t_grid.size)
+    for i, (a, b) in enumerate(zip(starts, ends)):
+        mask = np.ones(t_grid.size, dtype=bool)
+        if i > 0:
+            mask &= t_grid >= t[a]
+        if i < starts.size - 1:
+            mask &= t_grid < t[b]
+        if mask.any():
+            out[mask] = np.interp(t_grid[mask], t[a:b + 1], y[a:b + 1])
+    return out
 
 
 def _common_grid(ref, other, t_from_s: float) -> np.ndarray:
@@ -300,20 +316,26 @@ class VerificationPlan:
     tolerance_limit : largest relative change of the measuring time (issue: 0.5 %).
     cells_per_volume, cells_pipe : grid sequences (the finest is the reference).
     grid_rtol : tolerance of the grid studies (tight, so that the discretisation error shows).
-    grid_limit : largest relative measuring-time difference of the problem's grid to the finest.
+    grid_limit : largest relative measuring-time difference of the problem's grid to the finest
+        (issue: 3 %).
     settings_cells, settings_output_steps_s : grids and output steps of the settings study.
     settings_high_order_cells : grids run with BDF order 5 (CVODES' default) for comparison.
-    settings_limit : largest relative spread of measuring times over the output steps.
+    settings_limit : largest relative spread of measuring times over the output steps (0.5 %,
+        as for the tolerance).
     voltages_v : Fig. 6 voltages; velocity_margin_m_per_s : smallest increase of peak and end
-        velocity per voltage step.
+        velocity per voltage step (5 mm/s: 15x the largest velocity difference between rtol
+        1e-6 and 1e-10 on the prototype, 0.34 mm/s).
     rise_times_s : Fig. 7 inverter rise times; acceleration_margin : smallest relative increase
-        of the max acceleration per shorter rise time; end_velocity_tolerance_m_per_s : largest
-        spread of end velocities.
+        of the max acceleration per shorter rise time (2 %: 7x its spread over rtol 1e-6 / 1e-9
+        and output steps 1 / 2 ms, <= 0.3 % on both prototypes); end_velocity_tolerance_m_per_s :
+        largest spread of end velocities (1 mm/s, 0.15 % of the gas velocity).
     flows_m3_per_h, flow_voltage_v, dp_window_s : Fig. 8 flows at one voltage and the window
-        of the mean dp; dp_margin_pa : |mean dp| below it counts as "near zero".
+        of the mean dp; dp_margin_pa : |mean dp| up to it counts as "near zero" (half the band).
     settle_after_s, settle_bound_m_per_s : after this time every perturbed start must be within
-        this velocity of the reference run; initial_limit : relative measuring-time difference.
-    solver_limit : relative measuring-time difference between CVODES and scipy Radau.
+        this velocity of the reference run (1 s after the motor takes over; 0.3 % of the gas
+        velocity); initial_limit : relative measuring-time difference (0.5 %).
+    solver_limit : relative measuring-time difference between CVODES and scipy Radau (0.5 %).
+    quick : the plan of ``fcopt verify --quick``.
     """
 
     rtols: tuple[float, ...] = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
@@ -330,7 +352,7 @@ class VerificationPlan:
     voltages_v: tuple[float, ...] = (1.5, 1.75, 1.95, 2.25, 2.5)
     velocity_margin_m_per_s: float = 0.005
     rise_times_s: tuple[float, ...] = (0.1, 0.264, 0.5, 1.0)
-    acceleration_margin: float = 0.10
+    acceleration_margin: float = 0.02
     end_velocity_tolerance_m_per_s: float = 1e-3
     flows_m3_per_h: tuple[float, ...] = (55.0, 65.0, 90.0, 116.0, 140.0)
     flow_voltage_v: float = 1.25
@@ -481,7 +503,7 @@ def _grid(problem: Problem, key: str, cells: Sequence[int], own: int, plan: Veri
         if len(coarse) < 2:
             break
         errs = [getattr(f, attr) for f in coarse]
-        worst = max(errs[i + 1] / errs[i] for i in range(len(errs) - 1))
+        worst = max(errs[i + 1] / errs[i] if errs[i] > 0 else float("inf") for i in range(len(errs) - 1))
         checks.append(_check(key, f"{name} series converge",
                              f"rms difference of the {name} series to {finest} cells falls with every refinement "
                              f"({', '.join(f'{e:.3g}' for e in errs)} {unit}): largest ratio of successive "
@@ -524,35 +546,32 @@ def settings_study(problem: Problem, plan: VerificationPlan | None = None, *, _r
     for n in plan.settings_cells:
         prob_n = problem.replace(**{"grid.cells_per_volume": n})
         plant = build_plant(prob_n)
-        cases = [(f"{n} cells, problem's settings", {}, sim.output_step_s)]
-        cases += [(f"{n} cells, output step {h:g} s", {"output_step_s": h}, h)
+        cases = [(f"{n} cells, problem's settings", {})]
+        cases += [(f"{n} cells, output step {h:g} s", {"output_step_s": h})
                   for h in plan.settings_output_steps_s if h != sim.output_step_s]
-        cases.append((f"{n} cells, atol {sim.atol / 100:g}", {"atol": sim.atol / 100}, float("nan")))
+        cases.append((f"{n} cells, atol {sim.atol / 100:g}", {"atol": sim.atol / 100}))
         if n in plan.settings_high_order_cells:
-            cases.append((f"{n} cells, BDF order {other_order}", {"max_order": other_order}, float("nan")))
-        grid_res = []
-        for label, change, value in cases:
-            opts = SimulationOptions.from_problem(prob_n, **change)
-            grid_res.append(runs.simulate(label, prob_n, plant, options=opts))
-        ref = grid_res[0]
-        for (label, change, value), r in zip(cases, grid_res):
-            figs.append(_compared(_figures(label, n, r), r, ref))
-            results.append(None if isinstance(r, str) else r)
-        steps = [f for (label, change, _), f in zip(cases, figs[-len(cases):])
-                 if set(change) <= {"output_step_s"}]
-        times = [f.measuring_time_s for f in steps]
-        spread = (max(times) - min(times)) / max(times) if times and max(times) > 0 else float("nan")
+            cases.append((f"{n} cells, BDF order {other_order}", {"max_order": other_order}))
+        grid_res = [runs.simulate(label, prob_n, plant, options=SimulationOptions.from_problem(prob_n, **change))
+                    for label, change in cases]
+        grid_figs = [_compared(_figures(label, n, r), r, grid_res[0]) for (label, _), r in zip(cases, grid_res)]
+        figs += grid_figs
+        results += [None if isinstance(r, str) else r for r in grid_res]
+        # the spread over the output steps (the problem's settings included); nan if a run failed
+        times = np.array([f.measuring_time_s for (_, change), f in zip(cases, grid_figs)
+                          if set(change) <= {"output_step_s"}])
+        spread = float((times.max() - times.min()) / times.max()) if np.all(times > 0) else float("nan")
+        listed = ", ".join(f"{h:g}" for h in sorted({sim.output_step_s, *plan.settings_output_steps_s}))
         checks.append(_check("settings", f"output steps on {n} cells",
-                             f"measuring times over output steps "
-                             f"{', '.join(f'{h:g}' for h in sorted({sim.output_step_s, *plan.settings_output_steps_s}))}"
-                             f" s (BDF order {sim.max_order}) agree: relative spread < {plan.settings_limit:.1%}",
+                             f"measuring times over output steps {listed} s (BDF order {sim.max_order}) agree: "
+                             f"relative spread < {plan.settings_limit:.1%}",
                              spread, plan.settings_limit, spread < plan.settings_limit))
     notes = (f"problem's settings: rtol {sim.rtol:g}, atol {sim.atol:g}, BDF order {sim.max_order}, output step "
              f"{sim.output_step_s:g} s; each row changes one of them",
              "the output step matters through the interpolated window edges, event detection at output samples "
              "and the integrator restarts every 100 outputs",
              f"BDF order {other_order} rows are information: orders 3-5 are not A-stable, and the lightly damped "
-             "acoustic modes of the gas columns then ring at ~100 Pa (DESIGN.md §7)")
+             "acoustic modes of the gas columns then ring by 100-200 Pa (DESIGN.md §7)")
     return Study(key="settings", title="Integrator settings on finer grids", parameter="settings",
                  runs=tuple(figs), reference="problem's settings on each grid", checks=tuple(checks), notes=notes,
                  results=tuple(results))
@@ -806,7 +825,10 @@ class ReplayRun:
 
 
 def radau_functions(plant: Plant, schedule, p: np.ndarray) -> tuple[ca.Function, ca.Function]:
-    """``(x, valve_target) -> xdot`` and its exact dense Jacobian, from ``plant.f`` with ``p`` and the schedule's values fixed."""
+    """``(x, valve_target) -> xdot`` and its exact dense Jacobian.
+
+    Built from ``plant.f`` with the parameters ``p`` and the schedule's values fixed.
+    """
     x = ca.SX.sym("x", plant.nx)
     target = ca.SX.sym("valve_target")
     u_expr, q = schedule.expression(x[0], x[1])
@@ -1030,31 +1052,31 @@ def _f(value, fmt: str) -> str:
 STUDY_KEYS: tuple[str, ...] = tuple(k for k, _ in _STUDIES)
 
 #: Columns of each study's table: (header, attribute, format).
+_T = ("T / s", "measuring_time_s", ".4f")
+_DT = ("ΔT / T", "measuring_time_change", ".2e")
+_STEPS = ("steps", "n_steps", "d")
+_WALL = ("wall / s", "wall_time_s", ".3f")
 _COLUMNS = {
-    "tolerance": (("run", "label", "s"), ("T / s", "measuring_time_s", ".4f"), ("ΔT / T", "measuring_time_change", ".2e"),
-                  ("rms Δdp / Pa", "rms_ddp_pa", ".3g"), ("max Δv / (m/s)", "max_dv_m_per_s", ".2e"),
-                  ("steps", "n_steps", "d"), ("wall / s", "wall_time_s", ".3f")),
-    "grid": (("run", "label", "s"), ("T / s", "measuring_time_s", ".4f"), ("ΔT / T", "measuring_time_change", ".2e"),
-             ("rms Δdp / Pa", "rms_ddp_pa", ".3g"), ("max Δdp / Pa", "max_ddp_pa", ".3g"),
-             ("rms Δv / (m/s)", "rms_dv_m_per_s", ".2e"), ("steps", "n_steps", "d"), ("wall / s", "wall_time_s", ".3f")),
-    "settings": (("run", "label", "s"), ("T / s", "measuring_time_s", ".4f"),
-                 ("ΔT / T", "measuring_time_change", ".2e"), ("max Δdp / Pa", "max_ddp_pa", ".3g"),
-                 ("steps", "n_steps", "d"), ("wall / s", "wall_time_s", ".3f")),
+    "tolerance": (("run", "label", "s"), _T, _DT, ("rms Δdp / Pa", "rms_ddp_pa", ".3g"),
+                  ("max Δv / (m/s)", "max_dv_m_per_s", ".2e"), _STEPS, _WALL),
+    "grid": (("run", "label", "s"), _T, _DT, ("rms Δdp / Pa", "rms_ddp_pa", ".3g"),
+             ("max Δdp / Pa", "max_ddp_pa", ".3g"),
+             ("rms Δv / (m/s)", "rms_dv_m_per_s", ".2e"), _STEPS, _WALL),
+    "settings": (("run", "label", "s"), _T, _DT, ("max Δdp / Pa", "max_ddp_pa", ".3g"), _STEPS, _WALL),
     "voltage": (("voltage", "label", "s"), ("peak v / (m/s)", "peak_velocity_m_per_s", ".4f"),
-                ("end v / (m/s)", "end_velocity_m_per_s", ".4f"), ("max a / (m/s²)", "max_acceleration_m_per_s2", ".3f"),
-                ("T / s", "measuring_time_s", ".3f"), ("end of run / s", "stop_time_s", ".3f"),
-                ("ended by", "stop_reason", "s")),
+                ("end v / (m/s)", "end_velocity_m_per_s", ".4f"),
+                ("max a / (m/s²)", "max_acceleration_m_per_s2", ".3f"), ("T / s", "measuring_time_s", ".3f"),
+                ("end of run / s", "stop_time_s", ".3f"), ("ended by", "stop_reason", "s")),
     "rise_time": (("rise time", "label", "s"), ("max a / (m/s²)", "max_acceleration_m_per_s2", ".3f"),
-                  ("peak v / (m/s)", "peak_velocity_m_per_s", ".4f"), ("end v / (m/s)", "end_velocity_m_per_s", ".6f"),
-                  ("T / s", "measuring_time_s", ".3f"), ("end of run / s", "stop_time_s", ".3f")),
+                  ("peak v / (m/s)", "peak_velocity_m_per_s", ".4f"),
+                  ("end v / (m/s)", "end_velocity_m_per_s", ".6f"), ("T / s", "measuring_time_s", ".3f"),
+                  ("end of run / s", "stop_time_s", ".3f")),
     "flow": (("flow", "label", "s"), ("mean dp / Pa", "mean_dp_pa", ".1f"), ("valve opened", "valve_opened", "s"),
              ("end v / (m/s)", "end_velocity_m_per_s", ".4f"), ("T / s", "measuring_time_s", ".3f")),
-    "initial_state": (("start", "label", "s"), ("T / s", "measuring_time_s", ".4f"),
-                      ("ΔT / T", "measuring_time_change", ".2e"), ("max Δv after settle_after_s / (m/s)", "max_dv_m_per_s", ".2e"),
-                      ("max Δdp after settle_after_s / Pa", "max_ddp_pa", ".3g"), ("settled at / s", "settling_time_s", ".3f")),
-    "solver": (("integrator", "label", "s"), ("T / s", "measuring_time_s", ".4f"),
-               ("ΔT / T", "measuring_time_change", ".2e"), ("max Δdp / Pa", "max_ddp_pa", ".3g"),
-               ("max Δv / (m/s)", "max_dv_m_per_s", ".2e"), ("wall / s", "wall_time_s", ".3f")),
+    "initial_state": (("start", "label", "s"), _T, _DT, ("max Δv late / (m/s)", "max_dv_m_per_s", ".2e"),
+                      ("max Δdp late / Pa", "max_ddp_pa", ".3g"), ("settled at / s", "settling_time_s", ".3f")),
+    "solver": (("integrator", "label", "s"), _T, _DT, ("max Δdp / Pa", "max_ddp_pa", ".3g"),
+               ("max Δv / (m/s)", "max_dv_m_per_s", ".2e"), _WALL),
 }
 _COLUMNS["pipe_grid"] = _COLUMNS["grid"]
 
@@ -1085,7 +1107,8 @@ def _markdown(report: VerificationReport) -> str:
              "differences to the study's reference run on its output samples.", "",
              "## Checks", "", "| check | value | limit | result |", "| --- | --- | --- | --- |"]
     for c in report.checks:
-        lines.append(f"| {c.name} | {_f(c.value, '.3g')} | {_f(c.limit, '.3g')} | {'pass' if c.passed else '**FAIL**'} |")
+        verdict = "pass" if c.passed else "**FAIL**"
+        lines.append(f"| {c.name} | {_f(c.value, '.3g')} | {_f(c.limit, '.3g')} | {verdict} |")
     lines.append("")
     for s in report.studies:
         lines += [f"## {s.title}", ""]
@@ -1104,8 +1127,8 @@ def _markdown(report: VerificationReport) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Check", "PERTURBATIONS", "STUDY_KEYS", "planned_runs", "Progress", "ReplayRun", "RunFigures", "SeriesDifference", "Study",
+__all__ = ["Check", "PERTURBATIONS", "Progress", "ReplayRun", "RunFigures", "STUDY_KEYS", "SeriesDifference", "Study",
            "VerificationPlan", "VerificationReport", "difference_series", "event_segments", "flow_study", "grid_study",
-           "initial_state_study", "pipe_grid_study", "radau_functions", "radau_replay", "rise_time_study",
-           "run_verification", "series_difference", "settings_study", "solver_study", "tolerance_study",
-           "voltage_study"]
+           "initial_state_study", "pipe_grid_study", "planned_runs", "radau_functions", "radau_replay",
+           "rise_time_study", "run_verification", "series_difference", "settings_study", "solver_study",
+           "tolerance_study", "voltage_study"]

@@ -1,0 +1,356 @@
+"""Rig logs: CSV files with units in the column names, read and checked once.
+
+Four kinds (docs/logs.md): ``motor`` steady-state points of the linear motor, ``leakage``
+points against dp or against the piston's flow sensor, ``turbine`` meter calibration points,
+and ``run`` time series of a measuring run. Every problem found is a one-line
+:class:`fcopt.errors.DataFileError` that names the file, the column and the row (rows are
+numbered as the lines of the file, the header being row 1 when there are no comments):
+missing or misspelt columns (with the closest known name), fields that are not finite
+numbers, time that does not increase, and values whose magnitude does not fit the unit in
+the header (a leak given in m3/s under ``leak_m3_per_h``, velocities in mm/s under
+``v_m_per_s``), detected by plausibility ranges.
+
+Comment lines start with ``#``. A comment ``# set: section.key = value`` states an operating
+condition of the log (e.g. the nozzle flow of a run) that overrides the problem file for this
+log only.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import hashlib
+import math
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from fcopt.errors import DataFileError
+
+LOG_KINDS: tuple[str, ...] = ("motor", "leakage", "turbine", "run")
+
+
+@dataclass(frozen=True)
+class ColumnSpec:
+    """Declaration of one log column: unit, meaning and plausible magnitudes.
+
+    Attributes
+    ----------
+    name : column name, unit included (``force_n``).
+    unit : unit of the values.
+    description : meaning.
+    max_abs : largest plausible |value| of a single row (None: no limit).
+    min_peak : the largest |value| of the column should reach at least this; a column that
+        stays below is taken to be in a larger unit (None: no check).
+    alternatives : (unit, factor) pairs: a value given in ``unit`` is ``factor`` times larger
+        in this column's unit (m3/s under m3/h: factor 3600). Used to name the likely unit.
+    """
+
+    name: str
+    unit: str
+    description: str
+    max_abs: float | None = None
+    min_peak: float | None = None
+    alternatives: tuple[tuple[str, float], ...] = ()
+
+
+_U = ColumnSpec("u_v", "V", "inverter control voltage", 20.0, 0.05, (("mV", 1e-3),))
+_V = ColumnSpec("v_m_per_s", "m/s", "piston velocity", 5.0, None, (("mm/s", 1e-3), ("cm/s", 1e-2)))
+_S = ColumnSpec("s_m", "m", "piston position", 60.0, None, (("mm", 1e-3), ("cm", 1e-2)))
+_DP = ColumnSpec("dp_pa", "Pa", "differential pressure p1 - p2 across the piston", 1e5, None,
+                 (("kPa", 1e3), ("mbar", 100.0), ("hPa", 100.0)))
+_LEAK = ColumnSpec("leak_m3_per_h", "m3/h", "leakage past the piston", 1e3, 1e-3,
+                   (("m3/s", 3600.0), ("l/s", 3.6), ("l/min", 0.06), ("l/h", 1e-3)))
+_SENSOR = ColumnSpec("sensor_v_m_per_s", "m/s", "velocity of the flow sensor in the piston", 50.0, 1e-3,
+                     (("mm/s", 1e-3), ("cm/s", 1e-2)))
+
+#: Known columns per log kind: (required, optional). At least one of each ``one_of`` group.
+_KINDS: dict[str, dict] = {
+    "motor": {
+        "required": (_U, _V, ColumnSpec("force_n", "N", "linear-motor force", 1e5, 0.5, (("kN", 1e3),))),
+        "optional": (ColumnSpec("i_a", "A", "motor current", 1e3, 0.01, (("mA", 1e-3),)),),
+        "one_of": (),
+    },
+    "leakage": {
+        "required": (_LEAK,),
+        "optional": (_DP, _SENSOR, _V),
+        "one_of": (("dp_pa", "sensor_v_m_per_s"),),
+    },
+    "turbine": {
+        "required": (ColumnSpec("flow_true_m3_per_h", "m3/h", "true volume flow through the meter", 1e5, 0.5,
+                                (("m3/s", 3600.0), ("l/s", 3.6), ("l/min", 0.06))),
+                     ColumnSpec("density_kg_per_m3", "kg/m3", "gas density at the meter", 500.0, 0.05,
+                                (("g/m3", 1e-3),))),
+        "optional": (ColumnSpec("flow_indicated_m3_per_h", "m3/h", "volume flow indicated by the meter", 1e5, 0.5,
+                                (("m3/s", 3600.0), ("l/s", 3.6), ("l/min", 0.06))),
+                     ColumnSpec("meter_dp_pa", "Pa", "pressure loss across the meter (eq. 17)", 1e6, None,
+                                (("kPa", 1e3), ("mbar", 100.0)))),
+        "one_of": (("flow_indicated_m3_per_h", "meter_dp_pa"),),
+    },
+    "run": {
+        "required": (ColumnSpec("t_s", "s", "time since release", 600.0, None, (("ms", 1e-3),)), _U, _S, _DP),
+        "optional": (_V, _SENSOR, ColumnSpec("p1_pa", "Pa", "pressure in volume 1 at the piston", 2e7, None,
+                                             (("kPa", 1e3), ("bar", 1e5))),
+                     ColumnSpec("p2_pa", "Pa", "pressure in volume 2 at the piston", 2e7, None,
+                                (("kPa", 1e3), ("bar", 1e5)))),
+        "one_of": (),
+    },
+}
+
+
+def column_specs(kind: str) -> tuple[tuple[ColumnSpec, ...], tuple[ColumnSpec, ...]]:
+    """(required, optional) column declarations of a log kind."""
+    _check_kind(kind)
+    return _KINDS[kind]["required"], _KINDS[kind]["optional"]
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in _KINDS:
+        raise DataFileError(f"log kind {kind!r}: expected one of {', '.join(LOG_KINDS)}")
+
+
+@dataclass(frozen=True)
+class Log:
+    """A checked rig log.
+
+    Attributes
+    ----------
+    path : the file.
+    kind : one of :data:`LOG_KINDS`.
+    columns : name -> read-only array of values (known columns only).
+    rows : file line number of each data row (for messages).
+    overrides : ``section.key=value`` operating conditions from ``# set:`` comments.
+    ignored_columns : header entries that are not columns of this kind (kept out).
+    sha256 : hash of the file's bytes (provenance).
+    """
+
+    path: Path
+    kind: str
+    columns: Mapping[str, np.ndarray]
+    rows: np.ndarray
+    overrides: tuple[str, ...] = ()
+    ignored_columns: tuple[str, ...] = ()
+    sha256: str = field(default="", repr=False)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def has(self, name: str) -> bool:
+        """True if the log has column ``name``."""
+        return name in self.columns
+
+    @property
+    def n_rows(self) -> int:
+        """Number of data rows."""
+        return int(self.rows.size)
+
+    def describe(self) -> dict:
+        """JSON-safe description (provenance of a fit)."""
+        return {"path": str(self.path), "kind": self.kind, "rows": self.n_rows, "columns": list(self.columns),
+                "overrides": list(self.overrides), "ignored_columns": list(self.ignored_columns),
+                "sha256": self.sha256}
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _parse_set(path: Path, line_no: int, text: str) -> str:
+    body = text.split(":", 1)[1].strip()
+    if "=" not in body or "." not in body.split("=", 1)[0]:
+        raise DataFileError(f"{path}: row {line_no}: expected '# set: section.key = value', got {text.strip()!r}")
+    key, value = body.split("=", 1)
+    return f"{key.strip()}={value.strip()}"
+
+
+def read_log(path: str | Path, kind: str) -> Log:
+    """Read and check a log of the given kind.
+
+    Parameters
+    ----------
+    path : CSV file with a header of column names (units in the names).
+    kind : ``motor``, ``leakage``, ``turbine`` or ``run``.
+
+    Raises
+    ------
+    DataFileError
+        One line naming the file, the column and the row of the first problem.
+    """
+    _check_kind(kind)
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise DataFileError(f"{path}: log file not found") from None
+    except OSError as exc:
+        raise DataFileError(f"{path}: cannot read log file ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataFileError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    required, optional = column_specs(kind)
+    expected = ",".join(c.name for c in required)
+    lines = text.splitlines()
+    overrides: list[str] = []
+    content: list[tuple[int, str]] = []
+    for no, line in enumerate(lines, start=1):
+        stripped = line.strip()
+        if not stripped:
+            continue
+        if stripped.startswith("#"):
+            if stripped[1:].strip().lower().startswith("set:"):
+                overrides.append(_parse_set(path, no, stripped[1:]))
+            continue
+        content.append((no, line))
+    if not content:
+        raise DataFileError(f"{path}: empty log; expected a header line with the columns {expected}")
+    header_no, header_line = content[0]
+    header = [h.strip() for h in next(csv.reader([header_line]))]
+    if len(header) == 1 and ";" in header_line:
+        raise DataFileError(f"{path}: row {header_no}: columns are separated by ';'; fcopt logs use ','")
+    seen: dict[str, int] = {}
+    for i, name in enumerate(header):
+        if not name:
+            raise DataFileError(f"{path}: row {header_no}: column {i + 1} of the header has no name")
+        if name in seen:
+            raise DataFileError(f"{path}: row {header_no}: column {name!r} appears twice in the header")
+        seen[name] = i
+    known = {c.name: c for c in required + optional}
+    # A header entry close to a known name is a misspelling, not an extra column: say so
+    # rather than ignore it (a silently ignored column is a nasty bug).
+    for name in header:
+        if name in known:
+            continue
+        close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.75)
+        if close and close[0] not in seen:
+            spec = known[close[0]]
+            raise DataFileError(f"{path}: row {header_no}: unknown column {name!r}; did you mean {close[0]!r} "
+                                f"({spec.description}, {spec.unit})?")
+    for spec in required:
+        if spec.name not in seen:
+            close = difflib.get_close_matches(spec.name, header, n=1, cutoff=0.5)
+            hint = f"; found {close[0]!r}: misspelt or in another unit?" if close else ""
+            raise DataFileError(f"{path}: missing column {spec.name!r} ({spec.description}, {spec.unit}); "
+                                f"expected columns {expected}{hint}")
+    for group in _KINDS[kind]["one_of"]:
+        if not any(g in seen for g in group):
+            raise DataFileError(f"{path}: missing column: a {kind} log needs {' or '.join(map(repr, group))} "
+                                f"besides {expected}")
+    ignored = tuple(n for n in header if n not in known)
+    use = [n for n in header if n in known]
+    values = {n: [] for n in use}
+    row_numbers = []
+    for no, line in content[1:]:
+        fields = next(csv.reader([line]))
+        if len(fields) != len(header):
+            raise DataFileError(f"{path}: row {no}: expected {len(header)} fields ({','.join(header)}), "
+                                f"got {len(fields)}")
+        for name in use:
+            cell = fields[seen[name]].strip()
+            if not cell:
+                raise DataFileError(f"{path}: row {no}, column {name}: empty field")
+            try:
+                value = float(cell)
+            except ValueError:
+                raise DataFileError(f"{path}: row {no}, column {name}: not a number: {cell!r}") from None
+            if not math.isfinite(value):
+                raise DataFileError(f"{path}: row {no}, column {name}: expected a finite number, got {cell!r}")
+            values[name].append(value)
+        row_numbers.append(no)
+    if not row_numbers:
+        raise DataFileError(f"{path}: no data rows after the header")
+    rows = np.asarray(row_numbers, dtype=int)
+    columns = {n: np.asarray(values[n], dtype=float) for n in use}
+    for name in use:
+        _check_plausible(path, known[name], columns[name], rows)
+    if kind == "run":
+        _check_time(path, columns["t_s"], rows)
+    if kind in ("motor", "run"):
+        bad = np.flatnonzero(columns["u_v"] <= 0.0)
+        if kind == "run":
+            bad = bad[columns["t_s"][bad] >= 0.0]
+        if bad.size:
+            i = int(bad[0])
+            raise DataFileError(f"{path}: row {rows[i]}, column u_v: {columns['u_v'][i]:g} V; the motor law "
+                                f"(eq. 16) scales with 1/U and needs U > 0")
+    rows.flags.writeable = False
+    frozen = types.MappingProxyType({n: _frozen(v) for n, v in columns.items()})
+    return Log(path=path, kind=kind, columns=frozen, rows=rows, overrides=tuple(overrides),
+               ignored_columns=ignored, sha256=hashlib.sha256(raw).hexdigest())
+
+
+def _likely_unit(spec: ColumnSpec, peak: float) -> str:
+    """Name the alternative unit that brings a column's peak into its plausible range."""
+    for unit, factor in spec.alternatives:
+        converted = peak * factor
+        low_ok = spec.min_peak is None or converted >= spec.min_peak
+        high_ok = spec.max_abs is None or converted <= spec.max_abs
+        if low_ok and high_ok:
+            return f": the values look like {unit} (x {factor:g} gives {converted:.4g} {spec.unit})"
+    return ""
+
+
+def _check_plausible(path: Path, spec: ColumnSpec, values: np.ndarray, rows: np.ndarray) -> None:
+    mags = np.abs(values)
+    if spec.max_abs is not None:
+        over = np.flatnonzero(mags > spec.max_abs)
+        if over.size:
+            i = int(over[0])
+            hint = _likely_unit(spec, float(mags.max()))
+            raise DataFileError(f"{path}: row {rows[i]}, column {spec.name}: {values[i]:g} is implausibly large "
+                                f"for {spec.unit} (expected |value| <= {spec.max_abs:g}){hint}; convert the "
+                                f"values or fix the header")
+    if spec.min_peak is not None:
+        i = int(np.argmax(mags))
+        if mags[i] < spec.min_peak:
+            hint = _likely_unit(spec, float(mags[i]))
+            raise DataFileError(f"{path}: row {rows[i]}, column {spec.name}: the largest |value|, {values[i]:g}, "
+                                f"is implausibly small for {spec.unit} (expected at least {spec.min_peak:g}){hint}; "
+                                f"convert the values or fix the header")
+
+
+def _check_time(path: Path, t: np.ndarray, rows: np.ndarray) -> None:
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        if dt[i - 1] == 0.0:
+            raise DataFileError(f"{path}: row {rows[i]}, column t_s: duplicated time {t[i]:g} s (also at row "
+                                f"{rows[i - 1]}); times must increase strictly")
+        raise DataFileError(f"{path}: row {rows[i]}, column t_s: time goes backwards ({t[i]:g} s after "
+                            f"{t[i - 1]:g} s); times must increase strictly")
+    if t.size < 2:
+        raise DataFileError(f"{path}: row {rows[0]}: a run log needs at least two rows")
+
+
+def read_logs(paths: Sequence[str | Path], kind: str) -> tuple[Log, ...]:
+    """Read several logs of one kind (each checked as by :func:`read_log`)."""
+    if not paths:
+        raise DataFileError(f"no {kind} log given")
+    return tuple(read_log(p, kind) for p in paths)
+
+
+def write_log(path: str | Path, columns: Mapping[str, Sequence[float]], *, overrides: Sequence[str] = (),
+              comments: Sequence[str] = ()) -> Path:
+    """Write a log as CSV (full precision) with ``# set:`` lines for its operating conditions."""
+    path = Path(path)
+    names = list(columns)
+    data = [np.asarray(columns[n], dtype=float) for n in names]
+    if len({d.size for d in data}) != 1:
+        raise DataFileError(f"{path}: columns of different length")
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        for c in comments:
+            fh.write(f"# {c}\n")
+        for o in overrides:
+            key, value = o.split("=", 1)
+            fh.write(f"# set: {key.strip()} = {value.strip()}\n")
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(names)
+        for row in zip(*data):
+            w.writerow([repr(float(v)) for v in row])
+    return path
