@@ -10,6 +10,7 @@ the intervals, so the symbolic graph stays small and CasADi sees the repeated st
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -731,8 +732,7 @@ class Problem:
                     opts["iteration_callback"] = self._callback
                 self._solver = ca.nlpsol("ocp", "ipopt", nlp, opts)
         except RuntimeError as exc:
-            msg = str(exc).strip().splitlines()
-            raise OptionError(f"nlpsol rejected the options: {msg[-1] if msg else exc}") from exc
+            raise OptionError(f"nlpsol rejected the options: {_casadi_message(exc)}") from exc
         if self._callback is not None:
             self._callback.solver = self._solver
         self.jit = jit
@@ -826,7 +826,7 @@ class Problem:
             res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
                                lbg=self.constraints.lower, ubg=self.constraints.upper)
         except RuntimeError as exc:
-            raise SolverError(f"IPOPT failed: {str(exc).strip().splitlines()[-1]}") from exc
+            raise SolverError(f"IPOPT failed: {_casadi_message(exc)}") from exc
         finally:
             if self._callback is not None:
                 self._callback.hook = None
@@ -1017,6 +1017,15 @@ def _point(spec: Any) -> float | None:
             return 0.5 * (float(lo) + float(hi))
         return float(lo) if lo is not None else (float(hi) if hi is not None else None)
     return float(spec)
+
+
+def _casadi_message(exc: BaseException) -> str:
+    """The informative line of a CasADi error, without its source-file prefix."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    pick = next((ln for ln in lines if "Unknown option" in ln or "No such" in ln), None)
+    if pick is None:
+        pick = lines[-1] if lines else repr(exc)
+    return re.sub(r"^\S*\.(cpp|hpp):\d+:\s*", "", pick)
 
 
 def _ipopt_merged(linear_solver: str, user: Mapping[str, Any] | None) -> dict[str, Any]:

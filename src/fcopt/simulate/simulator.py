@@ -103,7 +103,7 @@ class Simulator:
 
     #: Output intervals per integrator call: long enough that restarting CVODES is rare, short
     #: enough that the work wasted past an event (redone from the event) stays small.
-    CHUNK_OUTPUTS = 100
+    CHUNK_OUTPUTS = 250
     EVENT_TOL_S = 1e-9
 
     def __init__(self, plant: Plant, schedule, options: SimulationOptions):
@@ -123,7 +123,11 @@ class Simulator:
         valve = ca.SX.sym("valve_target")
         h = ca.SX.sym("h")
         params = ca.vertcat(pp, q, valve, h)
-        ode = h * plant.f(x, u_expr, pp, valve)
+        # beyond a terminal event (the chunk integrates on past it before the event is found)
+        # the state is frozen, so no steps are spent on a piston running into the end wall
+        alive = ca.if_else(ca.logic_and(x[1] < options.stop_position_m + 0.05,
+                                        x[1] > options.min_position_m - 0.05), 1.0, 0.0)
+        ode = alive * h * plant.f(x, u_expr, pp, valve)
         names = plant.parameter_names
         open_dp = pp[names.index("check_valve.open_dp_pa")]
         close_dp = pp[names.index("check_valve.close_dp_pa")]
@@ -135,7 +139,10 @@ class Simulator:
         s = x[1]
         zero = ca.vertcat(valve_zero, options.stop_position_m - s, s - options.min_position_m)
         self._zero = ca.Function("event_indicators", [x, params], [zero])
-        self._zero_map = self._zero.map(self.CHUNK_OUTPUTS)
+        self._dp_row = OUTPUT_NAMES.index("dp_pa")
+        self._s_row = OUTPUT_NAMES.index("s_m")
+        self._open_dp_index = names.index("check_valve.open_dp_pa")
+        self._close_dp_index = names.index("check_valve.close_dp_pa")
         dae = {"x": x, "p": params, "ode": ode}
         opts = {"abstol": options.atol, "reltol": options.rtol, "max_order": options.max_order,
                 "max_num_steps": options.max_num_steps, "disable_internal_warnings": True}
@@ -143,7 +150,11 @@ class Simulator:
         self._chunk = ca.integrator("fcopt_sim_chunk", "cvodes", dae, 0.0, grid, opts)
         self._step = ca.integrator("fcopt_sim_step", "cvodes", dae, 0.0, 1.0, opts)
         y = plant.outputs(x, u_expr, pp, valve)
-        self._outputs = ca.Function("sim_outputs", [x, params], [y])
+        pq = ca.vertcat(pp, q)
+        # outputs are evaluated in blocks of CHUNK_OUTPUTS samples by one mapped Function, with
+        # the parameters broadcast (given once) and the valve target mapped per sample
+        self._outputs = ca.Function("sim_outputs", [x, pq, valve], [y])
+        self._outputs_map = self._outputs.map(self.CHUNK_OUTPUTS)
         self.build_time_s = time.perf_counter() - t_build
 
     def _call(self, integrator, xa0, params):
@@ -186,6 +197,18 @@ class Simulator:
                 side = 1
         return t_left + hi, x_hi
 
+    def _indicators(self, y: np.ndarray, valve: float, p: np.ndarray) -> np.ndarray:
+        """Event indicators from output columns (same formulas as the ``event_indicators``
+        Function, which locates the crossings): valve, end of stroke, running back."""
+        dp = y[self._dp_row]
+        s = y[self._s_row]
+        if self.plant.config.valve_enabled:
+            close_dp, open_dp = p[self._close_dp_index], p[self._open_dp_index]
+            g_valve = (valve * (dp - close_dp) + (1.0 - valve) * (open_dp - dp)) / _VALVE_SCALE_PA
+        else:
+            g_valve = np.ones_like(dp)
+        return np.vstack([g_valve, self.options.stop_position_m - s, s - self.options.min_position_m])
+
     def run(self, p: np.ndarray, x0: np.ndarray, valve_open0: float, q: np.ndarray | None = None) -> Trajectory:
         """Integrate from ``x0`` (scaled) with parameters ``p`` and schedule values ``q``.
 
@@ -195,75 +218,81 @@ class Simulator:
         q = self.schedule.values() if q is None else np.asarray(q, dtype=float)
         if q.size != self._nq:
             raise InputError(f"simulation: schedule needs {self._nq} values, got {q.size}")
-        pq = np.concatenate([np.asarray(p, dtype=float), q])
+        p = np.asarray(p, dtype=float)
+        pq = np.concatenate([p, q])
         opt = self.options
-        nx = self.plant.nx
         self._n_steps = self._n_rhs = 0
         wall0 = time.perf_counter()
+        K = self.CHUNK_OUTPUTS
+        dt = opt.output_step_s
         x = np.asarray(x0, dtype=float).copy()
         valve = 1.0 if valve_open0 > 0.5 else 0.0
         t = 0.0
-        times, states, targets = [0.0], [x.copy()], [valve]
+        # accepted samples: times, states, valve targets and outputs, appended in blocks
+        times, states, targets, outs = [np.array([0.0])], [x[:, None]], [np.array([valve])], []
+
+        def outputs_one(xx, vv):
+            return np.array(self._outputs(xx, pq, vv))
+
+        outs.append(outputs_one(x, valve))
         n_events, stopped, reason = 0, False, "duration"
-        K = self.CHUNK_OUTPUTS
-        dt = opt.output_step_s
-
-        def indicators(xx, vv):
-            return np.array(self._zero(xx, np.r_[pq, vv, 0.0])).ravel()
-
-        g_prev = indicators(x, valve)
+        g_prev = self._indicators(outs[-1], valve, p)[:, 0]
         if g_prev[0] <= 0:               # valve target inconsistent with the initial dp
             valve = 1.0 - valve
             n_events += 1
-            times.append(0.0)
-            states.append(x.copy())
-            targets.append(valve)
-            g_prev = indicators(x, valve)
+            times.append(np.array([0.0]))
+            states.append(x[:, None])
+            targets.append(np.array([valve]))
+            outs.append(outputs_one(x, valve))
+            g_prev = self._indicators(outs[-1], valve, p)[:, 0]
         while t < opt.duration_s - 1e-12 and not stopped:
             h = min(K * dt, opt.duration_s - t)
             base = np.r_[pq, valve]
             chunk = self._call(self._chunk, x, np.r_[base, h])
-            g = np.array(self._zero_map(chunk, np.r_[base, 0.0]))
+            y = np.array(self._outputs_map(chunk, pq, valve))
+            g = self._indicators(y, valve, p)
             crossed = np.nonzero(np.any((g <= 0) & (np.hstack([g_prev[:, None], g[:, :-1]]) > 0), axis=0))[0]
             if crossed.size == 0:
-                times.extend(t + h * np.arange(1, K + 1) / K)
-                states.extend(chunk.T)
-                targets.extend([valve] * K)
+                times.append(t + h * np.arange(1, K + 1) / K)
+                states.append(chunk)
+                targets.append(np.full(K, valve))
+                outs.append(y)
                 t, x, g_prev = t + h, chunk[:, -1].copy(), g[:, -1]
                 continue
             k = int(crossed[0])
             t_left = t + h * k / K
             x_left = x if k == 0 else chunk[:, k - 1]
             g_left = g_prev if k == 0 else g[:, k - 1]
-            times.extend(t + h * np.arange(1, k + 1) / K)
-            states.extend(chunk[:, :k].T)
-            targets.extend([valve] * k)
+            times.append(t + h * np.arange(1, k + 1) / K)
+            states.append(chunk[:, :k])
+            targets.append(np.full(k, valve))
+            outs.append(y[:, :k])
             which_all = [i for i in range(g.shape[0]) if g[i, k] <= 0 < g_left[i]]
             located = [self._locate(x_left, t_left, h / K, base, i) + (i,) for i in which_all]
             t_event, x_event, which = min(located, key=lambda item: item[0])
-            times.append(t_event)
-            states.append(x_event.copy())
-            targets.append(valve)
+            times.append(np.array([t_event]))
+            states.append(x_event[:, None])
+            targets.append(np.array([valve]))
+            outs.append(outputs_one(x_event, valve))
             n_events += 1
             x, t = x_event.copy(), t_event
             if which == 0:
                 valve = 1.0 - valve
-                times.append(t_event)      # the state right after the switch, same instant
-                states.append(x.copy())
-                targets.append(valve)
+                times.append(np.array([t_event]))      # the state right after the switch, same instant
+                states.append(x[:, None])
+                targets.append(np.array([valve]))
+                outs.append(outputs_one(x, valve))
             else:
                 stopped = True
                 reason = "end of stroke" if which == 1 else "piston ran back"
-            g_prev = indicators(x, valve)
+            g_prev = self._indicators(outs[-1], valve, p)[:, 0]
         wall = time.perf_counter() - wall0
-        t_arr = np.asarray(times)
-        x_arr = np.array(states).T
-        v_arr = np.asarray(targets)
+        t_arr = np.concatenate(times)
+        x_arr = np.hstack(states)
+        v_arr = np.concatenate(targets)
+        y = np.hstack(outs)
         if not np.all(np.isfinite(x_arr)):
             raise SolverError("simulation: non-finite state (the integrator diverged)")
-        n = t_arr.size
-        params = np.vstack([np.tile(pq[:, None], (1, n)), v_arr[None, :], np.zeros((1, n))])
-        y = np.array(self._outputs.map(n)(x_arr, params))
         outputs = {name: y[i].copy() for i, name in enumerate(OUTPUT_NAMES)}
         outputs["t_s"] = t_arr
         outputs["valve_target"] = v_arr

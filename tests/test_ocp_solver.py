@@ -1,0 +1,124 @@
+"""IPOPT interface of fcopt.ocp: linear solvers, options, progress callback, JIT cache.
+
+Optimum checks use 1e-6 on a discrete optimum that is exact (see tests/test_ocp.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fcopt.errors import OptionError
+from fcopt.ocp import DEFAULT_IPOPT_OPTIONS, IterationInfo, check_linear_solver
+from fcopt.ocp.solver import ipopt_options
+from test_ocp import double_integrator
+
+
+@pytest.mark.parametrize("name", ["pardiso", "PARDISO"])
+def test_pardiso_is_refused_before_ipopt_sees_it(name: str) -> None:
+    with pytest.raises(OptionError, match="crashes"):
+        check_linear_solver(name)
+    with pytest.raises(OptionError, match="pardiso"):
+        double_integrator(4).build(linear_solver=name)
+
+
+@pytest.mark.parametrize("name", ["ma27", "ma57", "ma97"])
+def test_hsl_solvers_are_refused(name: str) -> None:
+    with pytest.raises(OptionError, match="HSL"):
+        double_integrator(4).build(linear_solver=name)
+
+
+def test_unknown_linear_solver_and_smuggled_option_are_refused() -> None:
+    with pytest.raises(OptionError, match="one of"):
+        check_linear_solver("superlu")
+    with pytest.raises(OptionError, match="linear_solver="):
+        double_integrator(4).build(ipopt_options={"ipopt.linear_solver": "pardiso"})
+
+
+def test_spral_solves() -> None:
+    sol = double_integrator(20).build(linear_solver="spral").solve(x0=[-1.0, 0.0])
+    assert sol.success and sol.stats.linear_solver == "spral"
+    assert sol.durations[0] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_default_options_per_solver() -> None:
+    m = ipopt_options("mumps", None)
+    assert m["mumps_permuting_scaling"] == 0 and "spral_scaling" not in m
+    s = ipopt_options("spral", {"tol": 1e-6})
+    assert s["spral_scaling"] == DEFAULT_IPOPT_OPTIONS["spral_scaling"]
+    assert "mumps_permuting_scaling" not in s and s["tol"] == 1e-6
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"ipopt_options": {"not_an_option": 1}}, "No such IPOPT option"),
+        ({"ipopt_options": {"tol": "abc"}}, "type mismatch"),
+        ({"nlpsol_options": {"bogus": 1}}, "Unknown option: bogus"),
+        ({"nlpsol_options": {"expand": True}}, "Problem arguments"),
+        ({"map_parallelization": "gpu"}, "map_parallelization"),
+        ({"jit": True, "expand": True}, "expand=False"),
+    ],
+)
+def test_bad_options_raise_option_error(kwargs: dict, match: str) -> None:
+    with pytest.raises(OptionError, match=match):
+        double_integrator(4).build(**kwargs)
+
+
+def test_ipopt_options_pass_through() -> None:
+    sol = double_integrator(20).build(ipopt_options={"max_iter": 2}).solve(x0=[-1.0, 0.0])
+    assert sol.stats.status == "Maximum_Iterations_Exceeded"
+    assert sol.stats.iterations == 2 and not sol.success
+
+
+def test_callback_reports_every_iteration() -> None:
+    pb = double_integrator(20).build()
+    seen: list[IterationInfo] = []
+    sol = pb.solve(x0=[-1.0, 0.0], callback=seen.append)
+    assert sol.success
+    # IPOPT calls back for iterate 0 and after each of its iterations.
+    assert [i.iteration for i in seen] == list(range(sol.stats.iterations + 1))
+    assert seen[-1].objective == pytest.approx(sol.objective, rel=1e-12)
+    assert all(math.isfinite(i.inf_pr) and math.isfinite(i.inf_du) and i.mu > 0 for i in seen)
+    assert seen[-1].mu < seen[0].mu
+    # Without a callback the hook is idle and the solve is the same.
+    again = pb.solve(x0=[-1.0, 0.0])
+    assert again.stats.iterations == sol.stats.iterations
+
+
+def test_callback_can_stop_and_errors_propagate() -> None:
+    pb = double_integrator(20).build()
+    sol = pb.solve(x0=[-1.0, 0.0], callback=lambda info: info.iteration >= 3)
+    assert sol.stats.status == "User_Requested_Stop" and not sol.success
+    assert sol.stats.iterations == 3
+
+    def boom(info: IterationInfo) -> None:
+        raise KeyError("from the hook")
+
+    with pytest.raises(KeyError, match="from the hook"):
+        pb.solve(x0=[-1.0, 0.0], callback=boom)
+    assert pb.solve(x0=[-1.0, 0.0]).success  # the Problem is still usable
+
+
+def test_callback_needs_live_problem() -> None:
+    pb = double_integrator(4).build(live=False)
+    assert pb.solve(x0=[-1.0, 0.0]).success
+    with pytest.raises(OptionError, match="live=True"):
+        pb.solve(x0=[-1.0, 0.0], callback=print)
+
+
+def test_jit_build_is_cached(tmp_path) -> None:
+    a = double_integrator(20).build(jit=True, jit_cache=tmp_path)
+    libs = sorted(tmp_path.glob("*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    b = double_integrator(20).build(jit=True, jit_cache=tmp_path)
+    assert sorted(tmp_path.glob("*.so")) == libs
+    assert libs[0].stat().st_mtime_ns == stamp  # reused, not recompiled
+    ref = double_integrator(20).build().solve(x0=[-1.0, 0.0])
+    for pb in (a, b):
+        sol = pb.solve(x0=[-1.0, 0.0])
+        assert sol.success
+        np.testing.assert_allclose(sol.x, ref.x, rtol=0, atol=1e-8)
