@@ -84,7 +84,7 @@ def lq(mesh=8, *, scheme="radau", form="constant") -> OCP:
     )
 
 
-def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval") -> OCP:
+def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval", scheme="radau") -> OCP:
     """Two phases: accelerate from rest (x >= 0, |u| <= 1), then keep v >= 1 and x <= L.
 
     Maximising the second duration: full thrust until v = 1 (T1 = 1, x = 0.5), then coast
@@ -104,7 +104,7 @@ def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval") -> OCP:
         ],
         parameters=[RuntimeParameter("L", unit="m", value=3.0)],
         objective=lambda s: -s.duration("measure"),
-        control_form=form, duration_mode=mode,
+        control_form=form, duration_mode=mode, scheme=scheme,
     )
 
 
@@ -192,9 +192,9 @@ def test_bryson_denham_exact_with_linear_controls_on_junction_mesh() -> None:
     assert x.max() <= ELL + 1e-7
 
 
-@pytest.mark.parametrize("form", ["linear", "constant"])
-def test_two_phase_maximise_second_duration(form: str) -> None:
-    pb = measuring_run(form=form).build()
+@pytest.mark.parametrize("form, scheme", [("linear", "radau"), ("constant", "radau"), ("linear", "legendre")])
+def test_two_phase_maximise_second_duration(form: str, scheme: str) -> None:
+    pb = measuring_run(form=form, scheme=scheme).build()
     solver = pb.solver
     guess = None
     for L in (3.0, 5.0):
@@ -212,6 +212,9 @@ def test_two_phase_maximise_second_duration(form: str) -> None:
         assert_series_close(ph.node_time[half:], ph.states[half:, 1], np.ones(ph.node_time.size - half),
                             atol=1e-5)  # coasting at the bound: the boundary arc
         assert any(r.label.name == "speed" and r.label.phase == "measure" for r in sol.active(1e-6))
+        # Full thrust while accelerating: the control's upper bound is active there.
+        thrust = [r for r in sol.active_bounds(1e-6) if r.label.phase == "accel" and r.label.name == "control"]
+        assert thrust and all(r.value == pytest.approx(1.0, abs=1e-6) for r in thrust)
         guess = sol
     assert pb.solver is solver
 
@@ -411,3 +414,38 @@ def test_solve_argument_errors() -> None:
         pd.solve(x0=[1.0])
     with pytest.raises(InputError, match="no value"):
         pd.solve()
+
+
+def test_phase_dynamics_override_and_partial_link() -> None:
+    # Phase a: x' = v, v' = 0 from (0, 1) for 1 s -> x = 1. Phase b links x only, restarts
+    # with v = 2 and its own dynamics x' = 2 v for 1 s -> x = 1 + 4 = 5.
+    ocp = OCP(
+        states=[State("x"), State("v")], controls=[],
+        dynamics=lambda x, u, p: ca.vertcat(x[1], 0),
+        phases=[
+            Phase("a", 1.0, 3, initial={"x": 0.0, "v": 1.0}),
+            Phase("b", 1.0, 3, initial={"v": 2.0}, link_states=["x"],
+                  dynamics=lambda x, u, p: ca.vertcat(2 * x[1], 0)),
+        ],
+        objective=lambda s: s.final("b", "x"),
+    )
+    pb = ocp.build()
+    assert len(pb.constraints.rows("link_state")) == 1
+    sol = pb.solve()
+    assert sol.success
+    a, b = sol.phases
+    assert b.states[0] == pytest.approx([1.0, 2.0], abs=1e-9)
+    assert b.states[-1, 0] == pytest.approx(5.0, abs=1e-9)
+    assert a.states[-1, 1] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_docs_example_runs() -> None:
+    # docs/ocp.md promises a worked example that runs; execute its python blocks in order.
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "ocp.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    assert blocks, "docs/ocp.md has no python blocks"
+    namespace: dict = {}
+    for code in blocks:
+        exec(compile(code, "docs/ocp.md", "exec"), namespace)  # noqa: S102 - our own docs

@@ -117,8 +117,19 @@ def test_jit_build_is_cached(tmp_path) -> None:
     b = double_integrator(20).build(jit=True, jit_cache=tmp_path)
     assert sorted(tmp_path.glob("*.so")) == libs
     assert libs[0].stat().st_mtime_ns == stamp  # reused, not recompiled
+    double_integrator(21).build(jit=True, jit_cache=tmp_path)
+    assert len(list(tmp_path.glob("*.so"))) == 2  # another mesh is another NLP
     ref = double_integrator(20).build().solve(x0=[-1.0, 0.0])
     for pb in (a, b):
         sol = pb.solve(x0=[-1.0, 0.0])
         assert sol.success
         np.testing.assert_allclose(sol.x, ref.x, rtol=0, atol=1e-8)
+
+
+def test_expanded_and_unexpanded_graphs_agree() -> None:
+    ref = double_integrator(20).build().solve(x0=[-1.0, 0.0])
+    exp = double_integrator(20).build(expand=True).solve(x0=[-1.0, 0.0])
+    assert ref.success and exp.success
+    # Same NLP, evaluated by the MX or the SX virtual machine: IPOPT's path may differ in
+    # rounding only, so the optima agree to its tolerance.
+    np.testing.assert_allclose(exp.x, ref.x, rtol=0, atol=1e-6)

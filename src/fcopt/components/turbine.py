@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 
 import casadi as ca
+import numpy as np
 
 from fcopt.components.friction import loss_pressure_drop_pa
 
@@ -72,7 +73,7 @@ def turbine_true_flow_from_indicated(vi_m3_per_h, rho, a, b, coeff_a, coeff_b, v
     lin = coeff_b * rho * v_max_m3_per_h * vi_rel
     const = a - (1.0 - b) * vi_rel
     disc = lin * lin - 4.0 * coeff_a * rho * const
-    root = ca.sqrt(disc) if not isinstance(disc, (int, float)) else math.sqrt(disc)
+    root = ca.sqrt(disc) if isinstance(disc, (ca.SX, ca.MX, ca.DM)) else np.sqrt(disc)
     return (lin + root) / (2.0 * coeff_a * rho)
 
 

@@ -92,9 +92,11 @@ class MeasuringTimeOCP:
     meshes : interval fractions per phase (default from the settings).
     """
 
-    def __init__(self, problem: Problem, settings: dict, meshes: list | None = None):
+    def __init__(self, problem: Problem, settings: dict, meshes: list | None = None,
+                 relaxed_duration_s: float | None = None):
         self.problem = problem
         self.settings = settings
+        self.relaxed = relaxed_duration_s is not None
         cfg = replace(PlantConfig.from_problem(problem), cells_per_volume=settings["cells_per_volume"],
                       cells_pipe=settings["cells_pipe"])
         self.plant = plant = build_plant(problem, cfg)
@@ -129,8 +131,27 @@ class MeasuringTimeOCP:
         self.dp_solve_pa = dp_max
         g_rel = ca.Function("valve_open_dp", [x, u, p], [(dp - p[self._i_close]) / 100.0])
         g_acc = ca.Function("valve_closed_dp", [x, u, p], [(dp - p[self._i_open]) / 100.0])
-        g_meas = ca.Function("band", [x, u, p], [ca.vertcat(dp / problem.limits.dp_max_pa, x[plant.index["s"]])])
         s_max = problem.cylinder.end_of_measurement_m
+        n_p = self.p.size
+        if self.relaxed:
+            # diagnosis: the band half-width b is a decision variable (the last entry of the
+            # parameter vector), the measuring phase has a fixed duration, b is minimised
+            pe = ca.SX.sym("p_ext", n_p + 1)
+            f_open = ca.Function("plant_valve_open", [x, u, pe], [plant.f(x, u, pe[:n_p], 1.0)])
+            f_closed = ca.Function("plant_valve_closed", [x, u, pe], [plant.f(x, u, pe[:n_p], 0.0)])
+            dp_e = plant.dp(x, pe[:n_p])
+            g_rel = ca.Function("valve_open_dp", [x, u, pe], [(dp_e - pe[self._i_close]) / 100.0])
+            g_acc = ca.Function("valve_closed_dp", [x, u, pe], [(dp_e - pe[self._i_open]) / 100.0])
+            # the valve must stay closed too: above open_dp it would reopen (the phase's model)
+            g_meas = ca.Function("band", [x, u, pe], [ca.vertcat((dp_e - pe[n_p]) / problem.limits.dp_max_pa,
+                                                                 (dp_e + pe[n_p]) / problem.limits.dp_max_pa,
+                                                                 x[plant.index["s"]],
+                                                                 (dp_e - pe[self._i_open]) / 100.0)])
+            band_bounds = dict(lower=[-np.inf, 0.0, -np.inf, -np.inf], upper=[0.0, np.inf, s_max, 0.0])
+        else:
+            g_meas = ca.Function("band", [x, u, p], [ca.vertcat(dp / problem.limits.dp_max_pa, x[plant.index["s"]])])
+            band_bounds = dict(lower=[-dp_max / problem.limits.dp_max_pa, -np.inf],
+                               upper=[dp_max / problem.limits.dp_max_pa, s_max])
         if meshes is None:
             n_start = settings["measure_start_intervals"]
             n_rest = settings["intervals_measure"] - n_start
@@ -143,19 +164,25 @@ class MeasuringTimeOCP:
                       path=[ocp.PathConstraint("valve open: dp >= close_dp", g_rel, lower=0.0, unit="100 Pa")]),
             ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), meshes[1], dynamics=f_closed,
                       path=[ocp.PathConstraint("valve closed: dp <= open_dp", g_acc, upper=0.0, unit="100 Pa")]),
-            ocp.Phase("measure", ocp.Duration(0.05, 60.0, 3.0), meshes[2], dynamics=f_closed,
-                      path=[ocp.PathConstraint("band", g_meas, lower=[-dp_max / problem.limits.dp_max_pa, -np.inf],
-                                               upper=[dp_max / problem.limits.dp_max_pa, s_max])]),
+            ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
+                      ocp.Duration(0.05, 60.0, 3.0), meshes[2], dynamics=f_closed, path_at_ends=True,
+                      path=[ocp.PathConstraint("band", g_meas, **band_bounds)]),
         ]
         params = [ocp.RuntimeParameter(k, value=float(v)) for k, v in zip(names, self.p)]
+        if self.relaxed:
+            params.append(ocp.Parameter("band_pa", unit="Pa", lower=0.0, upper=1e5, ref=100.0, guess=200.0))
         i_close = self._i_close
 
         def valve_closes(sym):
             xf = sym.final("release")
-            return (plant.dp(xf, sym.p) - sym.p[i_close]) / 100.0
+            return (plant.dp(xf, sym.p[:n_p]) - sym.p[i_close]) / 100.0
 
+        if self.relaxed:
+            objective = lambda sym: sym.parameter("band_pa") / problem.limits.dp_max_pa  # noqa: E731
+        else:
+            objective = lambda sym: -sym.duration("measure")  # noqa: E731
         self.ocp = ocp.OCP(states, controls, f_closed, phases, parameters=params,
-                           objective=lambda sym: -sym.duration("measure"),
+                           objective=objective,
                            boundary=[ocp.BoundaryConstraint("valve closes at close_dp", valve_closes)],
                            control_form="linear", degree=settings["degree"], scheme=settings["scheme"])
         t0 = time.perf_counter()
@@ -221,79 +248,207 @@ def candidate_guesses(runs: RigRuns, u_best_v: float):
         yield PeakReturnRamp(clip(u_best_v + peak), 0.45, 0.55, clip(u_best_v - drop), 0.04, slew)
 
 
-def solve_measuring_time(problem: Problem, *, runs: RigRuns | None = None, best_voltage_v: float | None = None,
-                         progress: Callable[[str, dict], None] | None = None, **options) -> CollocationResult:
-    """Maximise the measuring time by collocation; returns the optimum before verification.
+class CollocationSession:
+    """Solve, then refine on request: the optimiser side of optimize's verify-refine loop.
 
-    Options (see :data:`DEFAULTS`): cells_per_volume, cells_pipe, margin_pa, mesh sizes,
-    degree, scheme, linear_solver, jit.
+    Parameters
+    ----------
+    problem : the problem.
+    best_voltage_v : best constant voltage (centre of the candidate guesses).
+    progress : callback(stage, info).
+    options : see :data:`DEFAULTS`.
     """
-    unknown = set(options) - set(DEFAULTS)
-    if unknown:
-        raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
-                          f"{', '.join(DEFAULTS)}")
-    settings = {**DEFAULTS, **options}
-    ocp.check_linear_solver(settings["linear_solver"])
-    say = progress or (lambda stage, info: None)
-    t_all = time.perf_counter()
-    say("collocation", {"message": "building the NLP"})
-    mt = MeasuringTimeOCP(problem, settings)
-    # guess: simulate candidate schedules on the optimisation grid, keep the longest window
-    opt_runs = RigRuns(problem, cells_per_volume=settings["cells_per_volume"], cells_pipe=settings["cells_pipe"],
-                       options=SimulationOptions.from_problem(problem))
-    best_u = best_voltage_v if best_voltage_v is not None else best_constant_voltage(opt_runs).voltage_v
-    candidates = []
-    for sched in candidate_guesses(opt_runs, best_u):
-        g = _guess_from(opt_runs, sched)
-        if g is not None:
-            candidates.append((g[1], g[0], sched))
-    if not candidates:
-        raise InfeasibleError(f"{problem.name}: no start-up holds |dp| <= {problem.limits.dp_max_pa:g} Pa in "
-                              f"simulation (best constant voltage {best_u:.3f} V, peak-return-ramp shapes); "
-                              f"the flow may be beyond what the motor can follow")
-    candidates.sort(key=lambda c: -c[0])
-    guess_time, guess, guess_sched = candidates[0]
-    init = steady_initial_state(mt.plant, mt.p, s0_m=problem.cylinder.start_position_m)
 
-    def hook(info):
-        say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
-                      "inf_du": info.inf_du, "mu": info.mu})
+    def __init__(self, problem: Problem, *, best_voltage_v: float | None = None,
+                 progress: Callable[[str, dict], None] | None = None, **options):
+        unknown = set(options) - set(DEFAULTS)
+        if unknown:
+            raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
+                              f"{', '.join(DEFAULTS)}")
+        self.settings = {**DEFAULTS, **options}
+        ocp.check_linear_solver(self.settings["linear_solver"])
+        self.problem = problem
+        self.say = progress or (lambda stage, info: None)
+        self.best_voltage_v = best_voltage_v
+        self.history: list[dict] = []
+        self.refinements = 0
+        self.t_start = time.perf_counter()
+        self.build_time_s = 0.0
+        self.solve_time_s = 0.0
+        self.iterations = 0
 
-    say("collocation", {"message": f"solving (guess: {guess_sched.describe()}, {guess_time:.3f} s)"})
-    sol = mt.solve(init.x, guess, callback=hook)
-    iterations = sol.stats.iterations
-    solve_time = sol.stats.solve_time
-    history = [{"mesh": [len(m) if not isinstance(m, int) else m for m in mt.meshes],
-                "status": sol.stats.status, "iterations": sol.stats.iterations,
-                "measuring_time_s": float(sol.durations[2]), "max_abs_dp_between_nodes_pa": mt.dp_between_nodes(sol)}]
-    if not sol.stats.success:
-        raise InfeasibleError(f"{problem.name}: IPOPT did not converge ({sol.stats.status}); most violated: "
-                              f"{'; '.join(str(r) for r in sol.violations(3))}")
-    prof = mt.profile(sol)
-    stats = {
-        "method": "collocation",
-        "status": sol.stats.status,
-        "iterations": iterations,
-        "build_time_s": mt.build_time_s,
-        "solve_time_s": solve_time,
-        "wall_time_s": time.perf_counter() - t_all,
-        "n_variables": mt.nlp.n_variables,
-        "n_constraints": mt.nlp.n_constraints,
-        "predicted_measuring_time_s": float(sol.durations[2]),
-        "durations_s": [float(d) for d in sol.durations],
-        "max_abs_dp_between_nodes_pa": history[-1]["max_abs_dp_between_nodes_pa"],
-        "dp_solve_limit_pa": mt.dp_solve_pa,
-        "guess": guess_sched.describe(),
-        "guess_measuring_time_s": guess_time,
-        "history": history,
-        "settings": {k: (v if not isinstance(v, np.ndarray) else v.tolist()) for k, v in settings.items()}
-        | {"ipopt": IPOPT_OPTIONS},
-        "discretisation": {"optimisation_cells_per_volume": settings["cells_per_volume"],
-                           "optimisation_cells_pipe": settings["cells_pipe"],
-                           "intervals": [len(np.atleast_1d(m)) if not isinstance(m, int) else m for m in mt.meshes],
-                           "degree": settings["degree"], "scheme": settings["scheme"],
-                           "verification_cells_per_volume": problem.grid.cells_per_volume},
-    }
-    return CollocationResult(profile_time=prof, predicted_measuring_time_s=float(sol.durations[2]),
-                             durations_s=tuple(float(d) for d in sol.durations),
-                             max_abs_dp_between_nodes_pa=history[-1]["max_abs_dp_between_nodes_pa"], stats=stats)
+    def _hook(self, info):
+        self.say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
+                           "inf_du": info.inf_du, "mu": info.mu})
+
+    def _build(self, settings, meshes=None, relaxed_duration_s=None) -> MeasuringTimeOCP:
+        self.say("collocation", {"message": "building the NLP"})
+        mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s)
+        self.build_time_s += mt.build_time_s
+        return mt
+
+    def _solve(self, mt: MeasuringTimeOCP, guess):
+        sol = mt.solve(self.init_x, guess, callback=self._hook)
+        self.solve_time_s += sol.stats.solve_time
+        self.iterations += sol.stats.iterations
+        return sol
+
+    def first(self) -> CollocationResult:
+        """Build, find a guess by simulation, solve."""
+        prob, settings = self.problem, self.settings
+        self.mt = self._build(settings)
+        self.opt_runs = RigRuns(prob, cells_per_volume=settings["cells_per_volume"], cells_pipe=settings["cells_pipe"],
+                                options=SimulationOptions.from_problem(prob))
+        best_u = (self.best_voltage_v if self.best_voltage_v is not None
+                  else best_constant_voltage(self.opt_runs).voltage_v)
+        candidates = []
+        for sched in candidate_guesses(self.opt_runs, best_u):
+            g = _guess_from(self.opt_runs, sched)
+            if g is not None:
+                candidates.append((g[1], g[0], sched))
+        init = steady_initial_state(self.mt.plant, self.mt.p, s0_m=prob.cylinder.start_position_m)
+        self.init_x = init.x
+        if candidates:
+            candidates.sort(key=lambda c: -c[0])
+            guess_time, guess, guess_sched = candidates[0]
+            described = guess_sched.describe()
+        else:
+            # no simulated schedule holds the band: find a feasible start with the relaxed
+            # problem (band half-width minimised over a short measuring phase); if even that
+            # needs more than the band, the request is infeasible
+            why = (f"no start-up holds |dp| <= {prob.limits.dp_max_pa:g} Pa in simulation (best constant voltage "
+                   f"{best_u:.3f} V and peak-return-ramp shapes near it)")
+            relaxed, message = self.relaxed(why, best_u)
+            if relaxed is None:
+                raise InfeasibleError(message)
+            guess, guess_time = relaxed, float(relaxed.durations[2])
+            described = f"relaxed problem (band half-width {relaxed.parameters['band_pa']:.2f} Pa)"
+        self.guess_info = {"guess": described, "guess_measuring_time_s": guess_time}
+        self.say("collocation", {"message": f"solving (guess: {described}, {guess_time:.3f} s)"})
+        self.sol = self._solve(self.mt, guess)
+        if not self.sol.stats.success:
+            why = (f"IPOPT did not converge ({self.sol.stats.status}); most violated: "
+                   f"{'; '.join(str(r) for r in self.sol.violations(3))}")
+            raise InfeasibleError(self.relaxed(why, best_u)[1])
+        return self._result()
+
+    def can_refine(self) -> bool:
+        """True while refinements are left."""
+        return self.refinements < self.settings["max_refinements"]
+
+    def refine(self, reason: str) -> CollocationResult:
+        """Split the intervals with the largest between-node errors, widen the margin by 1 Pa,
+        and re-solve warm-started from the previous solution."""
+        self.refinements += 1
+        errs = ocp.mesh_errors(self.mt.nlp, self.sol)
+        meshes = []
+        for ph, err in zip(self.mt.ocp.phases, errs):
+            measure = np.maximum(err.defect, err.path)
+            # split the worst quarter of the intervals (at least one) in two
+            n_split = max(1, int(0.25 * measure.size))
+            worst = set(np.argsort(measure)[-n_split:].tolist())
+            parts = []
+            for k, f in enumerate(ph.mesh):
+                parts.extend([f / 2, f / 2] if k in worst else [f])
+            meshes.append(np.asarray(parts))
+        settings = dict(self.settings)
+        settings["margin_pa"] = self.mt.settings["margin_pa"] + 1.0
+        self.say("collocation", {"message": f"refining ({reason})"})
+        previous = self.sol
+        self.mt = self._build(settings, meshes)
+        self.sol = self._solve(self.mt, previous)
+        if not self.sol.stats.success:
+            raise InfeasibleError(f"{self.problem.name}: re-solve after refinement failed ({self.sol.stats.status})")
+        return self._result(reason)
+
+    def _result(self, reason: str = "") -> CollocationResult:
+        mt, sol = self.mt, self.sol
+        dp_nodes = mt.dp_between_nodes(sol)
+        self.history.append({
+            "intervals": [ph.n_intervals for ph in mt.ocp.phases], "margin_pa": mt.settings["margin_pa"],
+            "status": sol.stats.status, "iterations": sol.stats.iterations,
+            "predicted_measuring_time_s": float(sol.durations[2]), "max_abs_dp_between_nodes_pa": dp_nodes,
+            "reason": reason})
+        stats = {
+            "method": "collocation",
+            "status": sol.stats.status,
+            "iterations": self.iterations,
+            "build_time_s": self.build_time_s,
+            "solve_time_s": self.solve_time_s,
+            "wall_time_s": time.perf_counter() - self.t_start,
+            "n_variables": mt.nlp.n_variables,
+            "n_constraints": mt.nlp.n_constraints,
+            "refinements": self.refinements,
+            "predicted_measuring_time_s": float(sol.durations[2]),
+            "durations_s": [float(d) for d in sol.durations],
+            "max_abs_dp_between_nodes_pa": dp_nodes,
+            "dp_solve_limit_pa": mt.dp_solve_pa,
+            **self.guess_info,
+            "history": list(self.history),
+            "settings": dict(mt.settings) | {"ipopt": IPOPT_OPTIONS},
+            "discretisation": {"optimisation_cells_per_volume": mt.settings["cells_per_volume"],
+                               "optimisation_cells_pipe": mt.settings["cells_pipe"],
+                               "intervals": [ph.n_intervals for ph in mt.ocp.phases],
+                               "degree": mt.settings["degree"], "scheme": mt.settings["scheme"],
+                               "verification_cells_per_volume": self.problem.grid.cells_per_volume},
+        }
+        return CollocationResult(profile_time=mt.profile(sol), predicted_measuring_time_s=float(sol.durations[2]),
+                                 durations_s=tuple(float(d) for d in sol.durations),
+                                 max_abs_dp_between_nodes_pa=dp_nodes, stats=stats)
+
+    def relaxed(self, why: str, best_u: float):
+        """The relaxed problem: the smallest achievable max |dp| over a short measurement.
+
+        Solves the same three phases with a measuring phase of fixed length (0.5 s), the band
+        half-width as the decision variable (minimised) and the valve closed. Returns (solution,
+        message): the solution when the band fits within dp_max - margin (a feasible start for
+        the real problem), else (None, a diagnosis with the smallest band and the active
+        constraints).
+        """
+        prob = self.problem
+        duration = 0.5
+        full = self.opt_runs.run(ConstantVoltage(prob.inverter.max_voltage_v)).trajectory
+        v_gas = float(full["gas_velocity_m_per_s"][0])
+        v_peak = float(np.max(full["v_m_per_s"]))
+        speed = (f"at the highest voltage ({prob.inverter.max_voltage_v:g} V) the piston peaks at {v_peak:.3f} m/s "
+                 f"against a gas velocity of {v_gas:.3f} m/s")
+        why = f"{why}; {speed}"
+        try:
+            mt = self._build(self.settings, relaxed_duration_s=duration)
+            res = self.opt_runs.run(ConstantVoltage(best_u))
+            tr = res.trajectory
+            switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
+            t_close = float(tr.t_s[switches[0]]) if switches.size else 0.3
+            xs, ts, us = tr.x, tr.t_s, tr["u_v"]
+
+            def trajectory(t):
+                return np.array([np.interp(t, ts, xs[i]) for i in range(xs.shape[0])]), [float(np.interp(t, ts, us))]
+
+            guess = ocp.Guess(trajectory=trajectory, durations=[t_close, 0.5, duration],
+                              parameters={"band_pa": float(np.max(np.abs(tr["dp_pa"])))})
+            sol = self._solve(mt, guess)
+        except Exception as exc:  # the diagnosis must not hide the original reason
+            return None, f"{prob.name}: infeasible: {why}; the relaxed problem could not be solved either ({exc})"
+        if not sol.stats.success:
+            return None, (f"{prob.name}: infeasible: {why}. Even the relaxed problem ({duration:g} s of measurement with "
+                    f"the band half-width free and the valve closed) has no solution ({sol.stats.status}): no profile "
+                    f"keeps dp below open_dp, the check valve would keep reopening")
+        band = sol.parameters["band_pa"]
+        if band <= self.mt.dp_solve_pa:
+            return sol, ""
+        u_all = np.concatenate([ph.controls[:, 0] for ph in sol.phases])
+        at_max = float(np.mean(u_all >= prob.inverter.max_voltage_v - 1e-3))
+        active = {}
+        for row in sol.active(tol=1e-5):
+            key = f"{row.label.name} ({row.label.phase})" if hasattr(row, "label") else str(row)
+            active[key] = active.get(key, 0) + 1
+        top = ", ".join(f"{k}: {n} nodes" for k, n in sorted(active.items(), key=lambda kv: -kv[1])[:4])
+        return None, (f"{prob.name}: infeasible: {why}. Relaxed problem ({duration:g} s of measurement): the smallest "
+                f"achievable max |dp| is {band:.1f} Pa (> dp_max {prob.limits.dp_max_pa:g} Pa); the voltage is at its "
+                f"upper bound at {100 * at_max:.0f} % of the mesh points; active constraints: {top or 'none'}")
+
+
+def solve_measuring_time(problem: Problem, *, best_voltage_v: float | None = None,
+                         progress: Callable[[str, dict], None] | None = None, **options) -> CollocationResult:
+    """Maximise the measuring time by collocation (one solve, no verification)."""
+    return CollocationSession(problem, best_voltage_v=best_voltage_v, progress=progress, **options).first()

@@ -156,16 +156,26 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
                   "settings": {"max_simulations": budget}, "discretisation": {
                       "cells_per_volume": problem.grid.cells_per_volume, "cells_pipe": problem.grid.cells_pipe}}
     else:
-        from fcopt.design.collocation import solve_measuring_time
+        from fcopt.design.collocation import CollocationSession
 
-        say("collocation", {"stage": "start"})
-        colloc = solve_measuring_time(problem, runs=runs, best_voltage_v=best.voltage_v, progress=say, **options)
+        session = CollocationSession(problem, best_voltage_v=best.voltage_v, progress=say, **options)
+        colloc = session.first()
+        say("verify", {})
+        report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=runs,
+                                               predicted_measuring_time_s=colloc.predicted_measuring_time_s,
+                                               between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
+        # refine and re-solve while simulation and collocation disagree
+        while not report.verified and session.can_refine():
+            colloc = session.refine(report.message)
+            say("verify", {})
+            report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=runs,
+                                                   predicted_measuring_time_s=colloc.predicted_measuring_time_s,
+                                               between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
         profile_time = colloc.profile_time
-        predicted = colloc.predicted_measuring_time_s
         solver = colloc.stats
-        shooting = colloc.shooting
-    say("verify", {})
-    report, sim, prof_pos = verify_profile(problem, profile_time, runs=runs, predicted_measuring_time_s=predicted)
+    if method == "shooting":
+        say("verify", {})
+        report, sim, prof_pos = verify_profile(problem, profile_time, runs=runs, predicted_measuring_time_s=predicted)
     return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
                           verified=report.verified, verification=report, profile_time=profile_time,
                           profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,

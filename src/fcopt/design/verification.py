@@ -83,10 +83,15 @@ def position_profile(result: SimulationResult, max_knots: int = 400) -> VoltageP
 
 
 def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigRuns | None = None,
-                   predicted_measuring_time_s: float = float("nan"), fine_cells: int | None = None,
+                   predicted_measuring_time_s: float = float("nan"),
+                   between_nodes_dp_pa: float = float("nan"), fine_cells: int | None = None,
                    fine_rtol: float = 1e-8, tolerance: float = 0.01) -> tuple[VerificationReport, SimulationResult,
                                                                               VoltageProfile]:
     """Re-simulate a time profile on the problem grid and on a finer grid; also by position.
+
+    ``predicted_measuring_time_s`` and ``between_nodes_dp_pa`` (the optimiser's measuring time
+    and largest |dp| between collocation nodes) must agree with the simulation: within
+    ``tolerance`` relative, and within dp_max + 0.5 Pa.
 
     Returns the report, the simulation on the problem grid (the reported trajectory) and the
     profile by position derived from it.
@@ -118,6 +123,9 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
                             f"({100 * rel:.2f} % > {100 * tolerance:g} %)")
     if t_ref <= 0:
         problems.append("the profile never holds the band in simulation")
+    if np.isfinite(between_nodes_dp_pa) and between_nodes_dp_pa > problem.limits.dp_max_pa + 0.5:
+        problems.append(f"between collocation nodes |dp| reaches {between_nodes_dp_pa:.2f} Pa "
+                        f"(> dp_max + 0.5 Pa)")
     report = VerificationReport(runs=tuple(records), measuring_time_s=t_ref, spread=spread,
                                 verified=not problems, predicted_measuring_time_s=float(predicted_measuring_time_s),
                                 tolerance=tolerance, message="; ".join(problems))

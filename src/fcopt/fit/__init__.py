@@ -9,6 +9,17 @@ least_squares(residual, p0, ...)
 
 Both return a :class:`FitResult`. The NIST StRD reader and models live in
 :mod:`fcopt.fit.nist`.
+
+On top of the core (docs/fit.md, "Calibrating the rig"):
+
+read_log(path, kind) / read_logs(paths, kind)
+    Rig logs (docs/logs.md), checked once (:mod:`fcopt.fit.logs`).
+fit_law(law, logs, problem) / fit_laws(kind, logs, problem)
+    The built-in steady-state laws of the rig (:mod:`fcopt.fit.laws`).
+fit_dynamic(problem, run_logs, parameters)
+    Plant coefficients from run logs through the full model (:mod:`fcopt.fit.dynamic`).
+write_fit_folder(out_dir, fits, kind=..., problem=...)
+    ``fit.json`` and the ``fitted.toml`` fragment (:mod:`fcopt.fit.export`).
 """
 
 from fcopt.fit.core import (
@@ -21,6 +32,10 @@ from fcopt.fit.core import (
     curve_fit,
     least_squares,
 )
+from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicFit, DynamicOptions, RunFit, fit_dynamic
+from fcopt.fit.export import fit_summary, fitted_toml, write_fit_folder
+from fcopt.fit.laws import LAWS, FittedParameter, Law, LawFit, check_fit, fit_law, fit_laws
+from fcopt.fit.logs import LOG_KINDS, Log, read_log, read_logs, write_log
 
 __all__ = [
     "HIGH_CORRELATION",
@@ -31,4 +46,24 @@ __all__ = [
     "ResidualStatistics",
     "curve_fit",
     "least_squares",
+    "DEFAULT_PARAMETERS",
+    "DynamicFit",
+    "DynamicOptions",
+    "RunFit",
+    "fit_dynamic",
+    "fit_summary",
+    "fitted_toml",
+    "write_fit_folder",
+    "LAWS",
+    "FittedParameter",
+    "Law",
+    "LawFit",
+    "check_fit",
+    "fit_law",
+    "fit_laws",
+    "LOG_KINDS",
+    "Log",
+    "read_log",
+    "read_logs",
+    "write_log",
 ]

@@ -18,22 +18,26 @@ Method (docs/fit.md, "Dynamic estimation"):
   hysteresis by events, which is not differentiable; ``plant.f_smooth`` replaces the
   hysteresis by its closing branch, which reopens the valve whenever dp climbs back above
   ``close_dp_pa`` and keeps it ~1 % open inside the band (measured on prototype-116 against
-  the simulator: 3 Pa off at 4 s, 16 Pa at 4.5 s, 62 Pa at 5.5 s). Here the hysteresis is
-  applied to the *logged* dp to find which switchings happen, and each switching time is a
-  nuisance parameter of the fit, started at the logged crossing, with ``plant.f`` and a
-  valve target that steps at those times. Taking the logged crossing as it is was not good
-  enough: the valve closes near a minimum of dp (closing dams the gas and dp rises again),
-  so the crossing is poorly located, and a 3.5 ms error left up to 11 Pa of model error in
-  dp. ``valve="smooth"`` uses ``plant.f_smooth`` instead.
+  the simulator: 3 Pa off at 4 s, 16 Pa at 4.5 s, 62 Pa at 5.5 s). Here the run is first
+  simulated with the exact hysteresis at the start values, which gives the switchings; each
+  switching time is then a nuisance parameter of the fit (within 0.1 s of its start value),
+  integrated with ``plant.f`` and a valve target that steps at those times. The logged dp
+  cannot locate them: the valve closes at a minimum of dp (closing dams the gas and dp
+  rises again), so a sampled trace may not dip below the threshold, and a crossing taken
+  from it 3.5 ms late left up to 11 Pa of model error in dp. Fitting the times also allows
+  for a rig whose valve does not switch exactly at its nominal pressures.
+  ``valve="smooth"`` uses ``plant.f_smooth`` instead.
 * **Initial state**: the steady state of the held piston (as :func:`fcopt.plant.steady_initial_state`
   finds it), here written as a CasADi root finder of the plant's right-hand side so that it
   follows the fitted parameters (leakage changes it) with exact derivatives. The start
   position can be estimated per run.
-* **Sensitivity seeds are scaled** to a 1 % change of each parameter (``sensitivity_seed``):
-  CasADi integrates forward sensitivities as extra states under the same error control, and
-  unit seeds (a 270 % change of v_S) make their acoustic content so large that CVODES
-  took 17 000 instead of 500 steps; scaled seeds keep the cost at ~6 integrations per
-  Jacobian at a relative accuracy of ~1e-5 (position) to ~1e-3 (dp).
+* **Tolerances.** Residuals are integrated at rtol 1e-8 / atol 1e-7: an integration error
+  adds coherently over thousands of samples, so it must stay far below sigma/sqrt(n).
+* **Sensitivity seeds are scaled** to a 0.1 % change of each parameter (``sensitivity_seed``)
+  and integrated at 1e-8 / 1e-6: CasADi integrates forward sensitivities as extra states under
+  the same error control, and unit seeds (a 270 % change of v_S) make their acoustic content
+  so large that CVODES took 17 000 instead of 500 steps (40 s per Jacobian instead of 1 s);
+  the scaled Jacobian is within 0.1-0.25 % of a 1e-10/1e-8 reference.
 * **Noise levels** are estimated: a first fit with nominal sensor standard deviations, then
   the standard deviation of each channel is set to its residual RMS and the fit repeated.
 """
@@ -83,10 +87,10 @@ _NOT_SYMBOLIC = ("upstream.pipe_roughness_m", "cylinder.roughness_m")
 
 #: Scale of the logistic valve-target step at a fitted switching time.
 SWITCH_WIDTH_S = 5e-4
-#: A switching time is fitted within this distance of the logged dp crossing ...
-SWITCH_RANGE_S = 0.04
+#: A switching time is fitted within this distance of its start value ...
+SWITCH_RANGE_S = 0.1
 #: ... and integrated with steps <= SWITCH_WIDTH_S within this distance (> range + 10 widths).
-SWITCH_WINDOW_S = 0.05
+SWITCH_WINDOW_S = 0.11
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,10 @@ class DynamicOptions:
 
     Attributes
     ----------
-    rtol, atol : CVODES tolerances (atol on the scaled states). 1e-8/1e-6 keep the
-        integration error below 3 um in s and 0.1 Pa in dp (measured on prototype-116).
+    rtol, atol : CVODES tolerances of the residuals (atol on the scaled states). 1e-8/1e-6
+        leave 2.3 um in s and 0.08 Pa in dp against 1e-8/1e-7 (prototype-116), enough for
+        one run but not for thousands of samples adding coherently: 1e-8/1e-7 by default.
+    sensitivity_rtol, sensitivity_atol : tolerances of the forward sensitivities.
     max_order, max_num_steps : CVODES settings.
     sensitivity_seed : relative parameter change the forward sensitivities are seeded with.
     channels : logged outputs to fit (default: s_m, dp_pa and v_m_per_s where logged).
@@ -104,24 +110,27 @@ class DynamicOptions:
     valve : ``"logged"`` (hysteresis applied to the logged dp) or ``"smooth"`` (plant.f_smooth).
     estimate_start_position : fit each run's start position as well.
     t_max_s : fit only samples up to this time (default: the whole log).
-    ftol, xtol, gtol : trf tolerances; 1e-10, since the residuals are only as exact as the
-        integration (relative ~1e-8).
+    ftol, xtol, gtol : trf tolerances; 1e-8: the residuals are only as exact as the
+        integration, and a relative step of 1e-8 is < 1e-3 standard errors of the best
+        determined parameter (v_S, relative stderr 3e-5 in the twin experiment).
     max_nfev : budget of residual evaluations (default 40 per free parameter).
     """
 
     rtol: float = 1e-8
-    atol: float = 1e-6
+    atol: float = 1e-7
+    sensitivity_rtol: float = 1e-8
+    sensitivity_atol: float = 1e-6
     max_order: int = 2
     max_num_steps: int = 500000
-    sensitivity_seed: float = 1e-2
+    sensitivity_seed: float = 1e-3
     channels: tuple[str, ...] | None = None
     sigma: Mapping[str, float] | None = None
     valve: str = "logged"
     estimate_start_position: bool = False
     t_max_s: float | None = None
-    ftol: float = 1e-10
-    xtol: float = 1e-10
-    gtol: float = 1e-10
+    ftol: float = 1e-8
+    xtol: float = 1e-8
+    gtol: float = 1e-8
     max_nfev: int | None = None
 
     def __post_init__(self):
@@ -166,7 +175,7 @@ class RunFit:
     rms : channel -> RMS of (model - data) at the fitted values.
     valve_open0 : the valve state of the initial steady state.
     switches : valve switchings, at their fitted times.
-    switches_logged : the same, where the logged dp crosses the thresholds (start values).
+    switches_start : the same, as simulated with the start values (exact hysteresis).
     start_position_m : start position used (fitted if estimated).
     """
 
@@ -179,7 +188,7 @@ class RunFit:
     rms: Mapping[str, float]
     valve_open0: float
     switches: tuple[ValveSwitch, ...]
-    switches_logged: tuple[ValveSwitch, ...]
+    switches_start: tuple[ValveSwitch, ...]
     start_position_m: float
 
 
@@ -248,8 +257,8 @@ class DynamicFit:
             "identification": self.identification(),
             "runs": [{"log": str(r.log.path), "samples": int(r.t_s.size), "channels": list(r.channels),
                       "rms": dict(r.rms), "valve_open0": r.valve_open0,
-                      "valve_switches": [{"time_s": s.time_s, "logged_crossing_s": g.time_s, "opens": s.opens}
-                                         for s, g in zip(r.switches, r.switches_logged)],
+                      "valve_switches": [{"time_s": s.time_s, "start_s": g.time_s, "opens": s.opens}
+                                         for s, g in zip(r.switches, r.switches_start)],
                       "start_position_m": r.start_position_m} for r in self.runs],
             "notes": list(self.notes),
             "timings": dict(self.timings),
@@ -291,41 +300,6 @@ class DynamicFit:
 # --------------------------------------------------------------------------------------
 
 
-def valve_switches(t_s: np.ndarray, dp_pa: np.ndarray, valve_open0: float, open_dp_pa: float,
-                   close_dp_pa: float, window_s: float = 0.02) -> tuple[ValveSwitch, ...]:
-    """Switching times of the check valve's hysteresis applied to a logged dp trace.
-
-    The valve closes where dp falls below ``close_dp_pa`` and opens where it rises above
-    ``open_dp_pa``. Each crossing is located by a straight line fitted through the samples
-    within ``window_s`` of the first sample past the threshold (at least two on each side),
-    which averages the dp noise down.
-    """
-    t = np.asarray(t_s, dtype=float)
-    dp = np.asarray(dp_pa, dtype=float)
-    state = 1 if valve_open0 >= 0.5 else 0
-    out = []
-    i = 0
-    while i < t.size:
-        past = np.flatnonzero(dp[i:] < close_dp_pa) if state else np.flatnonzero(dp[i:] > open_dp_pa)
-        if past.size == 0:
-            break
-        k = i + int(past[0])
-        threshold = close_dp_pa if state else open_dp_pa
-        lo = max(0, min(k - 2, int(np.searchsorted(t, t[k] - window_s))))
-        hi = min(t.size, max(k + 3, int(np.searchsorted(t, t[k] + window_s, side="right"))))
-        slope, intercept = np.polyfit(t[lo:hi], dp[lo:hi], 1)
-        expected_sign = -1.0 if state else 1.0
-        if slope * expected_sign > 0:
-            tc = (threshold - intercept) / slope
-        else:  # noise swamps the trend: take the midpoint of the crossing interval
-            tc = 0.5 * (t[k - 1] + t[k]) if k > 0 else t[k]
-        tc = float(min(max(tc, t[lo]), t[hi - 1]))
-        state = 1 - state
-        out.append(ValveSwitch(tc, bool(state)))
-        i = k + 1
-    return tuple(out)
-
-
 def _voltage_schedule(t: np.ndarray, u: np.ndarray):
     """The logged voltage as a schedule: constant, or piecewise linear through its corners."""
     from fcopt.simulate.profiles import ConstantVoltage, VoltageProfile
@@ -364,6 +338,26 @@ class _Run:
     x_guess: np.ndarray
 
 
+def _model_switches(plant, problem: Problem, schedule, p: np.ndarray, init, t_end: float) -> tuple[ValveSwitch, ...]:
+    """Valve switchings of the run simulated (exact hysteresis, events) at the start values.
+
+    They fix which switchings the fit has and start their times. The logged dp is no good
+    for this: the valve closes at a minimum of dp (closing dams the gas and dp rises again),
+    so a sampled, noisy trace may not dip below the threshold at all.
+    """
+    from fcopt.simulate import SimulationOptions, Simulator
+
+    options = SimulationOptions.from_problem(problem, duration_s=t_end, output_step_s=min(0.01, t_end / 10.0))
+    traj = Simulator(plant, schedule, options).run(p, init.x, init.valve_open, schedule.values())
+    # the simulator repeats the time of a valve event (state before and after the switch)
+    times = traj.t_s[np.flatnonzero(np.diff(traj.t_s) == 0.0)]
+    out, state = [], init.valve_open >= 0.5
+    for t in times:
+        state = not state
+        out.append(ValveSwitch(float(t), state))
+    return tuple(out)
+
+
 def _run_problem(problem: Problem, log: Log, fit_names: Sequence[str], plant) -> Problem:
     if not log.overrides:
         return problem
@@ -384,7 +378,7 @@ class _Estimator:
     """Builds the residual and Jacobian Functions of a set of runs (single shooting)."""
 
     def __init__(self, problem: Problem, logs: Sequence[Log], names: Sequence[str], options: DynamicOptions,
-                 plant=None):
+                 plant=None, start: Mapping[str, float] | None = None):
         from fcopt.plant import build_plant, steady_initial_state
 
         t0 = time.perf_counter()
@@ -399,6 +393,7 @@ class _Estimator:
                 raise DataFileError(f"{log.path}: expected a run log (t_s,u_v,s_m,dp_pa), got a {log.kind} log")
             prob = _run_problem(problem, log, self.names, pl)
             p = pl.parameters(prob)
+            p_start = pl.parameters(prob, **{k: v for k, v in (start or {}).items() if k in self.names})
             t_all = log["t_s"]
             mask = t_all >= 0.0
             if options.t_max_s is not None:
@@ -414,15 +409,10 @@ class _Estimator:
                 raise DataFileError(f"{log.path}: missing column {missing[0]!r} requested as a fit channel")
             data = {c: log[c][mask] for c in CHANNELS if log.has(c)}
             s0 = prob.cylinder.start_position_m
-            init = steady_initial_state(pl, p, s0_m=s0)
-            names_p = pl.parameter_names
-            if options.valve == "logged":
-                switches = valve_switches(t, log["dp_pa"][mask], init.valve_open,
-                                          p[names_p.index("check_valve.open_dp_pa")],
-                                          p[names_p.index("check_valve.close_dp_pa")])
-            else:
-                switches = ()
+            init = steady_initial_state(pl, p_start, s0_m=s0)
             schedule = _voltage_schedule(t, log["u_v"][mask])
+            switches = _model_switches(pl, prob, schedule, p_start, init, float(t[-1])) \
+                if options.valve == "logged" else ()
             self.runs.append(_Run(log, prob, p, s0, t, data, channels, init.valve_open, switches, schedule, init.x))
         self._rootfinders: dict = {}
         self._build()
@@ -478,9 +468,9 @@ class _Estimator:
             ode = pl.f(xs, u_expr, ps, target)
         return {"x": xs, "p": ca.vertcat(ps, q, tsw), "ode": ode}
 
-    def _integrator_options(self, fine: bool = False):
+    def _integrator_options(self, fine: bool, rtol: float, atol: float):
         o = self.options
-        opts = {"abstol": o.atol, "reltol": o.rtol, "max_order": o.max_order, "max_num_steps": o.max_num_steps,
+        opts = {"abstol": atol, "reltol": rtol, "max_order": o.max_order, "max_num_steps": o.max_num_steps,
                 "disable_internal_warnings": True,
                 # forward sensitivities: Newton on the augmented system with the plain
                 # Jacobian per block (3-4x faster, same accuracy: it only changes Newton's rate)
@@ -491,8 +481,6 @@ class _Estimator:
         return opts
 
     def _build(self):
-        pl = self.plant
-        names_p = pl.parameter_names
         n_fit = len(self.names)
         est_s0 = self.options.estimate_start_position
         # theta = [fitted keys, start positions (optional), valve switching times]
@@ -507,11 +495,26 @@ class _Estimator:
                 lo = max(0.0, sw.time_s - SWITCH_RANGE_S)
                 hi = min(float(run.t[-1]), sw.time_s + SWITCH_RANGE_S)
                 self.nuisance.append((f"run{i + 1}.valve_switch{k + 1}_s", sw.time_s, (lo, hi)))
-        nuisance_names = [n for n, _, _ in self.nuisance]
         theta = ca.MX.sym("theta", n_fit + len(self.nuisance))
-        outputs = ["s_m", "v_m_per_s", "dp_pa", "p1_pa", "p2_pa", "sensor_v_m_per_s"]
+        self.output_names = ("s_m", "v_m_per_s", "dp_pa", "p1_pa", "p2_pa", "sensor_v_m_per_s")
+        o = self.options
+        R, ymats = self._graph(theta, o.rtol, o.atol, "res")
+        self.theta = theta
+        self._R = ca.Function("dynamic_residual_raw", [theta], [R])
+        self._Y = ca.Function("dynamic_outputs", [theta], ymats)
+        # the Jacobian integrates the sensitivities at their own (looser) tolerances
+        self._R_sens = self._graph(theta, o.sensitivity_rtol, o.sensitivity_atol, "sens")[0]
+        self.ndata = int(R.numel())
+
+    def _graph(self, theta, rtol: float, atol: float, tag: str):
+        """Residuals (model - data, unweighted) and output matrices of every run at ``theta``."""
+        pl = self.plant
+        names_p = pl.parameter_names
+        n_fit = len(self.names)
+        est_s0 = self.options.estimate_start_position
+        nuisance_names = [n for n, _, _ in self.nuisance]
+        outputs = list(self.output_names)
         rows = [pl.output_index(o) for o in outputs]
-        self.output_names = tuple(outputs)
         raw, ymats = [], []
         for r_i, run in enumerate(self.runs):
             entries = [theta[self.names.index(k)] if k in self.names else ca.MX(float(run.p[i]))
@@ -554,8 +557,8 @@ class _Estimator:
                 extra_end = not grid or grid[-1] < b
                 if extra_end:
                     grid.append(b)
-                integ = ca.integrator(f"fit_run{r_i + 1}_piece{k}", "cvodes", dae, a, grid,
-                                      self._integrator_options(fine))
+                integ = ca.integrator(f"fit_{tag}_run{r_i + 1}_piece{k}", "cvodes", dae, a, grid,
+                                      self._integrator_options(fine, rtol, atol))
                 X = integ(x0=x_start, p=params)["xf"]
                 x_start = X[:, -1]
                 n_keep = len(grid) - (1 if extra_end else 0)
@@ -578,17 +581,12 @@ class _Estimator:
             ymats.append(Ysel)
             for ch in run.channels:
                 raw.append(ca.vec(Ysel[outputs.index(ch), :] - ca.DM(run.data[ch]).T))
-        self.theta = theta
-        R = ca.vertcat(*raw)
-        self._R = ca.Function("dynamic_residual_raw", [theta], [R])
-        self._Y = ca.Function("dynamic_outputs", [theta], ymats)
-        self.ndata = int(R.numel())
+        return ca.vertcat(*raw), ymats
 
     def jacobian_function(self, scale: np.ndarray) -> ca.Function:
         """dR/dtheta by forward sensitivities seeded with ``sensitivity_seed * scale``."""
         seeds = self.options.sensitivity_seed * np.asarray(scale, dtype=float)
-        R = self._R(self.theta)
-        J = ca.jtimes(R, self.theta, ca.DM(np.diag(seeds))) @ ca.DM(np.diag(1.0 / seeds))
+        J = ca.jtimes(self._R_sens, self.theta, ca.DM(np.diag(seeds))) @ ca.DM(np.diag(1.0 / seeds))
         return ca.Function("dynamic_jacobian_raw", [self.theta], [J])
 
     def weights(self, sigma: Mapping[str, float]) -> np.ndarray:
@@ -660,7 +658,7 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
     for k in (start or {}):
         if k not in names:
             raise InputError(f"start: {k!r} is not a fitted parameter")
-    est = _Estimator(problem, logs, names, options, plant)
+    est = _Estimator(problem, logs, names, options, plant, start)
     p0 = {n: float((start or {}).get(n, problem.get(n))) for n in names}
     bounds = {n: schema_bounds(n) for n in names}
     for key, value, rng in est.nuisance:
@@ -714,15 +712,21 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
     y_fit = est.outputs(theta_hat)
     y_start = est.outputs(theta_0)
     runs = []
+    notes = []
     for i, run in enumerate(est.runs):
         rms = {ch: float(np.sqrt(np.mean((y_fit[i][ch] - run.data[ch]) ** 2))) for ch in run.channels}
         s0 = result.values[f"run{i + 1}.start_position_m"] if options.estimate_start_position else run.s0
         fitted_sw = tuple(ValveSwitch(result.values[f"run{i + 1}.valve_switch{k + 1}_s"], sw.opens)
                           for k, sw in enumerate(run.switches))
+        for k, sw in enumerate(fitted_sw):
+            key = f"run{i + 1}.valve_switch{k + 1}_s"
+            if key in result.at_bounds:
+                notes.append(f"{key} ended on its bound ({sw.time_s:.4f} s, start {run.switches[k].time_s:.4f} s): "
+                             f"the logs do not show this valve switching where the model at the start values has it")
         runs.append(RunFit(log=run.log, t_s=run.t, data=types.MappingProxyType(run.data),
                            fitted=types.MappingProxyType(y_fit[i]), start=types.MappingProxyType(y_start[i]),
                            channels=run.channels, rms=types.MappingProxyType(rms), valve_open0=run.valve0,
-                           switches=fitted_sw, switches_logged=run.switches, start_position_m=float(s0)))
+                           switches=fitted_sw, switches_start=run.switches, start_position_m=float(s0)))
     exprs = {n: (lambda k: (lambda p: p[k]))(n) for n in p0}
     meta = {}
     for n in p0:
@@ -734,7 +738,6 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
             meta[n] = ("s", "time the check valve switches in this run (nuisance parameter)", False)
     fitted = propagate(result, exprs, meta, "dynamic")
     held = {k: float(problem.get(k)) for k in RESISTANCE_KEYS if k not in names}
-    notes = []
     if "motor.alpha_n_s_v_per_m_a" in names and "motor.current_per_volt_a_per_v" in names:
         notes.append("alpha and current_per_volt enter the plant only as alpha*c and alpha*I_S: they cannot be "
                      "separated by run logs; hold one of them")

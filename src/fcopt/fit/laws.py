@@ -37,11 +37,11 @@ import casadi as ca
 import numpy as np
 import scipy.stats
 
-from fcopt.components import friction, leakage, motor, turbine
+from fcopt.components import leakage, motor, turbine
 from fcopt.errors import DataFileError, InputError, SolverError
 from fcopt.fit.core import FitResult, curve_fit
 from fcopt.fit.logs import Log
-from fcopt.problem import Problem
+from fcopt.problem import Problem, parse_override, with_values
 
 INF = float("inf")
 
@@ -492,18 +492,15 @@ def _log_problem(problem: Problem, log: Log) -> Problem:
     """The problem under the log's ``# set:`` operating conditions (errors name the log)."""
     if not log.overrides:
         return problem
-    from fcopt.problem import parse_override
-
     values = dict(parse_override(o) for o in log.overrides)
-    from fcopt.problem import with_values
-
     return with_values(problem, values, origin=f"{log.path} (# set:)")
 
 
 def _motor_hold(problem: Problem | None, fixed: set[str], free: set[str]) -> tuple[dict, list[str]]:
     """Which of alpha / c the products law holds (from the problem), with notes."""
     if _ALPHA in free or _C in free:
-        raise InputError(f"--free {_ALPHA if _ALPHA in free else _C}: without a current column i_a the force data determine only "
+        which = _ALPHA if _ALPHA in free else _C
+        raise InputError(f"--free {which}: without a current column i_a the force data determine only "
                          f"alpha*current_per_volt and alpha*magnetizing_current, not alpha itself; log i_a, or "
                          f"hold alpha (the default) or {_C} (--fix {_C})")
     if _IS in free or _IS in fixed:
@@ -677,11 +674,12 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
 
 def fit_laws(kind: str, logs: Sequence[Log], problem: Problem | None = None, *, fix: Sequence[str] = (),
              free: Sequence[str] = (), leakage_law: str | None = None,
-             options: Mapping[str, float] | None = None) -> tuple[LawFit, ...]:
+             options: Mapping[str, float] | None = None,
+             start: Mapping[str, float] | None = None) -> tuple[LawFit, ...]:
     """Fit every law a log kind calls for (see :func:`laws_for`).
 
-    ``fix`` and ``free`` names that belong to none of the laws are an error; each law takes
-    the names that are its own.
+    ``fix``, ``free`` and ``start`` names that belong to none of the laws are an error; each
+    law takes the names that are its own.
     """
     laws = laws_for(kind, logs, problem, leakage_law)
     if not laws:
@@ -691,7 +689,7 @@ def fit_laws(kind: str, logs: Sequence[Log], problem: Problem | None = None, *, 
         owned |= set(law.parameter_names)
         if law.name == "motor-force-products":
             owned |= {_ALPHA, _C, _IS}
-    for n in list(fix) + list(free):
+    for n in list(fix) + list(free) + list(start or {}):
         if n not in owned:
             raise InputError(f"--fix/--free {n!r}: not a parameter of {', '.join(law.name for law in laws)}; "
                              f"parameters: {', '.join(sorted(owned))}")
@@ -699,18 +697,27 @@ def fit_laws(kind: str, logs: Sequence[Log], problem: Problem | None = None, *, 
     for law in laws:
         own = set(law.parameter_names) | ({_ALPHA, _C, _IS} if law.name == "motor-force-products" else set())
         fits.append(fit_law(law, logs, problem, fix=[n for n in fix if n in own],
-                            free=[n for n in free if n in own], options=options))
+                            free=[n for n in free if n in own], options=options,
+                            start={k: v for k, v in (start or {}).items() if k in law.parameter_names}))
     return tuple(fits)
 
 
 def check_fit(fit) -> None:
     """Raise for a fit whose numbers would mean nothing.
 
-    SolverError if the solver did not converge; InputError (bad input: the data cannot
-    determine the free parameters) if the Jacobian is rank-deficient, naming the parameters.
+    SolverError if the solver did not converge; InputError (bad input: the logs cannot
+    determine the free parameters) if the Jacobian is rank-deficient or two free parameters
+    are correlated beyond ``HIGH_CORRELATION`` (0.99), naming them.
     """
     res = fit.result
-    if not res.success:
-        raise SolverError(f"{fit.name}: the least-squares fit did not converge: {res.message}")
+    # identifiability first: a fit that cannot determine its parameters often does not
+    # converge either, and the reason is the more useful message
     if res.unidentifiable:
         raise InputError(f"{fit.name}: {res.unidentifiable}")
+    pairs = res.identifiability.correlated_pairs
+    if pairs:
+        text = ", ".join(f"{a} and {b} (r = {r:+.5f})" for a, b, r in pairs)
+        raise InputError(f"{fit.name}: the logs cannot separate {text}; hold one of each pair (--fix) or add logs "
+                         f"that tell them apart (e.g. runs at other voltages)")
+    if not res.success:
+        raise SolverError(f"{fit.name}: the least-squares fit did not converge: {res.message}")

@@ -60,8 +60,11 @@ class ColumnSpec:
 _U = ColumnSpec("u_v", "V", "inverter control voltage", 20.0, 0.05, (("mV", 1e-3),))
 _V = ColumnSpec("v_m_per_s", "m/s", "piston velocity", 5.0, None, (("mm/s", 1e-3), ("cm/s", 1e-2)))
 _S = ColumnSpec("s_m", "m", "piston position", 60.0, None, (("mm", 1e-3), ("cm", 1e-2)))
-_DP = ColumnSpec("dp_pa", "Pa", "differential pressure p1 - p2 across the piston", 1e5, None,
-                 (("kPa", 1e3), ("mbar", 100.0), ("hPa", 100.0)))
+# dp of a few Pa is legitimate in a leakage log; a run starts from the held piston, whose
+# check valve passes the flow at ~100 Pa, so there a dp that never reaches 5 Pa is in kPa
+_DP = ColumnSpec("dp_pa", "Pa", "differential pressure p1 - p2 across the piston", 1e5)
+_DP_RUN = ColumnSpec("dp_pa", "Pa", "differential pressure p1 - p2 across the piston", 1e5, 5.0,
+                     (("kPa", 1e3), ("mbar", 100.0), ("hPa", 100.0)))
 _LEAK = ColumnSpec("leak_m3_per_h", "m3/h", "leakage past the piston", 1e3, 1e-3,
                    (("m3/s", 3600.0), ("l/s", 3.6), ("l/min", 0.06), ("l/h", 1e-3)))
 _SENSOR = ColumnSpec("sensor_v_m_per_s", "m/s", "velocity of the flow sensor in the piston", 50.0, 1e-3,
@@ -86,15 +89,14 @@ _KINDS: dict[str, dict] = {
                                 (("g/m3", 1e-3),))),
         "optional": (ColumnSpec("flow_indicated_m3_per_h", "m3/h", "volume flow indicated by the meter", 1e5, 0.5,
                                 (("m3/s", 3600.0), ("l/s", 3.6), ("l/min", 0.06))),
-                     ColumnSpec("meter_dp_pa", "Pa", "pressure loss across the meter (eq. 17)", 1e6, None,
-                                (("kPa", 1e3), ("mbar", 100.0)))),
+                     ColumnSpec("meter_dp_pa", "Pa", "pressure loss across the meter (eq. 17)", 1e6)),
         "one_of": (("flow_indicated_m3_per_h", "meter_dp_pa"),),
     },
     "run": {
-        "required": (ColumnSpec("t_s", "s", "time since release", 600.0, None, (("ms", 1e-3),)), _U, _S, _DP),
-        "optional": (_V, _SENSOR, ColumnSpec("p1_pa", "Pa", "pressure in volume 1 at the piston", 2e7, None,
+        "required": (ColumnSpec("t_s", "s", "time since release", 600.0, None, (("ms", 1e-3),)), _U, _S, _DP_RUN),
+        "optional": (_V, _SENSOR, ColumnSpec("p1_pa", "Pa", "pressure in volume 1 at the piston", 2e7, 1e3,
                                              (("kPa", 1e3), ("bar", 1e5))),
-                     ColumnSpec("p2_pa", "Pa", "pressure in volume 2 at the piston", 2e7, None,
+                     ColumnSpec("p2_pa", "Pa", "pressure in volume 2 at the piston", 2e7, 1e3,
                                 (("kPa", 1e3), ("bar", 1e5)))),
         "one_of": (),
     },

@@ -88,14 +88,18 @@ class SyntheticLog:
 
 
 def noise_levels(noise: float | Mapping[str, float] | None, columns: Sequence[str]) -> dict[str, float]:
-    """Noise per column: None = defaults, a number scales the defaults, a mapping replaces them."""
+    """Noise per column: None = defaults, a number scales the defaults, a mapping replaces
+    them column by column (a ``"scale"`` entry scales the defaults of the others)."""
     levels = {c: DEFAULT_NOISE.get(c, 0.0) for c in columns}
     if noise is None:
         return levels
     if isinstance(noise, (int, float)):
-        if noise < 0:
-            raise InputError(f"noise: the scale must be >= 0, got {noise:g}")
-        return {c: float(noise) * v for c, v in levels.items()}
+        noise = {"scale": noise}
+    noise = dict(noise)
+    scale = noise.pop("scale", 1.0)
+    if not (isinstance(scale, (int, float)) and scale >= 0):
+        raise InputError(f"noise: the scale must be a number >= 0, got {scale!r}")
+    levels = {c: float(scale) * v for c, v in levels.items()}
     for c, v in noise.items():
         if c not in levels:
             raise InputError(f"noise: column {c!r} is not written by this log; columns: {', '.join(columns)}")

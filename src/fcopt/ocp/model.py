@@ -301,7 +301,7 @@ def normalise_mesh(mesh: int | Sequence[float], what: str = "mesh") -> np.ndarra
     return arr / arr.sum()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Phase:
     """One phase: duration, mesh, constraints, and its link to the previous phase.
 
@@ -494,7 +494,7 @@ class Symbols:
         return self._pb._p_full
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class OCP:
     """A multi-phase optimal-control problem, transcribed by direct collocation.
 

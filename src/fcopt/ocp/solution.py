@@ -42,7 +42,9 @@ class ConstraintLabel:
 class ConstraintTable:
     """Labels, bounds and scale of every NLP constraint row (row order of ``g``).
 
-    ``scale`` converts a scaled row value into the constraint's own units.
+    ``scale`` converts a scaled row value into the constraint's own units. The same table
+    labels the NLP variables (``Problem.variables``): there ``name`` is the kind ("state",
+    "control", "duration", "parameter") and ``component`` the variable's name.
     """
 
     phase: np.ndarray
@@ -220,6 +222,10 @@ class Solution:
         Raw NLP vectors (scaled), kept for warm starts and reports.
     constraints
         :class:`ConstraintTable` labelling the rows of ``g``.
+    variables
+        :class:`ConstraintTable` labelling the entries of ``x``.
+    p
+        The NLP parameter vector (runtime values) of this solve.
     """
 
     phases: tuple[PhaseSolution, ...]
@@ -231,6 +237,7 @@ class Solution:
     g: np.ndarray
     lam_g: np.ndarray
     constraints: ConstraintTable
+    variables: ConstraintTable
     p: np.ndarray
 
     @property
@@ -327,6 +334,25 @@ class Solution:
             idx = idx[:n]
         v = self._violation()
         return [self._row(int(i), v) for i in idx]
+
+    def active_bounds(self, tol: float = 1e-6, n: int | None = None) -> list[ConstraintRow]:
+        """Variables at a (non-fixed) bound within ``tol`` (scaled), largest |multiplier| first.
+
+        ``label.name`` is the kind ("state", "control", "duration", "parameter") and
+        ``label.component`` the variable.
+        """
+        v = self.variables
+        free = v.lower < v.upper
+        at = free & ((np.abs(self.x - v.lower) <= tol) | (np.abs(self.x - v.upper) <= tol))
+        idx = np.flatnonzero(at)
+        idx = idx[np.argsort(-np.abs(self.lam_x[idx]), kind="stable")]
+        if n is not None:
+            idx = idx[:n]
+        return [
+            ConstraintRow(v.label(int(i)), float(self.x[i]), float(v.lower[i]), float(v.upper[i]),
+                          0.0, float(self.lam_x[i]), float(v.scale[i]))
+            for i in idx
+        ]
 
     def report(self, n: int = 5) -> str:
         """A short text report: status, objective, durations, worst violations."""

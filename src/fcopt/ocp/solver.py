@@ -200,32 +200,39 @@ def default_jit_cache() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "fcopt" / "ocp"
 
 
-def compile_nlp(solver: ca.Function, cache_dir: Path, flags: tuple[str, ...]) -> Path:
-    """Generate C for the NLP functions of ``solver`` and compile it, cached by source hash.
+def compile_nlp(
+    key: str, make_solver: Callable[[], ca.Function], cache_dir: Path, flags: tuple[str, ...]
+) -> Path:
+    """Shared library of the NLP functions, compiled with gcc and cached by ``key``.
 
-    Returns the shared library; a second build of the same transcription reuses it.
+    ``key`` identifies the NLP (its serialised graph); the C code of the derivatives comes
+    from ``make_solver()`` only on a cache miss, since generating it costs as much as a
+    build (1.4 s on the benchmark chain against 0.01 s for serialising the graph).
     """
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise OptionError("jit=True needs gcc (or cc) on PATH")
+    digest = hashlib.sha256(
+        "\n".join([ca.__version__, cc, " ".join(flags), key]).encode()
+    ).hexdigest()[:24]
     cache_dir.mkdir(parents=True, exist_ok=True)
+    lib = cache_dir / f"ocp_nlp_{digest}.so"
+    if lib.exists():
+        return lib
     with tempfile.TemporaryDirectory() as tmp:
+        solver = make_solver()
         cwd = os.getcwd()
-        os.chdir(tmp)
+        os.chdir(tmp)  # generate_dependencies writes into the working directory
         try:
             solver.generate_dependencies("ocp_nlp.c")
         finally:
             os.chdir(cwd)
         src = Path(tmp) / "ocp_nlp.c"
-        text = src.read_bytes()
-        key = hashlib.sha256(text + " ".join(flags).encode()).hexdigest()[:20]
-        lib = cache_dir / f"ocp_nlp_{key}.so"
-        if lib.exists():
-            return lib
         part = cache_dir / f".{lib.name}.{os.getpid()}.tmp"
         cmd = [cc, *flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if res.returncode != 0:
+            part.unlink(missing_ok=True)
             raise SolverError(f"compiling the NLP failed: {res.stderr.strip()[:300]}")
         part.replace(lib)  # atomic, so parallel builds never load a half-written library
     return lib

@@ -2,9 +2,10 @@
 
 Layout, per phase: state node values ``X`` (n_x x n_nodes), control values ``U``, duration
 variables ``T`` (none if fixed, one, or one per interval), then the static parameters.
-All variables are scaled, ``(v - ref0) / (ref - ref0)``. The collocation defects, path
-constraints and quadrature of one interval form one SX Function that is ``map``-ed over
-the intervals, so the symbolic graph stays small and CasADi sees the repeated structure.
+All variables are scaled, ``(v - ref0) / (ref - ref0)``. The collocation defects and path
+constraints of one interval form one SX Function that is ``map``-ed over the intervals
+(the Lagrange quadrature a second one), so the symbolic graph stays small and CasADi
+sees the repeated structure.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from time import perf_counter
 from types import MappingProxyType
@@ -81,15 +82,15 @@ class _Layout:
     X: ca.MX
     U: ca.MX
     T: ca.MX | None
-    T_row: Any = None
-    duration: Any = None
-    t0: Any = None
-    x_lb: np.ndarray = field(default=None)
-    x_ub: np.ndarray = field(default=None)
-    u_lb: np.ndarray = field(default=None)
-    u_ub: np.ndarray = field(default=None)
-    T_lb: np.ndarray = field(default=None)
-    T_ub: np.ndarray = field(default=None)
+    T_row: Any = None  # 1 x N interval durations (MX or DM), unscaled
+    duration: Any = None  # the phase duration (MX), unscaled
+    t0: Any = None  # start time (MX): sum of the earlier durations
+    x_lb: np.ndarray | None = None
+    x_ub: np.ndarray | None = None
+    u_lb: np.ndarray | None = None
+    u_ub: np.ndarray | None = None
+    T_lb: np.ndarray | None = None
+    T_ub: np.ndarray | None = None
     off_x: int = 0
     off_u: int = 0
     off_T: int = 0
@@ -192,19 +193,23 @@ class Problem:
     nlpsol_options
         Further CasADi ``nlpsol`` options (e.g. ``{"print_time": True}``).
     expand
-        Expand the MX graph to SX before IPOPT: faster evaluation, slower build. Default:
-        True, or False with ``jit`` (expanded C is fully unrolled; gcc needs minutes).
+        Expand the MX graph to SX before IPOPT. Default False: measured on a 20-state,
+        100-interval chain, expanding cost 0.7 s more build for 0.15 s less solve (300
+        SX instructions in f) and 16 s more build for 2.3 s less solve (3000 instructions).
+        Not with ``jit`` (expanded C is fully unrolled; gcc needs minutes).
     jit
         Generate C for the (unexpanded) NLP functions and compile them with gcc, cached in
-        ``jit_cache`` (default ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``) by source
-        hash, so an identical transcription builds again without compiling.
+        ``jit_cache`` (default ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``) under a hash
+        of the serialised NLP graph, so the same transcription (any runtime values) builds
+        again in milliseconds without code generation or compiling.
     jit_flags
         Compiler flags for ``jit``.
     live
         Install the iteration callback used by ``solve(callback=...)``; turn off if the
         solver Function must be serialisable.
     map_parallelization
-        ``Function.map`` mode for the interval function ("serial", "openmp", "thread").
+        ``Function.map`` mode for the interval functions, "serial" or "thread" (threads
+        were slower on the 2-core test machine; this CasADi build has no OpenMP).
     """
 
     def __init__(
@@ -214,7 +219,7 @@ class Problem:
         linear_solver: str = "mumps",
         ipopt_options: Mapping[str, Any] | None = None,
         nlpsol_options: Mapping[str, Any] | None = None,
-        expand: bool | None = None,
+        expand: bool = False,
         jit: bool = False,
         jit_flags: Sequence[str] = ("-O1",),
         jit_cache: str | Path | None = None,
@@ -224,8 +229,8 @@ class Problem:
         t_start = perf_counter()
         if not isinstance(ocp, OCP):
             raise InputError("ocp must be an OCP")
-        if map_parallelization not in ("serial", "openmp", "thread"):
-            raise OptionError(f"map_parallelization must be serial, openmp or thread, got {map_parallelization!r}")
+        if map_parallelization not in ("serial", "thread"):
+            raise OptionError(f"map_parallelization must be 'serial' or 'thread', got {map_parallelization!r}")
         self.ocp = ocp
         self.collocation: Collocation = collocation(ocp.degree, ocp.scheme)
         self._ipopt = _ipopt_merged(linear_solver, ipopt_options)
@@ -233,12 +238,10 @@ class Problem:
         self._map_mode = map_parallelization
         self._prepare_declarations()
         self._prepare_functions()
-        self._make_variables()
-        self._make_nlp()
-        if expand is None:
-            expand = not jit
         if jit and expand:
             raise OptionError("jit=True needs expand=False: expanded C is unrolled and takes gcc minutes")
+        self._make_variables()
+        self._make_nlp()
         self._make_solver(nlpsol_options, bool(expand), bool(jit), tuple(jit_flags), jit_cache, bool(live))
         self.build_time = perf_counter() - t_start
 
@@ -285,10 +288,11 @@ class Problem:
     def _prepare_functions(self) -> None:
         o = self.ocp
         nx, nu, npar = self.n_x, self.n_u, self.n_p
-        cache: dict[int, tuple[ca.Function, bool]] = {}
+        # Phases often share one dynamics object: trace it once.
+        cache: dict[tuple[int, int | None], tuple[ca.Function, bool]] = {}
 
         def fn(obj: Any, name: str, n_out: int | None) -> tuple[ca.Function, bool]:
-            key = id(obj)
+            key = (id(obj), n_out)
             if key not in cache:
                 cache[key] = as_function(obj, name, nx, nu, npar, n_out)
             return cache[key]
@@ -296,18 +300,15 @@ class Problem:
         self._dyn: list[ca.Function] = []
         self._path: list[tuple[ca.Function | None, np.ndarray, np.ndarray, np.ndarray, list[str], list[str]]] = []
         self._lagr: list[ca.Function | None] = []
-        self._uses_t = False
         for ph in o.phases:
             dyn = ph.dynamics if ph.dynamics is not None else o.dynamics
-            f, ut = fn(dyn, f"dynamics[{ph.name}]", nx)
-            self._uses_t |= ut
+            f, _ = fn(dyn, f"dynamics[{ph.name}]", nx)
             self._dyn.append(f)
             if ph.path:
                 outs, lbs, ubs, refs, names, comps = [], [], [], [], [], []
                 x, u, p, t = (ca.SX.sym(n, k) for n, k in (("x", nx), ("u", nu), ("p", npar), ("t", 1)))
                 for c in ph.path:
-                    g, ut = fn(c.fn, f"path[{ph.name}.{c.name}]", None)
-                    self._uses_t |= ut
+                    g, _ = fn(c.fn, f"path[{ph.name}.{c.name}]", None)
                     val = g(x, u, p, t)
                     n = val.numel()
                     outs.append(val)
@@ -327,8 +328,7 @@ class Problem:
             else:
                 self._path.append((None, np.zeros(0), np.zeros(0), np.zeros(0), [], []))
             if ph.lagrange is not None:
-                lf, ut = fn(ph.lagrange, f"lagrange[{ph.name}]", 1)
-                self._uses_t |= ut
+                lf, _ = fn(ph.lagrange, f"lagrange[{ph.name}]", 1)
                 self._lagr.append(lf)
             else:
                 self._lagr.append(None)
@@ -405,6 +405,7 @@ class Problem:
         self._lbx = np.concatenate(lbx) if lbx else np.zeros(0)
         self._ubx = np.concatenate(ubx) if ubx else np.zeros(0)
         self.n_variables = off
+        self.variables = self._variable_table(step)
         # Full parameter vector of the dynamics, in declaration order.
         self._pnlp = ca.MX.sym("p", self.n_runtime)
         items, k_s, k_r = [], 0, 0
@@ -416,6 +417,44 @@ class Problem:
                 items.append(self._pnlp[k_r])
                 k_r += 1
         self._p_full = ca.vertcat(*items) if items else ca.MX(0, 1)
+
+    def _variable_table(self, step: int) -> ConstraintTable:
+        """Labels of the NLP variables: name = kind, component = variable name."""
+        cols: dict[str, list[np.ndarray]] = {k: [] for k in ("phase", "name", "interval", "node", "component", "scale")}
+
+        def add(phase: str, kind: str, interval: Any, node: Any, comp: Any, scale: Any) -> None:
+            n = np.size(comp)
+            for key, v, dt in (("phase", phase, object), ("name", kind, object), ("interval", interval, int),
+                               ("node", node, int), ("component", comp, object), ("scale", scale, float)):
+                a = np.asarray(v, dtype=dt).ravel()
+                cols[key].append(np.full(n, a[0], dtype=dt) if a.size == 1 else a)
+
+        snames = np.array([v.name for v in self._states], dtype=object)
+        cnames = np.array([v.name for v in self._controls], dtype=object)
+        for L in self._layouts:
+            nm = L.phase.name
+            r = np.arange(self.n_x * L.n_nodes)
+            node = r // self.n_x
+            k = L.node_interval[node]
+            add(nm, "state", k, node - k * step, snames[r % self.n_x], self._x_scale[r % self.n_x])
+            n_c = L.U.shape[1]
+            if self.n_u:
+                r = np.arange(self.n_u * n_c)
+                add(nm, "control", r // self.n_u, 0, cnames[r % self.n_u], self._u_scale[r % self.n_u])
+            if L.T is not None:
+                nT = L.T.numel()
+                add(nm, "duration", np.arange(nT) if nT > 1 else -1, -1, np.array([""] * nT, dtype=object),
+                    L.phase.duration.ref)
+        if self._static:
+            add("*", "parameter", -1, -1, np.array([p.name for p in self._static], dtype=object),
+                np.array([p.scale for p in self._static]))
+        cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+        for k in ("interval", "node"):
+            cat[k] = cat[k].astype(int)
+        cat["lower"], cat["upper"] = self._lbx.copy(), self._ubx.copy()
+        for v in cat.values():
+            v.setflags(write=False)
+        return ConstraintTable(**cat)
 
     def _layout_bounds(self, L: _Layout) -> None:
         ph = L.phase
@@ -461,8 +500,8 @@ class Problem:
         L.T_ub = np.full(n_T, dur.upper / dur.ref)
 
     # ------------------------------------------------------------------ NLP
-    def _interval_function(self, li: int) -> ca.Function:
-        """Defects, path values and quadrature of one interval, as one SX Function."""
+    def _interval_function(self, li: int) -> tuple[ca.Function, ca.Function | None]:
+        """Defects and path values of one interval (one SX Function), and its quadrature."""
         c = self.collocation
         d = c.degree
         nx, nu, npar = self.n_x, self.n_u, self.n_p
@@ -509,19 +548,19 @@ class Problem:
             outs.append(ca.horzcat(*cols))
         else:
             outs.append(ca.SX(0, len(path_nodes)))
+        args = [xb, ua, ub, h, ts, p]
+        names = ["xb", "ua", "ub", "h", "ts", "p"]
+        F = ca.Function(f"interval_{li}", args, outs, names, ["defect", "continuity", "path"])
         lf = self._lagr[li]
-        if lf is not None:
-            quad = h * sum(
-                float(c.weights[j - 1]) * lf(X[j], u_at(float(c.nodes[j])), p, ts + float(c.nodes[j]) * h)
-                for j in range(1, d + 1)
-            )
-        else:
-            quad = ca.SX(0)
-        outs.append(quad)
-        return ca.Function(
-            f"interval_{li}", [xb, ua, ub, h, ts, p], outs,
-            ["xb", "ua", "ub", "h", "ts", "p"], ["defect", "continuity", "path", "quad"],
+        if lf is None:
+            return F, None
+        # A separate function, so evaluating the objective (and its gradient) does not run
+        # the defects of every interval when the graph is not expanded.
+        quad = h * sum(
+            float(c.weights[j - 1]) * lf(X[j], u_at(float(c.nodes[j])), p, ts + float(c.nodes[j]) * h)
+            for j in range(1, d + 1)
         )
+        return F, ca.Function(f"quadrature_{li}", args, [quad], names, ["quad"])
 
     def _path_nodes(self, li: int) -> list[int]:
         d = self.collocation.degree
@@ -541,7 +580,7 @@ class Problem:
         snames = np.array([s.name for s in self._states], dtype=object)
         for L in self._layouts:
             ph, N = L.phase, L.n_int
-            F = self._interval_function(L.index)
+            F, Q = self._interval_function(L.index)
             Fm = F.map(N, self._map_mode) if N > 1 else F
             idx = [k * step + j for k in range(N) for j in range(nb)]
             XB = L.X[:, idx]
@@ -551,7 +590,7 @@ class Problem:
                 UA = UB = L.U
             H = L.T_row * ca.DM(L.frac).T
             TS = L.t0 + L.T_row * ca.DM(L.cum).T
-            defect, cont, path, quad = Fm(XB, UA, UB, H, TS, self._p_full)
+            defect, cont, path = Fm(XB, UA, UB, H, TS, self._p_full)
             # Defect rows: vec(nx x (d*N)) -> component fastest, then node, then interval.
             r = np.arange(nx * d * N)
             col = r // nx
@@ -589,8 +628,9 @@ class Problem:
                         gN, lower=plb / pref, upper=pub / pref, phase=ph.name, name=names,
                         interval=N - 1, node=d + 1, component=np.array(pcomps, dtype=object), scale=pref,
                     )
-            if self._lagr[L.index] is not None:
-                lagrange.append(ca.sum2(quad))
+            if Q is not None:
+                Qm = Q.map(N, self._map_mode) if N > 1 else Q
+                lagrange.append(ca.sum2(Qm(XB, UA, UB, H, TS, self._p_full)))
             if L.T is not None and o.duration_mode == "per_interval" and N > 1:
                 rows.add(
                     L.T[1:] - L.T[:-1], lower=0.0, upper=0.0, phase=ph.name, name="duration_link",
@@ -719,8 +759,11 @@ class Problem:
         nlp = {"x": self._w, "p": self._pnlp, "f": self._J, "g": self._g}
         try:
             if jit:
-                base = ca.nlpsol("ocp", "ipopt", nlp, {"expand": expand, "print_time": False})
-                lib = compile_nlp(base, Path(jit_cache) if jit_cache else default_jit_cache(), jit_flags)
+                key = ca.Function("ocp_nlp", [self._w, self._pnlp], [self._J, self._g]).serialize()
+                lib = compile_nlp(
+                    key, lambda: ca.nlpsol("ocp", "ipopt", nlp, {"expand": False, "print_time": False}),
+                    Path(jit_cache) if jit_cache else default_jit_cache(), jit_flags,
+                )
                 opts.pop("expand")
                 if live:
                     self._callback = _IterationCallback(self.n_variables, self.n_constraints, self.n_runtime)
@@ -885,7 +928,7 @@ class Problem:
         return Solution(
             phases=tuple(phases), parameters=MappingProxyType(params),
             objective=stats.objective, stats=stats, constraints=self.constraints,
-            p=p.copy(), **arrays,
+            variables=self.variables, p=p.copy(), **arrays,
         )
 
     def _split(self, L: _Layout, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,141 @@
+"""`fcopt fit`: motor, leakage and turbine-meter coefficients from rig logs."""
+
+from __future__ import annotations
+
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from fcopt.commands._common import (OutOpt, ParamsOpt, QuietOpt, SetOpt, console, figures_table, handle_errors,
+                                    load, out_dir, status)
+from fcopt.errors import InputError
+
+
+class FitKind(str, Enum):
+    """What to fit."""
+
+    motor = "motor"
+    leakage = "leakage"
+    turbine = "turbine"
+    dynamic = "dynamic"
+
+
+class LeakLaw(str, Enum):
+    """Leakage law against dp."""
+
+    sqrt_law = "sqrt-law"
+    annular_gap = "annular-gap"
+
+
+class ValveMode(str, Enum):
+    """How a dynamic fit switches the check valve."""
+
+    logged = "logged"
+    smooth = "smooth"
+
+
+def _pairs(items: list[str] | None, option: str) -> dict[str, float]:
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise InputError(f"{option} {item!r}: expected NAME=VALUE")
+        key, value = item.split("=", 1)
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"{option} {item!r}: {value!r} is not a number") from None
+    return out
+
+
+@handle_errors
+def fit(
+    kind: Annotated[FitKind, typer.Argument(help="motor (eq. 16 + V/f), leakage (eq. 4/5, annular gap), turbine "
+                                            "(eq. 17/18) or dynamic (run logs through the plant model)",
+                                            show_default=False)],
+    logs: Annotated[list[Path], typer.Argument(help="Log CSV files (formats: docs/logs.md)", show_default=False)],
+    problem: Annotated[Optional[Path], typer.Option("--problem", help="Problem file: start values, held values, "
+                                                    "gas and geometry (required for dynamic fits)")] = None,
+    out: OutOpt = None,
+    set_: SetOpt = None,
+    params: ParamsOpt = None,
+    fix: Annotated[Optional[list[str]], typer.Option("--fix", help="Hold a parameter (problem key) at its problem "
+                                                     "value (repeatable)")] = None,
+    free: Annotated[Optional[list[str]], typer.Option("--free", help="Fit a parameter that is held by default; "
+                                                      "dynamic: add a plant parameter (repeatable)")] = None,
+    start: Annotated[Optional[list[str]], typer.Option("--start", help="Start value KEY=VALUE (repeatable)")] = None,
+    law: Annotated[Optional[LeakLaw], typer.Option("--law", help="Leakage law against dp (default: the problem's "
+                                                   "[leakage] model)")] = None,
+    max_flow: Annotated[float, typer.Option("--meter-max-flow-m3-per-h", help="Turbine: maximum flow v_max of the "
+                                            "meter in eq. 18")] = 400.0,
+    sigma: Annotated[Optional[list[str]], typer.Option("--sigma", help="Dynamic: standard deviation of a channel, "
+                                                       "e.g. dp_pa=1.0 (default: estimated from the residuals)")]
+    = None,
+    estimate_start: Annotated[bool, typer.Option("--estimate-start-position", help="Dynamic: fit each run's start "
+                                                 "position")] = False,
+    valve: Annotated[ValveMode, typer.Option("--valve", help="Dynamic: valve switching at fitted times (logged) "
+                                             "or the optimiser's smooth valve (smooth)")] = ValveMode.logged,
+    t_max: Annotated[Optional[float], typer.Option("--t-max-s", help="Dynamic: fit samples up to this time only")]
+    = None,
+    quiet: QuietOpt = False,
+):
+    """Fit motor, leakage, turbine-meter or plant coefficients to rig logs.
+
+    Writes fit.json (parameters with standard errors, full summaries, provenance), a
+    fitted.toml fragment for --params, report.txt and plots.
+    """
+    from fcopt.fit.export import fitted_parameters, write_fit_folder
+    from fcopt.fit.laws import check_fit, fit_laws
+    from fcopt.fit.logs import read_logs
+    from fcopt.plots_fit import save_fit_plots
+
+    t0 = time.perf_counter()
+    if problem is None and (set_ or params):
+        raise InputError("--set/--params: need --problem to apply them to")
+    prob = load(problem, set_, params) if problem is not None else None
+    kind_name = kind.value
+    log_kind = "run" if kind is FitKind.dynamic else kind_name
+    runs = read_logs(logs, log_kind)
+    folder = out_dir(out, prob.name if prob is not None else Path(logs[0]).stem, f"fit-{kind_name}")
+    starts = _pairs(start, "--start")
+    with status(f"fitting {kind_name} ...", quiet):
+        if kind is FitKind.dynamic:
+            from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicOptions, fit_dynamic
+
+            if prob is None:
+                raise InputError("fit dynamic: needs --problem (the plant model is built from it)")
+            names = [n for n in DEFAULT_PARAMETERS if n not in (fix or ())]
+            for n in fix or ():
+                if n not in DEFAULT_PARAMETERS:
+                    raise InputError(f"--fix {n!r}: not fitted by default; fitted by default: "
+                                     f"{', '.join(DEFAULT_PARAMETERS)}")
+            names += [n for n in free or () if n not in names]
+            options = DynamicOptions(sigma=_pairs(sigma, "--sigma") or None, valve=valve.value,
+                                     estimate_start_position=estimate_start, t_max_s=t_max)
+            fits = (fit_dynamic(prob, runs, names, options=options, start=starts or None),)
+        else:
+            if sigma or estimate_start or t_max is not None:
+                raise InputError("--sigma, --estimate-start-position, --t-max-s: options of `fcopt fit dynamic`")
+            fits = fit_laws(kind_name, runs, prob, fix=fix or (), free=free or (),
+                            leakage_law=law.value if law is not None else None,
+                            options={"max_flow_m3_per_h": max_flow}, start=starts or None)
+        for f in fits:
+            check_fit(f)
+    wall = time.perf_counter() - t0
+    write_fit_folder(folder, fits, kind=kind_name, problem=prob, wall_time_s=wall,
+                     plots=lambda tmp: save_fit_plots(fits, tmp))
+    keys = fitted_parameters(fits)
+    if not quiet:
+        for f in fits:
+            console.print(f.report(), highlight=False, markup=False)
+        rows = [(k, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit}") for k, p in keys.items()]
+        rows += [(p.name, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit} (no problem key)") for f in fits for p in f.extra]
+        console.print(figures_table(f"fcopt fit {kind_name}: {', '.join(f.name for f in fits)}", rows))
+    console.print(f"fitted={len(keys)} wall_s={wall:.2f} results={folder}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the command to the app."""
+    app.command()(fit)
