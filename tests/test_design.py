@@ -101,3 +101,53 @@ def test_cli_optimize_shooting_profiles_reproduce(tmp_path):
         t = json.loads((sim_out / "summary.json").read_text())["measuring_time_s"]
         assert t == pytest.approx(summary["measuring_time_s"], rel=5e-3)
     assert read_voltage_profile(out / "profile_position.csv").by == "position"
+
+
+@pytest.fixture(scope="module")
+def collocation_116(problem_116):
+    """The verified collocation optimum of the reference problem (built once, ~10 s)."""
+    return optimize_problem(problem_116, method="collocation")
+
+
+def test_collocation_meets_targets(collocation_116, problem_116):
+    """Issue targets on prototype-116: >= 95 % of the kinematic bound, >= 1.9x the best constant
+    voltage, verified by simulation on the problem grid and a finer grid."""
+    res = collocation_116
+    assert res.verified, res.verification.message
+    assert res.solver["status"] == "Solve_Succeeded"
+    assert res.measuring_time_s >= 0.95 * res.bound.bound_s
+    assert res.measuring_time_s >= 1.9 * res.best_constant.measuring_time_s
+    # the band holds in the verified simulation, and between the collocation nodes
+    assert res.simulation.window.max_abs_dp_pa <= problem_116.limits.dp_max_pa
+    assert res.solver["max_abs_dp_between_nodes_pa"] <= problem_116.limits.dp_max_pa + 0.5
+    # the optimiser's prediction and the simulation agree within the issue's 1 %
+    assert abs(res.solver["predicted_measuring_time_s"] - res.measuring_time_s) <= 0.01 * res.measuring_time_s
+    # the profile respects the inverter: range and slew limit
+    prof = res.profile_time
+    u, t = np.array(prof.voltages_v), np.array(prof.knots)
+    inv = problem_116.inverter
+    assert u.min() >= inv.min_voltage_v - 1e-6 and u.max() <= inv.max_voltage_v + 1e-6
+    assert np.max(np.abs(np.diff(u) / np.diff(t))) <= inv.slew_rate_v_per_s * (1 + 1e-6)
+
+
+def test_collocation_not_below_shooting(collocation_116, problem_116):
+    """Collocation is never below the shape search (here a 60-simulation search)."""
+    shoot = optimize_problem(problem_116, method="shooting", options={"max_simulations": 60})
+    assert collocation_116.measuring_time_s >= shoot.measuring_time_s - 1e-3
+
+
+def test_collocation_options_are_checked(problem_116):
+    for opts, msg in (({"linear_solver": "pardiso"}, "pardiso"), ({"linear_solver": "ma57"}, "HSL"),
+                      ({"bogus": 1}, "unknown option")):
+        with pytest.raises(OptionError, match=msg):
+            optimize_problem(problem_116, method="collocation", options=opts)
+
+
+def test_infeasible_request_is_diagnosed(tmp_path):
+    """A flow the motor cannot follow: exit 3, one line with the diagnosis, nothing written."""
+    out = tmp_path / "never"
+    res = CliRunner().invoke(app, ["optimize", P116, "--set", "flow.flow_m3_per_h=400", "--out", str(out)])
+    assert res.exit_code == 3, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "infeasible" in lines[0] and "gas velocity" in lines[0]
+    assert not out.exists()

@@ -75,6 +75,12 @@ def optimize(
                                            "(the paper's peak-return-ramp shape tuned by simulations)")] = Method.collocation,
     shooting_budget: Annotated[int, typer.Option("--shooting-budget", min=10, help="Simulations the shooting "
                                                  "search may run (--method shooting)")] = 250,
+    jit: Annotated[bool, typer.Option("--jit", help="Compile the NLP with gcc and cache it (~/.cache/fcopt; "
+                                      "first build of a structure takes minutes, later builds ~0 s)")] = False,
+    linear_solver: Annotated[str, typer.Option("--linear-solver", help="IPOPT linear solver: mumps or spral "
+                                               "(pardiso and HSL are refused)")] = "mumps",
+    margin_pa: Annotated[float, typer.Option("--margin-pa", help="Collocation solves with |dp| <= dp_max - margin "
+                                             "and verifies at dp_max")] = 4.0,
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
@@ -87,7 +93,8 @@ def optimize(
     prob = load(problem, set_, params)
     folder = out_dir(out, prob.name, "optimize")
     with _ProgressView(quiet) as view:
-        options = {"max_simulations": shooting_budget} if method is Method.shooting else {}
+        options = ({"max_simulations": shooting_budget} if method is Method.shooting else
+                   {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa})
         result = optimize_problem(prob, method=method.value, progress=view, options=options)
 
     def write(tmp: Path):

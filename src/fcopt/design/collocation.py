@@ -248,6 +248,19 @@ def candidate_guesses(runs: RigRuns, u_best_v: float):
         yield PeakReturnRamp(clip(u_best_v + peak), 0.45, 0.55, clip(u_best_v - drop), 0.04, slew)
 
 
+def check_options(options: dict) -> dict:
+    """Validate collocation options (names, linear solver) before any work; return settings."""
+    unknown = set(options) - set(DEFAULTS)
+    if unknown:
+        raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
+                          f"{', '.join(DEFAULTS)}")
+    settings = {**DEFAULTS, **options}
+    settings["linear_solver"] = ocp.check_linear_solver(settings["linear_solver"])
+    if not 0 <= float(settings["margin_pa"]):
+        raise OptionError(f"margin_pa: expected a value >= 0, got {settings['margin_pa']!r}")
+    return settings
+
+
 class CollocationSession:
     """Solve, then refine on request: the optimiser side of optimize's verify-refine loop.
 
@@ -260,13 +273,10 @@ class CollocationSession:
     """
 
     def __init__(self, problem: Problem, *, best_voltage_v: float | None = None,
-                 progress: Callable[[str, dict], None] | None = None, **options):
-        unknown = set(options) - set(DEFAULTS)
-        if unknown:
-            raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
-                              f"{', '.join(DEFAULTS)}")
-        self.settings = {**DEFAULTS, **options}
-        ocp.check_linear_solver(self.settings["linear_solver"])
+                 progress: Callable[[str, dict], None] | None = None, coarse_runs: RigRuns | None = None,
+                 **options):
+        self.settings = check_options(options)
+        self._coarse_runs = coarse_runs
         self.problem = problem
         self.say = progress or (lambda stage, info: None)
         self.best_voltage_v = best_voltage_v
@@ -282,7 +292,9 @@ class CollocationSession:
                            "inf_du": info.inf_du, "mu": info.mu})
 
     def _build(self, settings, meshes=None, relaxed_duration_s=None) -> MeasuringTimeOCP:
-        self.say("collocation", {"message": "building the NLP"})
+        self.say("collocation", {"message": "building the NLP" + (
+            " (JIT: the first build of a structure compiles for ~2-3 min, then it is cached)"
+            if settings["jit"] else "")})
         mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s)
         self.build_time_s += mt.build_time_s
         return mt
@@ -297,8 +309,13 @@ class CollocationSession:
         """Build, find a guess by simulation, solve."""
         prob, settings = self.problem, self.settings
         self.mt = self._build(settings)
-        self.opt_runs = RigRuns(prob, cells_per_volume=settings["cells_per_volume"], cells_pipe=settings["cells_pipe"],
-                                options=SimulationOptions.from_problem(prob))
+        cr = self._coarse_runs
+        if cr is not None and (cr.plant.config.cells_per_volume, cr.plant.config.cells_pipe) == (
+                settings["cells_per_volume"], settings["cells_pipe"]):
+            self.opt_runs = cr
+        else:
+            self.opt_runs = RigRuns(prob, cells_per_volume=settings["cells_per_volume"],
+                                    cells_pipe=settings["cells_pipe"], options=SimulationOptions.from_problem(prob))
         best_u = (self.best_voltage_v if self.best_voltage_v is not None
                   else best_constant_voltage(self.opt_runs).voltage_v)
         candidates = []

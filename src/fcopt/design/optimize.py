@@ -135,13 +135,23 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     if method == "shooting":
         budget = int(options.pop("max_simulations", 250))
         _refuse_unknown(options, "shooting")
+    else:
+        from fcopt.design.collocation import check_options
+
+        check_options(options)
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
     runs = RigRuns(problem)
     say("baseline", {})
     baseline = runs.run(ConstantVoltage(problem.baseline.voltage_v))
     say("best-constant", {})
-    best = best_constant_voltage(runs)
+    # search on the coarse grid of the collocation model (the measuring time agrees with the
+    # problem's grid to ~1e-4, docs/verification.md), then report the best voltage simulated
+    # on the problem's grid
+    coarse = RigRuns(problem, cells_per_volume=2, cells_pipe=2)
+    best_coarse = best_constant_voltage(coarse)
+    best = BestConstantVoltage(best_coarse.voltage_v, runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)),
+                               best_coarse.evaluations)
     bound = kinematic_bound(runs)
     shooting = None
     if method == "shooting":
@@ -158,7 +168,8 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     else:
         from fcopt.design.collocation import CollocationSession
 
-        session = CollocationSession(problem, best_voltage_v=best.voltage_v, progress=say, **options)
+        session = CollocationSession(problem, best_voltage_v=best.voltage_v, progress=say, coarse_runs=coarse,
+                                     **options)
         colloc = session.first()
         say("verify", {})
         report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=runs,

@@ -1,0 +1,89 @@
+"""Benchmark: the verified `optimize` on the default problem against `--method shooting`.
+
+Measured in one run:
+
+* the whole verified collocation optimize (baselines, best constant voltage, kinematic bound,
+  NLP build, IPOPT, verification by simulation on the problem grid, a finer grid and by
+  position), with the NLP built by CasADi's SX expansion (``expand``, no cache) and with the
+  compiled NLP from the JIT cache (``--jit``; the first build of a structure compiles with
+  gcc for minutes and is reported separately, later builds load the library);
+* the NLP build time of both;
+* the same command with ``--method shooting`` (default budget of simulations): wall time
+  and measuring time.
+
+``speedup_vs_shooting`` = shooting wall time / collocation wall time (whole commands, same
+baselines and verification inside both); ``time_ratio_vs_shooting`` = collocation measuring
+time / shooting measuring time. The last line reads
+``bench_optimize: wall_s=<t> build_s=<b> speedup_vs_shooting=<r> time_ratio_vs_shooting=<q>``,
+with the JIT-cached configuration (the fastest) in ``wall_s`` and ``build_s``.
+
+Run: ``python benchmarks/bench_optimize.py [--problem PATH] [--no-jit]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from fcopt.design.optimize import optimize_problem
+from fcopt.problem import load_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_WALL_S = 10.0
+TARGET_SPEEDUP = 10.0
+
+
+def _run(problem, method, options):
+    t0 = time.perf_counter()
+    res = optimize_problem(problem, method=method, options=options)
+    return time.perf_counter() - t0, res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problem", default=str(ROOT / "problems" / "prototype-116.toml"))
+    ap.add_argument("--no-jit", action="store_true", help="skip the JIT configuration (no gcc)")
+    args = ap.parse_args()
+    problem = load_problem(args.problem)
+    print(f"problem: {problem.name}")
+
+    wall_exp, res_exp = _run(problem, "collocation", {"jit": False})
+    print(f"collocation (expand, no cache): wall {wall_exp:.2f} s, build {res_exp.solver['build_time_s']:.2f} s, "
+          f"solve {res_exp.solver['solve_time_s']:.2f} s, {res_exp.solver['iterations']} iterations, "
+          f"measuring time {res_exp.measuring_time_s:.4f} s, verified {res_exp.verified}")
+    best = (wall_exp, res_exp)
+    if not args.no_jit:
+        t0 = time.perf_counter()
+        _, res_cold = _run(problem, "collocation", {"jit": True})   # compiles on a cache miss
+        cold = time.perf_counter() - t0
+        print(f"collocation (JIT, first run: compile or cache hit): wall {cold:.2f} s, "
+              f"build {res_cold.solver['build_time_s']:.2f} s")
+        wall_jit, res_jit = _run(problem, "collocation", {"jit": True})
+        print(f"collocation (JIT, cached): wall {wall_jit:.2f} s, build {res_jit.solver['build_time_s']:.2f} s, "
+              f"solve {res_jit.solver['solve_time_s']:.2f} s, {res_jit.solver['iterations']} iterations, "
+              f"measuring time {res_jit.measuring_time_s:.4f} s, verified {res_jit.verified}")
+        best = (wall_jit, res_jit)
+    wall_sh, res_sh = _run(problem, "shooting", {})
+    print(f"shooting: wall {wall_sh:.2f} s ({res_sh.shooting.n_simulations} simulations, search "
+          f"{res_sh.shooting.wall_time_s:.2f} s), measuring time {res_sh.measuring_time_s:.4f} s")
+    wall, res = best
+    search_colloc = res.solver["build_time_s"] + res.solver["solve_time_s"]
+    print(f"search only: shooting {res_sh.shooting.wall_time_s:.2f} s vs collocation build+solve {search_colloc:.2f} s "
+          f"({res_sh.shooting.wall_time_s / search_colloc:.1f}x)")
+    speedup = wall_sh / wall
+    ratio = res.measuring_time_s / res_sh.measuring_time_s
+    missed = []
+    if wall > TARGET_WALL_S:
+        missed.append(f"wall <= {TARGET_WALL_S:g} s ({wall:.1f})")
+    if speedup < TARGET_SPEEDUP:
+        missed.append(f"speedup >= {TARGET_SPEEDUP:g} ({speedup:.1f})")
+    if ratio < 1.0:
+        missed.append(f"measuring time >= shooting ({ratio:.4f})")
+    print("targets met" if not missed else "target missed: " + ", ".join(missed))
+    print(f"bench_optimize: wall_s={wall:.2f} build_s={res.solver['build_time_s']:.2f} "
+          f"speedup_vs_shooting={speedup:.2f} time_ratio_vs_shooting={ratio:.4f}")
+
+
+if __name__ == "__main__":
+    main()
