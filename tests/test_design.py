@@ -151,3 +151,28 @@ def test_infeasible_request_is_diagnosed(tmp_path):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "infeasible" in lines[0] and "gas velocity" in lines[0]
     assert not out.exists()
+
+
+def test_collocation_profiles_reproduce_through_simulate(collocation_116, tmp_path):
+    """Both exported profiles of the collocation optimum give its verified measuring time when
+    fed to `fcopt simulate --voltage` (0.5 %: the position profile is thinned to 400 knots)."""
+    collocation_116.write(tmp_path)
+    for name in ("profile_time.csv", "profile_position.csv"):
+        out = tmp_path / name.replace(".csv", "")
+        r = CliRunner().invoke(app, ["simulate", P116, "--voltage", str(tmp_path / name), "--out", str(out), "-q"])
+        assert r.exit_code == 0, r.output
+        t = json.loads((out / "summary.json").read_text())["measuring_time_s"]
+        assert t == pytest.approx(collocation_116.measuring_time_s, rel=5e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["prototype-065", "natural-gas-50bar"])
+def test_collocation_targets_other_problems(name):
+    """065 m3/h: the same targets as 116; natural gas at 50 bar: converges and verifies."""
+    from fcopt.problem import load_problem
+
+    res = optimize_problem(load_problem(ROOT / "problems" / f"{name}.toml"), method="collocation")
+    assert res.verified, res.verification.message
+    if name == "prototype-065":
+        assert res.measuring_time_s >= 0.95 * res.bound.bound_s
+        assert res.measuring_time_s >= 1.9 * res.best_constant.measuring_time_s

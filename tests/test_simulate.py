@@ -166,3 +166,19 @@ def test_cli_simulate_bad_problem_file(tmp_path):
     bad.write_text("[gas\n", encoding="utf-8")
     res = runner.invoke(app, ["simulate", str(bad), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "malformed TOML" in res.output and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name", ["prototype-116", "natural-gas-50bar"])
+def test_iso9300_nozzle_matches_constant_volume_flow(name):
+    """The ISO 9300 form, sized to pass flow_m3_per_h at the nominal state, gives the same
+    start-up flow (1e-4) and measuring time (1 %) as the constant-volume-flow law: the two
+    differ only in how the mass flow scales with the nozzle-inlet temperature (T^-1/2 against
+    T^-1, ~0.1 K excursions here) and in the Reynolds dependence of Cd."""
+    from fcopt.problem import load_problem
+
+    path = ROOT / "problems" / f"{name}.toml"
+    base = simulate_problem(load_problem(path))
+    iso = simulate_problem(load_problem(path, overrides=['flow.nozzle_model="iso9300"']))
+    m0, m1 = base.trajectory["nozzle_kg_per_s"][0], iso.trajectory["nozzle_kg_per_s"][0]
+    assert m1 == pytest.approx(m0, rel=1e-4)
+    assert iso.measuring_time_s == pytest.approx(base.measuring_time_s, rel=0.01)
