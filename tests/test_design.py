@@ -165,8 +165,7 @@ def test_collocation_profiles_reproduce_through_simulate(collocation_116, tmp_pa
         assert t == pytest.approx(collocation_116.measuring_time_s, rel=5e-3)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["prototype-065", "natural-gas-50bar"])
+@pytest.mark.parametrize("name", ["prototype-065", pytest.param("natural-gas-50bar", marks=pytest.mark.slow)])
 def test_collocation_targets_other_problems(name):
     """065 m3/h: the same targets as 116; natural gas at 50 bar: converges and verifies."""
     from fcopt.problem import load_problem
