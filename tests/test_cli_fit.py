@@ -106,9 +106,10 @@ def test_fit_leakage_and_turbine(logs, tmp_path):
     _ok(["fit", "turbine", str(logs / "turbine" / "turbine.csv"), "--problem", PROBLEM, "--out",
          str(tmp_path / "t"), "-q"])
     summary = json.loads((tmp_path / "t" / "fit.json").read_text())
-    assert set(summary["parameters"]) == {"upstream.meter_zeta"}
-    assert {"turbine.a", "turbine.b", "turbine.coeff_a"} == set(summary["derived"])
-    assert "turbine.a" in (tmp_path / "t" / "fitted.toml").read_text()    # as a comment only
+    assert set(summary["parameters"]) == {"upstream.meter_zeta", "turbine.a", "turbine.b", "turbine.coeff_a"}
+    fitted = tomllib.loads((tmp_path / "t" / "fitted.toml").read_text())
+    assert set(fitted["turbine"]) == {"a", "b", "coeff_a"}
+    load_problem(PROBLEM, params_files=[tmp_path / "t" / "fitted.toml"])    # merges into the problem
     _ok(["fit", "leakage", str(logs / "leakage" / "leakage-dp.csv"), "--problem", PROBLEM, "--law", "annular-gap",
          "--out", str(tmp_path / "g"), "-q"])
     assert "gap_m" in tomllib.loads((tmp_path / "g" / "fitted.toml").read_text())["leakage"]

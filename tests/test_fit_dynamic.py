@@ -179,8 +179,11 @@ def test_too_few_samples(coarse, tmp_path):
 # --------------------------------------------------------------------------------------
 
 N_DRAWS = 40
-# Binomial(40, 0.95): >= 34 covering intervals with probability 0.9988 per parameter.
+# Binomial(40, 0.95): at least COVER_LO (33) covering intervals with probability > 0.999 per
+# parameter. The spread of (fitted - truth)/stderr must be 1: its sample SD over 40 draws
+# lies in [0.6, 1.4] with probability > 0.9998 (chi-square, 39 degrees of freedom).
 COVER_LO = int(scipy.stats.binom.ppf(0.001, N_DRAWS, 0.95))
+Z_SD_RANGE = (0.6, 1.4)
 
 
 @pytest.mark.slow
@@ -190,14 +193,19 @@ def test_dynamic_intervals_cover_the_truth(coarse, tmp_path):
     clean = synthetic.run_log(problem, ConstantVoltage(1.95), output_step_s=0.02, noise=0.0, plant=plant)
     rng = np.random.default_rng(99)
     hits = {n: 0 for n in names}
+    z = {n: [] for n in names}
+    start = {n: 1.02 * problem.get(n) for n in names}      # not at the truth: no start bias
     for i in range(N_DRAWS):
         cols = {k: v + (rng.normal(0.0, NOISE[k], v.shape) if k in NOISE else 0.0) for k, v in clean.columns.items()}
         synth = synthetic.SyntheticLog("run", f"draw-{i}", cols, clean.overrides, NOISE, clean.truth)
-        fit = fit_dynamic(problem, [read_log(synth.write(tmp_path), "run")], names,
+        fit = fit_dynamic(problem, [read_log(synth.write(tmp_path), "run")], names, start=start,
                           options=DynamicOptions(sigma=NOISE), plant=plant)
         for p in fit.parameters:
             lo, hi = p.ci95
             hits[p.name] += lo <= problem.get(p.name) <= hi
+            z[p.name].append((p.value - problem.get(p.name)) / p.stderr)
     for name, n in hits.items():
         assert n >= COVER_LO, (name, n, COVER_LO)
-    assert not math.isnan(sum(hits.values()))
+        sd = float(np.std(z[name], ddof=1))
+        assert Z_SD_RANGE[0] <= sd <= Z_SD_RANGE[1], (name, sd)
+        assert math.isfinite(sd)

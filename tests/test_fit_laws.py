@@ -177,7 +177,8 @@ def test_turbine_laws_recover_the_meter(tmp_path, problem):
     synth = synthetic.turbine_log(problem, rng=31)
     indication, loss = fit_laws("turbine", [_log(tmp_path, synth, "turbine")], problem)
     assert dict(indication.held) == {"turbine.coeff_b": 0.02}
-    assert indication.parameters == ()                        # eq. 18 has no problem keys
+    # eq. 18's coefficients are [turbine] keys; B is held as the normalisation
+    assert {p.name for p in indication.parameters} == {"turbine.a", "turbine.b", "turbine.coeff_a"}
     assert _within_3_sigma(indication, synth.truth) == 3
     assert _within_3_sigma(loss, {"upstream.meter_zeta": problem.upstream.meter_zeta}) == 1
 
@@ -261,7 +262,8 @@ def test_motor_intervals_cover_the_truth_at_95_percent(tmp_path, problem):
 
 
 def test_turbine_intervals_cover_the_truth_at_95_percent(tmp_path, problem):
-    truth = {k: v for k, v in synthetic.DEFAULT_TURBINE_COEFFICIENTS.items() if k != "turbine.coeff_b"}
+    tb = problem.turbine                      # the synthetic meter is the problem's [turbine]
+    truth = {"turbine.a": tb.a, "turbine.b": tb.b, "turbine.coeff_a": tb.coeff_a}
     truth["upstream.meter_zeta"] = problem.upstream.meter_zeta
     hits = _coverage(lambda rng: synthetic.turbine_log(problem, rng=rng), "turbine", problem, truth, 7, tmp_path)
     for name, n in hits.items():

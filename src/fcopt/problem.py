@@ -171,6 +171,26 @@ class CheckValveSection:
 
 
 @dataclass(frozen=True)
+class TurbineSection:
+    """Turbine meter: indicated against true flow, paper eq. 18, with v in m3/h.
+
+    v_i,rel - (a + b v_i,rel) = A rho v^2 - B rho v v_i. The relation is unchanged when a, A,
+    B and 1 - b are scaled by one factor, so fits hold B (docs/fit.md). Defaults: a plausible
+    DN100 meter (v_max 400 m3/h) that under-registers ~1 % at 10 m3/h in air and reads +0.2 %
+    near Qmax.
+    """
+
+    a: float = _key("Coefficient a of eq. 18 (bearing friction offset)", default=-0.004, minimum=-1.0, maximum=1.0)
+    b: float = _key("Coefficient b of eq. 18 (< 1)", default=0.0, minimum=-1.0, maximum=0.99)
+    coeff_a: float = _key("Coefficient A of eq. 18 (driving torque)", "h2/(kg m3)", default=0.02006, minimum=0.0,
+                          maximum=100.0)
+    coeff_b: float = _key("Coefficient B of eq. 18 (fluid drag on the rotor)", "h2/(kg m3)", default=0.02,
+                          minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    max_flow_m3_per_h: float = _key("Maximum flow v_max of the meter (v_i,rel = v_i / v_max)", "m3/h",
+                                    default=400.0, minimum=0.0, maximum=1e5, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
 class InverterSection:
     """Admissible control voltages of the frequency inverter."""
 
@@ -245,6 +265,7 @@ _SECTIONS: dict[str, type] = {
     "motor": MotorSection,
     "leakage": LeakageSection,
     "check_valve": CheckValveSection,
+    "turbine": TurbineSection,
     "inverter": InverterSection,
     "baseline": BaselineSection,
     "limits": LimitsSection,
@@ -268,6 +289,7 @@ class Problem:
     motor: MotorSection
     leakage: LeakageSection
     check_valve: CheckValveSection
+    turbine: TurbineSection
     inverter: InverterSection
     baseline: BaselineSection
     limits: LimitsSection
@@ -405,9 +427,6 @@ def _cross_check(s: Mapping[str, Any], origin: str) -> None:
     if not inv.min_voltage_v <= u0 <= inv.max_voltage_v:
         raise ProblemFileError(f"{origin}: [baseline] voltage_v: expected a value within the inverter range "
                                f"[{inv.min_voltage_v:g}, {inv.max_voltage_v:g}] V, got {u0:g}")
-    leak = s["leakage"]
-    if leak.model == "sqrt-law" and leak.a_m3_per_s_sqrt_pa == 0 and leak.b_m3_per_s == 0:
-        pass  # a leak-free piston is allowed (the check valve still passes the flow at rest)
 
 
 def _parse_toml(path: Path) -> dict[str, Any]:

@@ -68,8 +68,9 @@ def fit(
     start: Annotated[Optional[list[str]], typer.Option("--start", help="Start value KEY=VALUE (repeatable)")] = None,
     law: Annotated[Optional[LeakLaw], typer.Option("--law", help="Leakage law against dp (default: the problem's "
                                                    "[leakage] model)")] = None,
-    max_flow: Annotated[float, typer.Option("--meter-max-flow-m3-per-h", help="Turbine: maximum flow v_max of the "
-                                            "meter in eq. 18")] = 400.0,
+    max_flow: Annotated[Optional[float], typer.Option("--meter-max-flow-m3-per-h", help="Turbine: maximum flow "
+                                                      "v_max of the meter in eq. 18 (default: the problem's "
+                                                      "[turbine] max_flow_m3_per_h, else 400)")] = None,
     sigma: Annotated[Optional[list[str]], typer.Option("--sigma", help="Dynamic: standard deviation of a channel, "
                                                        "e.g. dp_pa=1.0 (default: estimated from the residuals)")]
     = None,
@@ -120,7 +121,8 @@ def fit(
                 raise InputError("--sigma, --estimate-start-position, --t-max-s: options of `fcopt fit dynamic`")
             fits = fit_laws(kind_name, runs, prob, fix=fix or (), free=free or (),
                             leakage_law=law.value if law is not None else None,
-                            options={"max_flow_m3_per_h": max_flow}, start=starts or None)
+                            options={} if max_flow is None else {"max_flow_m3_per_h": max_flow},
+                            start=starts or None)
         for f in fits:
             check_fit(f)
     wall = time.perf_counter() - t0

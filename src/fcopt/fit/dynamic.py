@@ -349,13 +349,10 @@ def _model_switches(plant, problem: Problem, schedule, p: np.ndarray, init, t_en
 
     options = SimulationOptions.from_problem(problem, duration_s=t_end, output_step_s=min(0.01, t_end / 10.0))
     traj = Simulator(plant, schedule, options).run(p, init.x, init.valve_open, schedule.values())
-    # the simulator repeats the time of a valve event (state before and after the switch)
-    times = traj.t_s[np.flatnonzero(np.diff(traj.t_s) == 0.0)]
-    out, state = [], init.valve_open >= 0.5
-    for t in times:
-        state = not state
-        out.append(ValveSwitch(float(t), state))
-    return tuple(out)
+    target = traj["valve_target"]
+    # the simulator records the state before and after a switch at the same instant
+    flips = np.flatnonzero((np.diff(target) != 0.0) & (traj.t_s[1:] > 0.0))
+    return tuple(ValveSwitch(float(traj.t_s[i + 1]), bool(target[i + 1] >= 0.5)) for i in flips)
 
 
 def _run_problem(problem: Problem, log: Log, fit_names: Sequence[str], plant) -> Problem:
@@ -437,7 +434,9 @@ class _Estimator:
         else:
             xdot = pl.f(x, 1.0, p, valve0)
         g = ca.Function("steady_residual", [z, pp], [xdot[first:]])
-        rf = ca.rootfinder("steady_state", "newton", g, {"abstol": 1e-12, "max_iter": 50})
+        # the residual floor of the steady state is ~2e-10 (rounding of the scaled rates, in
+        # scaled units per second); 1e-9 is as strict as that allows
+        rf = ca.rootfinder("steady_state", "newton", g, {"abstol": 1e-9, "abstolStep": 1e-14, "max_iter": 50})
         self._rootfinders[key] = (rf, first)
         return rf, first
 

@@ -13,7 +13,7 @@ law                       log columns                                   fitted k
 ``leakage-sqrt`` (4)      dp_pa -> leak_m3_per_h                        a, b
 ``leakage-sensor`` (5)    sensor_v_m_per_s -> leak_m3_per_h             c, d
 ``leakage-gap``           dp_pa (, v_m_per_s) -> leak_m3_per_h          gap (eccentricity, entry loss)
-``turbine-indication``    flow_true, density -> flow_indicated (18)     a, b, A, B (no problem keys)
+``turbine-indication``    flow_true, density -> flow_indicated (18)     turbine.a, b, coeff_a (coeff_b held)
 ``turbine-loss`` (17)     flow_true, density -> meter_dp_pa             meter zeta
 ========================  ===========================================  =====================
 
@@ -305,11 +305,11 @@ LAWS: Mapping[str, Law] = types.MappingProxyType({law.name: law for law in (
         constants=("viscosity_pa_s", "density_kg_per_m3", "diameter_m", "gap_length_m")),
     Law("turbine-indication", "turbine meter indicated against true flow (paper eq. 18)", "turbine",
         ("flow_true_m3_per_h", "density_kg_per_m3"), "flow_indicated_m3_per_h", "m3/h",
-        (LawParameter("turbine.a", "-", "coefficient a of eq. 18", 0.0, in_problem=False),
-         LawParameter("turbine.b", "-", "coefficient b of eq. 18", 0.0, in_problem=False),
-         LawParameter("turbine.coeff_a", "h2/(kg m3)", "coefficient A of eq. 18", 0.02, in_problem=False),
+        (LawParameter("turbine.a", "-", "coefficient a of eq. 18", 0.0),
+         LawParameter("turbine.b", "-", "coefficient b of eq. 18", 0.0),
+         LawParameter("turbine.coeff_a", "h2/(kg m3)", "coefficient A of eq. 18", 0.02),
          LawParameter("turbine.coeff_b", "h2/(kg m3)", "coefficient B of eq. 18 (held: it normalises the "
-                      "other three, see the turbine module)", 0.02, in_problem=False)),
+                      "other three, see the turbine module)", 0.02)),
         _turbine_indication, default_fixed=("turbine.coeff_b",), constants=("max_flow_m3_per_h",)),
     Law("turbine-loss", "turbine-meter pressure loss (paper eq. 17)", "turbine",
         ("flow_true_m3_per_h", "density_kg_per_m3"), "meter_dp_pa", "Pa",
@@ -547,7 +547,8 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
     logs = tuple(logs)
     options = dict(options or {})
     if law.name == "turbine-indication":
-        options.setdefault("max_flow_m3_per_h", DEFAULT_METER_MAX_FLOW_M3_PER_H)
+        options.setdefault("max_flow_m3_per_h", problem.turbine.max_flow_m3_per_h if problem is not None
+                           else DEFAULT_METER_MAX_FLOW_M3_PER_H)
     fixed, freed = set(fix), set(free)
     names = law.parameter_names
     motor_like = law.name == "motor-force-products"
@@ -658,8 +659,7 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
                      "determine three combinations (a/B, A/B, (1 - b)/B), so turbine.coeff_b is held as the "
                      "normalisation (holding b instead leaves A and B correlated to |r| = 1.0000 whenever "
                      "B rho v v_max >> 1 - b, as for any real meter)")
-        notes.append(f"turbine coefficients have no problem-file keys yet (maximum flow "
-                     f"{options['max_flow_m3_per_h']:g} m3/h); they are reported in fit.json only")
+        notes.append(f"maximum flow of the meter: {options['max_flow_m3_per_h']:g} m3/h")
     if result.at_bounds:
         notes.append(f"at a bound of the problem schema: {', '.join(result.at_bounds)} (its standard error is "
                      f"that of the unconstrained linearisation)")

@@ -22,7 +22,6 @@ import numpy as np
 
 from fcopt.components import leakage, motor, turbine
 from fcopt.errors import InputError
-from fcopt.fit.laws import DEFAULT_METER_MAX_FLOW_M3_PER_H
 from fcopt.fit.logs import write_log
 from fcopt.problem import Problem
 
@@ -36,12 +35,6 @@ DEFAULT_NOISE: Mapping[str, float] = types.MappingProxyType({
     "s_m": 1e-4,                     # laser distance meter, 0.1 mm
     "dp_pa": 1.0,                    # dp sensor in the piston
     "v_m_per_s": 2e-3,               # velocity from the distance meter
-})
-
-#: Coefficients of a plausible DN100 turbine meter for eq. 18 (v in m3/h, rho in kg/m3):
-#: under-registration of ~1 % at 10 m3/h in air, +0.2 % near Qmax, flatter at higher density.
-DEFAULT_TURBINE_COEFFICIENTS: Mapping[str, float] = types.MappingProxyType({
-    "turbine.a": -0.004, "turbine.b": 0.0, "turbine.coeff_a": 0.02006, "turbine.coeff_b": 0.02,
 })
 
 DEFAULT_MOTOR_VOLTAGES_V: tuple[float, ...] = (1.2, 1.6, 2.0, 2.4, 2.8)
@@ -195,18 +188,21 @@ def sensor_log(problem: Problem, *, sensor_v_m_per_s: Sequence[float] | None = N
 
 def turbine_log(problem: Problem, *, flows_m3_per_h: Sequence[float] | None = None,
                 densities_kg_per_m3: Sequence[float] = (1.2, 6.0, 12.0),
-                coefficients: Mapping[str, float] = DEFAULT_TURBINE_COEFFICIENTS,
-                max_flow_m3_per_h: float = DEFAULT_METER_MAX_FLOW_M3_PER_H, noise=None, rng=None) -> SyntheticLog:
+                coefficients: Mapping[str, float] | None = None,
+                max_flow_m3_per_h: float | None = None, noise=None, rng=None) -> SyntheticLog:
     """Turbine-meter calibration points: indication (eq. 18) and pressure loss (eq. 17).
 
     The pressure loss uses the problem's ``meter_zeta`` on the feed-pipe velocity; the
-    indication uses ``coefficients`` (default :data:`DEFAULT_TURBINE_COEFFICIENTS`), which
-    have no problem keys.
+    indication the problem's ``[turbine]`` coefficients (or ``coefficients``).
     """
     flows = np.linspace(20.0, 400.0, 12) if flows_m3_per_h is None else np.asarray(flows_m3_per_h, dtype=float)
     rho = np.repeat(np.asarray(densities_kg_per_m3, dtype=float), flows.size)
     q = np.tile(flows, len(densities_kg_per_m3))
-    c = {**DEFAULT_TURBINE_COEFFICIENTS, **coefficients}
+    tb = problem.turbine
+    c = {"turbine.a": tb.a, "turbine.b": tb.b, "turbine.coeff_a": tb.coeff_a, "turbine.coeff_b": tb.coeff_b,
+         **(coefficients or {})}
+    if max_flow_m3_per_h is None:
+        max_flow_m3_per_h = tb.max_flow_m3_per_h
     indicated = turbine.turbine_indicated_flow_m3_per_h(q, rho, c["turbine.a"], c["turbine.b"], c["turbine.coeff_a"],
                                                         c["turbine.coeff_b"], max_flow_m3_per_h)
     dp = turbine.turbine_pressure_loss_pa(problem.upstream.meter_zeta, rho, q, problem.upstream.pipe_diameter_m)
@@ -224,10 +220,10 @@ def run_log(problem: Problem, schedule=None, *, output_step_s: float = 0.01, inc
             noise=None, rng=None, plant=None, name: str = "run") -> SyntheticLog:
     """A measuring run simulated from release to the end of measurement, with sensor noise.
 
-    Two simulations: one at the problem's tolerances finds the time the piston reaches
-    ``end_of_measurement_m`` (where the rig stops it), the second integrates up to that time
-    at ``RUN_LOG_RTOL``/``RUN_LOG_ATOL``. The log's times are the simulator's output times;
-    at a valve event the simulator restarts its grid, so a few intervals are shorter.
+    The run is simulated at ``RUN_LOG_RTOL``/``RUN_LOG_ATOL`` and stopped by the simulator's
+    terminal event where the piston reaches ``end_of_measurement_m`` (where the rig stops
+    it). The log's times are the simulator's output times; at a valve event the simulator
+    restarts its grid, so a few intervals are shorter.
     """
     from fcopt.plant import build_plant
     from fcopt.simulate import ConstantVoltage, SimulationOptions, simulate_problem
@@ -236,16 +232,10 @@ def run_log(problem: Problem, schedule=None, *, output_step_s: float = 0.01, inc
         raise InputError(f"output_step_s: expected > 0, got {output_step_s!r}")
     schedule = schedule or ConstantVoltage(problem.baseline.voltage_v)
     plant = plant or build_plant(problem)
-    coarse = simulate_problem(problem, schedule, plant=plant)
-    tr = coarse.trajectory
-    reach = np.flatnonzero(tr["s_m"] >= problem.cylinder.end_of_measurement_m)
-    t_end = float(tr.t_s[reach[0]]) if reach.size else float(tr.stop_time_s)
-    # tight tolerances need the integrator kept short of the end of the stroke: the
-    # simulator integrates whole chunks before it looks for the stop event
-    options = SimulationOptions.from_problem(problem, rtol=RUN_LOG_RTOL, atol=RUN_LOG_ATOL, duration_s=t_end,
-                                             output_step_s=output_step_s, max_num_steps=200000)
-    fine = simulate_problem(problem, schedule, plant=plant, options=options, initial=coarse.initial)
-    traj = fine.trajectory
+    options = SimulationOptions.from_problem(problem, rtol=RUN_LOG_RTOL, atol=RUN_LOG_ATOL,
+                                             output_step_s=output_step_s, max_num_steps=200000,
+                                             stop_position_m=problem.cylinder.end_of_measurement_m)
+    traj = simulate_problem(problem, schedule, plant=plant, options=options).trajectory
     keep = np.r_[True, np.diff(traj.t_s) > 0.0]        # an event repeats its time: keep one row
     columns = {"t_s": traj.t_s[keep], "u_v": traj["u_v"][keep], "s_m": traj["s_m"][keep],
                "dp_pa": traj["dp_pa"][keep]}

@@ -21,6 +21,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from fcopt.errors import InputError, OptionError, SolverError
 from fcopt.ocp.collocation import Collocation, collocation
@@ -46,6 +47,13 @@ from fcopt.ocp.solver import (
 )
 
 _NLPSOL_RESERVED = ("ipopt", "iteration_callback", "expand")
+_STRUCTURED_FUNCTIONS = ("grad_f", "jac_g", "hess_lag")
+
+#: How the NLP derivatives are made (``Problem(derivatives=...)``): "structured" assembles
+#: them from SX derivatives of one interval per phase, "expand" expands the whole NLP to
+#: SX, "mx" leaves CasADi's AD on the MX graph.
+DERIVATIVES = ("structured", "expand", "mx")
+DEFAULT_DERIVATIVES = "mx"
 
 
 @dataclass(frozen=True)
@@ -106,6 +114,11 @@ class _Rows:
 
     def __init__(self) -> None:
         self.exprs: list[ca.MX] = []
+        # Per block: None, or (phase index, output index) of the interval function whose
+        # mapped output the block is (structured derivatives replace those blocks).
+        self.sources: list[tuple[int, int] | None] = []
+        self.offsets: list[int] = []
+        self.n = 0
         self.cols: dict[str, list[np.ndarray]] = {
             k: [] for k in ("phase", "name", "interval", "node", "component", "lower", "upper", "scale")
         }
@@ -113,12 +126,16 @@ class _Rows:
     def add(
         self, expr: ca.MX, *, lower: Any, upper: Any, phase: str, name: str,
         interval: Any = -1, node: Any = -1, component: Any = "", scale: Any = 1.0,
+        source: tuple[int, int] | None = None,
     ) -> None:
         e = ca.vec(expr)
         n = e.numel()
         if n == 0:
             return
         self.exprs.append(e)
+        self.sources.append(source)
+        self.offsets.append(self.n)
+        self.n += n
 
         def full(v: Any, dtype: Any) -> np.ndarray:
             a = np.asarray(v, dtype=dtype).ravel()
@@ -178,6 +195,95 @@ def _bound_pair(spec: Any, what: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _row_entries(A: sp.csr_matrix, zrows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nonzeros of rows ``zrows`` of ``A``: (index into zrows, column, value)."""
+    counts = np.diff(A.indptr)[zrows]
+    owner = np.repeat(np.arange(zrows.size), counts)
+    start = np.repeat(A.indptr[zrows] - (np.cumsum(counts) - counts), counts)
+    pos = start + np.arange(owner.size)
+    return owner, A.indices[pos], A.data[pos]
+
+
+def _row_pairs(
+    A: sp.csr_matrix, za: np.ndarray, zb: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All products ``A[za[s], i] * A[zb[s], j]``: (s, i, j, value)."""
+    ca_ = np.diff(A.indptr)[za]
+    cb = np.diff(A.indptr)[zb]
+    tot = ca_ * cb
+    owner = np.repeat(np.arange(za.size), tot)
+    t = np.arange(owner.size) - np.repeat(np.cumsum(tot) - tot, tot)
+    nb = cb[owner]
+    pa = A.indptr[za][owner] + t // np.maximum(nb, 1)
+    pb = A.indptr[zb][owner] + t % np.maximum(nb, 1)
+    return owner, A.indices[pa], A.indices[pb], A.data[pa] * A.data[pb]
+
+
+class _Scatter:
+    """A sparse MX matrix summed from vectors of mapped block nonzeros.
+
+    Every source nonzero ``v[s]`` adds ``coef * v[s]`` to one or more entries ``(row, col)``
+    of the result. The map is one constant sparse matrix ``S``, so evaluating the result is
+    one sparse product ``S @ v`` (duplicates summed, e.g. the Hessian entries of a node that
+    two intervals share) and a copy into the fixed sparsity.
+    """
+
+    def __init__(self, nrow: int, ncol: int, *, triu: bool = False) -> None:
+        self.nrow, self.ncol, self.triu = nrow, ncol, triu
+        self.values: list[ca.MX] = []
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.n_src = 0
+
+    def _push(self, values: ca.MX, n: int, row: np.ndarray, col: np.ndarray, src: np.ndarray,
+              coef: np.ndarray) -> None:
+        if self.triu:
+            keep = row <= col
+            row, col, src, coef = row[keep], col[keep], src[keep], coef[keep]
+        self.parts.append((row, col, src + self.n_src, coef))
+        self.values.append(values)
+        self.n_src += n
+
+    def add_rows(self, values: ca.MX, rows: np.ndarray, zrows: np.ndarray, A: sp.csr_matrix) -> None:
+        """Jacobian blocks: ``out[rows[s], :] += v[s] * A[zrows[s], :]``."""
+        owner, col, coef = _row_entries(A, zrows)
+        self._push(values, zrows.size, rows[owner], col, owner, coef)
+
+    def add_pairs(self, values: ca.MX, za: np.ndarray, zb: np.ndarray, mirror: np.ndarray,
+                  A: sp.csr_matrix) -> None:
+        """Hessian blocks: ``out += v[s] * A[za[s]]^T A[zb[s]]``, plus the transpose where
+        ``mirror[s]`` (an off-diagonal entry of a triangular block stands for two)."""
+        owner, i, j, coef = _row_pairs(A, za, zb)
+        m = mirror[owner]
+        row = np.concatenate([i, j[m]])
+        col = np.concatenate([j, i[m]])
+        src = np.concatenate([owner, owner[m]])
+        self._push(values, za.size, row, col, src, np.concatenate([coef, coef[m]]))
+
+    def mx(self) -> ca.MX:
+        """The assembled sparse matrix (an MX expression of the source vectors)."""
+        if not self.parts or not any(p[0].size for p in self.parts):
+            return ca.MX(self.nrow, self.ncol)
+        row, col, src, coef = (np.concatenate(x) for x in zip(*self.parts))
+        key = col.astype(np.int64) * self.nrow + row
+        uniq, inv = np.unique(key, return_inverse=True)
+        S = sp.coo_matrix((coef, (inv, src)), shape=(uniq.size, self.n_src)).tocsc()
+        S.sum_duplicates()
+        S.sort_indices()
+        S_dm = ca.DM(ca.Sparsity(uniq.size, self.n_src, S.indptr.tolist(), S.indices.tolist()), S.data)
+        # Keys sort column-major, so they are the nonzeros of the result in CCS order.
+        cols = uniq // self.nrow
+        colind = np.searchsorted(cols, np.arange(self.ncol + 1))
+        pattern = ca.Sparsity(self.nrow, self.ncol, colind.tolist(), (uniq % self.nrow).tolist())
+        return ca.MX(pattern, ca.mtimes(S_dm, ca.vertcat(*self.values)))
+
+
+def _dm_to_csr(m: ca.DM) -> sp.csr_matrix:
+    colind, row = m.sparsity().get_ccs()
+    A = sp.csc_matrix((np.asarray(m.nonzeros(), dtype=float), row, colind), shape=m.shape).tocsr()
+    A.eliminate_zeros()
+    return A
+
+
 class Problem:
     """A transcribed OCP with its IPOPT solver: build once, solve many times.
 
@@ -219,7 +325,8 @@ class Problem:
         linear_solver: str = "mumps",
         ipopt_options: Mapping[str, Any] | None = None,
         nlpsol_options: Mapping[str, Any] | None = None,
-        expand: bool = False,
+        expand: bool | None = None,
+        derivatives: str | None = None,
         jit: bool = False,
         jit_flags: Sequence[str] = ("-O1",),
         jit_cache: str | Path | None = None,
@@ -236,13 +343,12 @@ class Problem:
         self._ipopt = _ipopt_merged(linear_solver, ipopt_options)
         self.linear_solver: str = self._ipopt["linear_solver"]
         self._map_mode = map_parallelization
+        mode = _derivative_mode(derivatives, expand, bool(jit))
         self._prepare_declarations()
         self._prepare_functions()
-        if jit and expand:
-            raise OptionError("jit=True needs expand=False: expanded C is unrolled and takes gcc minutes")
         self._make_variables()
         self._make_nlp()
-        self._make_solver(nlpsol_options, bool(expand), bool(jit), tuple(jit_flags), jit_cache, bool(live))
+        self._make_solver(nlpsol_options, mode, bool(jit), tuple(jit_flags), jit_cache, bool(live))
         self.build_time = perf_counter() - t_start
 
     # ------------------------------------------------------------------ declarations
@@ -502,6 +608,16 @@ class Problem:
     # ------------------------------------------------------------------ NLP
     def _interval_function(self, li: int) -> tuple[ca.Function, ca.Function | None]:
         """Defects and path values of one interval (one SX Function), and its quadrature."""
+        args, names, outs, quad = self._interval_exprs(li)
+        F = ca.Function(f"interval_{li}", args, outs, names, ["defect", "continuity", "path"])
+        if quad is None:
+            return F, None
+        # A separate function, so evaluating the objective (and its gradient) does not run
+        # the defects of every interval when the graph is not expanded.
+        return F, ca.Function(f"quadrature_{li}", args, [quad], names, ["quad"])
+
+    def _interval_exprs(self, li: int) -> tuple[list[ca.SX], list[str], list[ca.SX], ca.SX | None]:
+        """SX inputs, outputs (defect, continuity, path) and quadrature of one interval."""
         c = self.collocation
         d = c.degree
         nx, nu, npar = self.n_x, self.n_u, self.n_p
@@ -550,17 +666,14 @@ class Problem:
             outs.append(ca.SX(0, len(path_nodes)))
         args = [xb, ua, ub, h, ts, p]
         names = ["xb", "ua", "ub", "h", "ts", "p"]
-        F = ca.Function(f"interval_{li}", args, outs, names, ["defect", "continuity", "path"])
         lf = self._lagr[li]
         if lf is None:
-            return F, None
-        # A separate function, so evaluating the objective (and its gradient) does not run
-        # the defects of every interval when the graph is not expanded.
+            return args, names, outs, None
         quad = h * sum(
             float(c.weights[j - 1]) * lf(X[j], u_at(float(c.nodes[j])), p, ts + float(c.nodes[j]) * h)
             for j in range(1, d + 1)
         )
-        return F, ca.Function(f"quadrature_{li}", args, [quad], names, ["quad"])
+        return args, names, outs, quad
 
     def _path_nodes(self, li: int) -> list[int]:
         d = self.collocation.degree
@@ -578,6 +691,8 @@ class Problem:
         sym = Symbols(self)
         lagrange: list[ca.MX] = []
         snames = np.array([s.name for s in self._states], dtype=object)
+        # Mapped inputs of each phase's interval function, for the structured derivatives.
+        self._interval_inputs: list[tuple[Any, ...]] = []
         for L in self._layouts:
             ph, N = L.phase, L.n_int
             F, Q = self._interval_function(L.index)
@@ -590,6 +705,7 @@ class Problem:
                 UA = UB = L.U
             H = L.T_row * ca.DM(L.frac).T
             TS = L.t0 + L.T_row * ca.DM(L.cum).T
+            self._interval_inputs.append((XB, UA, UB, H, TS, self._p_full))
             defect, cont, path = Fm(XB, UA, UB, H, TS, self._p_full)
             # Defect rows: vec(nx x (d*N)) -> component fastest, then node, then interval.
             r = np.arange(nx * d * N)
@@ -597,14 +713,14 @@ class Problem:
             rows.add(
                 defect, lower=0.0, upper=0.0, phase=ph.name, name="defect",
                 interval=col // d, node=col % d + 1, component=snames[r % nx],
-                scale=np.tile(self._x_dscale, d * N),
+                scale=np.tile(self._x_dscale, d * N), source=(L.index, 0),
             )
             if not c.end_is_node:
                 r = np.arange(nx * N)
                 rows.add(
                     cont, lower=0.0, upper=0.0, phase=ph.name, name="continuity",
                     interval=r // nx, node=d + 1, component=snames[r % nx],
-                    scale=np.tile(np.abs(self._x_scale), N),
+                    scale=np.tile(np.abs(self._x_scale), N), source=(L.index, 1),
                 )
             pf, plb, pub, pref, pnames, pcomps = self._path[L.index]
             if pf is not None:
@@ -617,7 +733,7 @@ class Problem:
                     path, lower=np.tile(plb / pref, len(pn) * N), upper=np.tile(pub / pref, len(pn) * N),
                     phase=ph.name, name=names[r % ng], interval=col // len(pn),
                     node=np.array(pn)[col % len(pn)], component=np.array(pcomps, dtype=object)[r % ng],
-                    scale=np.tile(pref, len(pn) * N),
+                    scale=np.tile(pref, len(pn) * N), source=(L.index, 2),
                 )
                 if ph.path_at_ends and not c.end_is_node:
                     # Gauss: the phase end is no collocation point; check it too.
@@ -655,6 +771,7 @@ class Problem:
                 component=[str(j) if n > 1 else "" for j in range(n)], scale=ref,
             )
         J: Any = 0
+        self._mayer = ca.MX(0)
         if o.objective is not None:
             try:
                 mayer = ca.MX(o.objective(sym))
@@ -663,9 +780,11 @@ class Problem:
             if mayer.numel() != 1:
                 raise InputError(f"objective must be scalar, got shape {mayer.shape}")
             J = J + mayer
+            self._mayer = mayer
         for q in lagrange:
             J = J + q
         self._J = ca.MX(J) / o.objective_ref
+        self._rows = rows
         self._g, self.constraints = rows.table()
         self.n_constraints = len(self.constraints)
 
@@ -740,21 +859,137 @@ class Problem:
                 return self._p_full[i]
         raise InputError(f"unknown parameter {name!r}")
 
+    # ------------------------------------------------------------------ derivatives
+    def _structured_derivatives(self) -> dict[str, ca.Function]:
+        """``grad_f``, ``jac_g`` and ``hess_lag`` for nlpsol, built from per-interval blocks.
+
+        The interval rows and the Lagrange quadrature are a sum over intervals of SX
+        functions of the interval's inputs ``z_k = A_k w + b``, an affine map of the NLP
+        variables (node selections, ``h`` and ``t`` linear in the durations, static
+        parameters). Their Jacobian and Hessian are therefore ``dF/dz A_k`` and
+        ``A_k^T d2(lam_k^T F)/dz2 A_k``: the blocks come from one SX Function per phase
+        (exact SX AD of one interval, ``map``-ped), and the constant ``A_k`` turns into one
+        sparse scatter (:class:`_Scatter`). The remaining rows (links, slew, duration links,
+        runtime initial states, boundary constraints) and the Mayer term are small and
+        keep CasADi's MX AD.
+
+        Returns
+        -------
+        dict
+            nlpsol options ``grad_f`` ((x, p) -> (f, grad)), ``jac_g`` ((x, p) -> (g, jac))
+            and ``hess_lag`` ((x, p, lam_f, lam_g) -> upper triangle, as IPOPT's interface
+            asserts).
+        """
+        w, pn = self._w, self._pnlp
+        nw, ng = self.n_variables, self.n_constraints
+        ref = float(self.ocp.objective_ref)
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", ng)
+        rows = self._rows
+        offset = {src: off for src, off in zip(rows.sources, rows.offsets) if src is not None}
+        jac, hess, grad = _Scatter(ng, nw), _Scatter(nw, nw, triu=True), _Scatter(1, nw)
+        mapped_rows: dict[tuple[int, int], ca.MX] = {}
+        quads: list[ca.MX] = []
+        for L in self._layouts:
+            li, N = L.index, L.n_int
+            args, names, outs, quad = self._interval_exprs(li)
+            inputs = self._interval_inputs[li]
+            # Rows of the stacked mapped inputs (all intervals) per interval and input entry.
+            sizes = [a.numel() for a in args]
+            zrow_parts, base = [], 0
+            for i, n in enumerate(sizes):
+                if i < len(args) - 1:
+                    zrow_parts.append(base + np.arange(N)[:, None] * n + np.arange(n)[None, :])
+                    base += N * n
+                else:  # the parameter vector is the same for every interval
+                    zrow_parts.append(np.broadcast_to(base + np.arange(n), (N, n)))
+                    base += n
+            zrow_all = np.hstack(zrow_parts)
+            Z = ca.vertcat(*[ca.vec(ca.MX(a)) for a in inputs])
+            A = _dm_to_csr(ca.Function("zmap", [w, pn], [ca.jacobian(Z, w)])(np.zeros(nw), np.zeros(pn.numel())))
+            used = np.flatnonzero((np.diff(A.indptr)[zrow_all] > 0).any(axis=0))
+            zrow = zrow_all[:, used]
+            zs = ca.vertcat(*[ca.vec(a) for a in args])[used.tolist()]
+            # Global constraint row of each interval output entry.
+            y = ca.vertcat(*[ca.vec(o) for o in outs])
+            m = y.numel()
+            grow = np.zeros((N, m), dtype=np.int64)
+            lo = 0
+            for o, out in enumerate(outs):
+                n = out.numel()
+                if n:
+                    grow[:, lo:lo + n] = offset[(li, o)] + np.arange(N)[:, None] * n + np.arange(n)[None, :]
+                lo += n
+
+            def mapped_fn(fn: ca.Function) -> ca.Function:
+                return fn.map(N, self._map_mode) if N > 1 else fn
+
+            # Jacobian block dF/dz (values and block nonzeros from one evaluation).
+            Jy = ca.jacobian(y, zs)
+            r_e, c_e = (np.asarray(v, dtype=np.int64) for v in Jy.sparsity().get_triplet())
+            JF = mapped_fn(ca.Function(f"interval_jac_{li}", args, [*outs, Jy.nz[:]], names,
+                                       ["defect", "continuity", "path", "jac"]))
+            res = JF(*inputs)
+            for o in range(len(outs)):
+                mapped_rows[(li, o)] = ca.vec(res[o])
+            jac.add_rows(ca.vec(res[-1]), grow[:, r_e].ravel(), zrow[:, c_e].ravel(), A)
+            # Hessian block of lam^T F (+ lam_f q / objective_ref), upper triangle.
+            lam_y = ca.SX.sym("lam_y", m)
+            lag = ca.dot(lam_y, y)
+            extra: list[ca.SX] = [lam_y]
+            if quad is not None:
+                lam_q = ca.SX.sym("lam_q")
+                lag = lag + lam_q * quad
+                extra.append(lam_q)
+            Hb = ca.triu(ca.hessian(lag, zs)[0])
+            a_e, b_e = (np.asarray(v, dtype=np.int64) for v in Hb.sparsity().get_triplet())
+            HF = mapped_fn(ca.Function(f"interval_hess_{li}", [*args, *extra], [Hb.nz[:]]))
+            LAMY = ca.reshape(lam_g[grow.ravel().tolist()], m, N)
+            hargs = [*inputs, LAMY] + ([lam_f / ref] if quad is not None else [])
+            hess.add_pairs(ca.vec(HF(*hargs)), zrow[:, a_e].ravel(), zrow[:, b_e].ravel(),
+                           np.tile(a_e != b_e, N), A)
+            if quad is not None:
+                dq = ca.jacobian(quad, zs)
+                _, q_e = (np.asarray(v, dtype=np.int64) for v in dq.sparsity().get_triplet())
+                QF = mapped_fn(ca.Function(f"interval_quad_grad_{li}", args, [quad, dq.nz[:]]))
+                q, dqv = QF(*inputs)
+                quads.append(ca.sum2(q))
+                grad.add_rows(ca.vec(dqv) / ref, np.zeros(N * q_e.size, dtype=np.int64),
+                              zrow[:, q_e].ravel(), A)
+        # The rest: CasADi's MX AD on the coupling rows (interval rows are structural zeros).
+        coupling = ca.vertcat(*[e if src is None else ca.MX(e.numel(), 1)
+                                for e, src in zip(rows.exprs, rows.sources)])
+        g = ca.vertcat(*[e if src is None else mapped_rows[src] for e, src in zip(rows.exprs, rows.sources)])
+        mayer = ca.MX(self._mayer) / ref
+        f = mayer + sum(quads, ca.MX(0)) / ref
+        J = jac.mx() + ca.jacobian(coupling, w)
+        G = grad.mx().T + ca.gradient(mayer, w)
+        H = hess.mx() + ca.triu(ca.hessian(ca.dot(lam_g, coupling) + lam_f * mayer, w)[0])
+        return {
+            "grad_f": ca.Function("ocp_grad_f", [w, pn], [f, G], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function("ocp_jac_g", [w, pn], [g, J], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("ocp_hess_lag", [w, pn, lam_f, lam_g], [H],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+        }
+
     # ------------------------------------------------------------------ solver
     def _make_solver(
-        self, nlpsol_options: Mapping[str, Any] | None, expand: bool, jit: bool,
+        self, nlpsol_options: Mapping[str, Any] | None, mode: str, jit: bool,
         jit_flags: tuple[str, ...], jit_cache: str | Path | None, live: bool,
     ) -> None:
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+        reserved = _NLPSOL_RESERVED + (_STRUCTURED_FUNCTIONS if mode == "structured" else ())
         if nlpsol_options:
             if not isinstance(nlpsol_options, Mapping):
                 raise OptionError("nlpsol_options must be a mapping")
-            bad = [k for k in nlpsol_options if k in _NLPSOL_RESERVED]
+            bad = [k for k in nlpsol_options if k in reserved]
             if bad:
                 raise OptionError(f"nlpsol_options: set {bad} through the Problem arguments")
             opts.update(nlpsol_options)
         opts["ipopt"] = dict(self._ipopt)
-        opts["expand"] = expand
+        opts["expand"] = mode == "expand"
+        if mode == "structured":
+            opts.update(self._structured_derivatives())
         self._callback: _IterationCallback | None = None
         nlp = {"x": self._w, "p": self._pnlp, "f": self._J, "g": self._g}
         try:
@@ -779,7 +1014,8 @@ class Problem:
         if self._callback is not None:
             self._callback.solver = self._solver
         self.jit = jit
-        self.expand = expand
+        self.derivatives = mode
+        self.expand = mode == "expand"
 
     @property
     def solver(self) -> ca.Function:
@@ -1048,6 +1284,28 @@ class Problem:
                 lo, hi = _bound_pair(ph.bounds[cd.name], cd.name)
             U[:, j] = min(max(cd.default_guess(), lo), hi)
         return X, U
+
+
+def _derivative_mode(derivatives: str | None, expand: bool | None, jit: bool) -> str:
+    """The derivative mode from ``derivatives`` and the older ``expand`` flag."""
+    if derivatives is not None and derivatives not in DERIVATIVES:
+        raise OptionError(f"derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
+    if expand is not None and not isinstance(expand, bool):
+        raise OptionError(f"expand must be True or False, got {expand!r}")
+    if jit:
+        if expand:
+            raise OptionError("jit=True needs expand=False: expanded C is unrolled and takes gcc minutes")
+        if derivatives not in (None, "mx"):
+            raise OptionError(f"jit=True compiles CasADi's own MX derivatives: derivatives must be 'mx', "
+                              f"got {derivatives!r}")
+        return "mx"
+    if derivatives is None:
+        if expand is None:
+            return DEFAULT_DERIVATIVES
+        return "expand" if expand else "mx"
+    if expand is not None and expand != (derivatives == "expand"):
+        raise OptionError(f"expand={expand} contradicts derivatives={derivatives!r}")
+    return derivatives
 
 
 def _point(spec: Any) -> float | None:
