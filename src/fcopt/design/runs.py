@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 
+from fcopt.errors import SolverError
 from fcopt.plant import PlantConfig, build_plant, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.simulate import SimulationOptions, SimulationResult, Simulator, simulate_problem
@@ -57,7 +58,7 @@ class RigRuns:
         """Measuring time of one schedule (0 if the integrator fails for it)."""
         try:
             return self.run(schedule).measuring_time_s
-        except Exception:   # a search may propose a schedule the model cannot follow
+        except SolverError:   # a search may propose a schedule the integrator cannot follow
             return 0.0
 
 

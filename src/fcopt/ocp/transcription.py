@@ -53,7 +53,7 @@ _STRUCTURED_FUNCTIONS = ("grad_f", "jac_g", "hess_lag")
 #: them from SX derivatives of one interval per phase, "expand" expands the whole NLP to
 #: SX, "mx" leaves CasADi's AD on the MX graph.
 DERIVATIVES = ("structured", "expand", "mx")
-DEFAULT_DERIVATIVES = "mx"
+DEFAULT_DERIVATIVES = "structured"
 
 
 @dataclass(frozen=True)

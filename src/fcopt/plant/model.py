@@ -72,10 +72,6 @@ PARAMETER_KEYS: tuple[str, ...] = (
     "check_valve.time_constant_s",
 )
 
-#: Parameters whose values must be known when the model is built (they shape the grid scaling
-#: or enter formulas evaluated numerically); changing them needs a new build.
-_NUMERIC_ONLY = ("upstream.pipe_roughness_m", "cylinder.roughness_m")
-
 
 @dataclass(frozen=True)
 class StateInfo:
@@ -316,8 +312,6 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
     p = ca.SX.sym("p", len(PARAMETER_KEYS))
     valve_in = ca.SX.sym("valve_target")
     P = {k: p[i] for i, k in enumerate(PARAMETER_KEYS)}
-    for k in _NUMERIC_ONLY:
-        P[k] = float(problem.get(k))
     x = ref0 + sc * xs             # physical state
 
     t, s, v = x[0], x[1], x[2]
