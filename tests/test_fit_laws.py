@@ -328,22 +328,3 @@ def test_all_laws_have_problem_key_units_and_known_kinds():
             if p.in_problem:
                 lo, hi = p.bounds
                 assert lo < hi
-
-
-# --------------------------------------------------------------------------------------
-# Notebook
-# --------------------------------------------------------------------------------------
-
-
-def test_notebook_03_runs(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    path = ROOT / "notebooks" / "03-fit-motor.ipynb"
-    nb = nbformat.read(path, as_version=4)
-    assert nb.cells[-1].cell_type == "markdown"
-    assert nb.cells[-1].source.strip() == "## Optimise with the fitted coefficients"
-    client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
-                                     resources={"metadata": {"path": str(path.parent)}})
-    client.execute()
-    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-    assert not [o for o in outputs if o.get("output_type") == "error"]

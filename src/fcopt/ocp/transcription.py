@@ -278,6 +278,7 @@ class _Scatter:
 
 
 def _dm_to_csr(m: ca.DM) -> sp.csr_matrix:
+    """A CasADi DM as scipy CSR, explicit zeros dropped (they would add dead entries)."""
     colind, row = m.sparsity().get_ccs()
     A = sp.csc_matrix((np.asarray(m.nonzeros(), dtype=float), row, colind), shape=m.shape).tocsr()
     A.eliminate_zeros()
@@ -297,12 +298,27 @@ class Problem:
         IPOPT options (``print_level``, ``tol``, ``mu_strategy`` ...), merged over
         :data:`fcopt.ocp.solver.DEFAULT_IPOPT_OPTIONS`.
     nlpsol_options
-        Further CasADi ``nlpsol`` options (e.g. ``{"print_time": True}``).
+        Further CasADi ``nlpsol`` options (e.g. ``{"print_time": True}``); with
+        ``derivatives="structured"`` not ``grad_f``, ``jac_g`` or ``hess_lag`` (those are
+        the structured functions).
     expand
-        Expand the MX graph to SX before IPOPT. Default False: measured on a 20-state,
-        100-interval chain, expanding cost 0.7 s more build for 0.15 s less solve (300
-        SX instructions in f) and 16 s more build for 2.3 s less solve (3000 instructions).
-        Not with ``jit`` (expanded C is fully unrolled; gcc needs minutes).
+        Older switch for the derivative mode: True is ``derivatives="expand"``, False is
+        ``"mx"`` (the behaviour before ``derivatives`` existed); None (default) leaves the
+        choice to ``derivatives``. A value contradicting ``derivatives`` raises
+        :class:`~fcopt.errors.OptionError`.
+    derivatives
+        How IPOPT's gradient, constraint Jacobian and Hessian of the Lagrangian are made
+        (see :data:`DERIVATIVES`, docs/ocp.md "Derivatives"):
+
+        - "structured" (default): per phase, the SX Jacobian and Hessian of one interval,
+          ``map``-ped over the intervals and scattered into the sparse NLP matrices; the
+          few coupling rows and the Mayer term by CasADi's MX AD. Faster to build than
+          "mx" and about as fast per iteration as "expand" (benchmarks/bench_ocp.py).
+        - "expand": CasADi expands the whole NLP to SX (build grows with the model and
+          the mesh: 4.7-6.7 s on the Flow-Comparator problem).
+        - "mx": CasADi's AD on the MX graph (about twice the time per iteration there).
+
+        ``jit=True`` always compiles CasADi's own MX derivatives ("mx").
     jit
         Generate C for the (unexpanded) NLP functions and compile them with gcc, cached in
         ``jit_cache`` (default ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``) under a hash
@@ -608,7 +624,7 @@ class Problem:
     # ------------------------------------------------------------------ NLP
     def _interval_function(self, li: int) -> tuple[ca.Function, ca.Function | None]:
         """Defects and path values of one interval (one SX Function), and its quadrature."""
-        args, names, outs, quad = self._interval_exprs(li)
+        args, names, outs, quad = self._interval_sx[li] = self._interval_exprs(li)
         F = ca.Function(f"interval_{li}", args, outs, names, ["defect", "continuity", "path"])
         if quad is None:
             return F, None
@@ -691,7 +707,8 @@ class Problem:
         sym = Symbols(self)
         lagrange: list[ca.MX] = []
         snames = np.array([s.name for s in self._states], dtype=object)
-        # Mapped inputs of each phase's interval function, for the structured derivatives.
+        # Each phase's interval expressions and mapped inputs, for the structured derivatives.
+        self._interval_sx: dict[int, tuple[list[ca.SX], list[str], list[ca.SX], ca.SX | None]] = {}
         self._interval_inputs: list[tuple[Any, ...]] = []
         for L in self._layouts:
             ph, N = L.phase, L.n_int
@@ -860,6 +877,10 @@ class Problem:
         raise InputError(f"unknown parameter {name!r}")
 
     # ------------------------------------------------------------------ derivatives
+    def _mapped(self, fn: ca.Function, n: int) -> ca.Function:
+        """``fn`` mapped over ``n`` intervals (``fn`` itself for one)."""
+        return fn.map(n, self._map_mode) if n > 1 else fn
+
     def _structured_derivatives(self) -> dict[str, ca.Function]:
         """``grad_f``, ``jac_g`` and ``hess_lag`` for nlpsol, built from per-interval blocks.
 
@@ -892,7 +913,7 @@ class Problem:
         quads: list[ca.MX] = []
         for L in self._layouts:
             li, N = L.index, L.n_int
-            args, names, outs, quad = self._interval_exprs(li)
+            args, names, outs, quad = self._interval_sx[li]
             inputs = self._interval_inputs[li]
             # Rows of the stacked mapped inputs (all intervals) per interval and input entry.
             sizes = [a.numel() for a in args]
@@ -905,8 +926,14 @@ class Problem:
                     zrow_parts.append(np.broadcast_to(base + np.arange(n), (N, n)))
                     base += n
             zrow_all = np.hstack(zrow_parts)
+            # The inputs are affine in w, so their Jacobian A is constant: evaluate it once.
             Z = ca.vertcat(*[ca.vec(ca.MX(a)) for a in inputs])
-            A = _dm_to_csr(ca.Function("zmap", [w, pn], [ca.jacobian(Z, w)])(np.zeros(nw), np.zeros(pn.numel())))
+            dZ = ca.jacobian(Z, w)
+            if ca.depends_on(dZ, w):  # the block formulas below would be wrong
+                raise SolverError(f"phase {L.phase.name!r}: interval inputs are not affine in the NLP variables")
+            A = _dm_to_csr(ca.Function("zmap", [w, pn], [dZ])(np.zeros(nw), np.zeros(pn.numel())))
+            # Differentiate only by the inputs that vary with w (not h of a fixed duration,
+            # nor runtime parameters, which may be many).
             used = np.flatnonzero((np.diff(A.indptr)[zrow_all] > 0).any(axis=0))
             zrow = zrow_all[:, used]
             zs = ca.vertcat(*[ca.vec(a) for a in args])[used.tolist()]
@@ -921,14 +948,11 @@ class Problem:
                     grow[:, lo:lo + n] = offset[(li, o)] + np.arange(N)[:, None] * n + np.arange(n)[None, :]
                 lo += n
 
-            def mapped_fn(fn: ca.Function) -> ca.Function:
-                return fn.map(N, self._map_mode) if N > 1 else fn
-
             # Jacobian block dF/dz (values and block nonzeros from one evaluation).
             Jy = ca.jacobian(y, zs)
             r_e, c_e = (np.asarray(v, dtype=np.int64) for v in Jy.sparsity().get_triplet())
-            JF = mapped_fn(ca.Function(f"interval_jac_{li}", args, [*outs, Jy.nz[:]], names,
-                                       ["defect", "continuity", "path", "jac"]))
+            JF = self._mapped(ca.Function(f"interval_jac_{li}", args, [*outs, Jy.nz[:]], names,
+                                          ["defect", "continuity", "path", "jac"]), N)
             res = JF(*inputs)
             for o in range(len(outs)):
                 mapped_rows[(li, o)] = ca.vec(res[o])
@@ -943,7 +967,7 @@ class Problem:
                 extra.append(lam_q)
             Hb = ca.triu(ca.hessian(lag, zs)[0])
             a_e, b_e = (np.asarray(v, dtype=np.int64) for v in Hb.sparsity().get_triplet())
-            HF = mapped_fn(ca.Function(f"interval_hess_{li}", [*args, *extra], [Hb.nz[:]]))
+            HF = self._mapped(ca.Function(f"interval_hess_{li}", [*args, *extra], [Hb.nz[:]]), N)
             LAMY = ca.reshape(lam_g[grow.ravel().tolist()], m, N)
             hargs = [*inputs, LAMY] + ([lam_f / ref] if quad is not None else [])
             hess.add_pairs(ca.vec(HF(*hargs)), zrow[:, a_e].ravel(), zrow[:, b_e].ravel(),
@@ -951,7 +975,7 @@ class Problem:
             if quad is not None:
                 dq = ca.jacobian(quad, zs)
                 _, q_e = (np.asarray(v, dtype=np.int64) for v in dq.sparsity().get_triplet())
-                QF = mapped_fn(ca.Function(f"interval_quad_grad_{li}", args, [quad, dq.nz[:]]))
+                QF = self._mapped(ca.Function(f"interval_quad_grad_{li}", args, [quad, dq.nz[:]]), N)
                 q, dqv = QF(*inputs)
                 quads.append(ca.sum2(q))
                 grad.add_rows(ca.vec(dqv) / ref, np.zeros(N * q_e.size, dtype=np.int64),
