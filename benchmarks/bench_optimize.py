@@ -4,9 +4,9 @@ Measured in one run:
 
 * the whole verified collocation optimize (baselines, best constant voltage, kinematic bound,
   NLP build, IPOPT, verification by simulation on the problem grid, a finer grid and by
-  position), with the NLP built by CasADi's SX expansion (``expand``, no cache) and with the
-  compiled NLP from the JIT cache (``--jit``; the first build of a structure compiles with
-  gcc for minutes and is reported separately, later builds load the library);
+  position), with the default structured exact derivatives (per-interval SX blocks, no
+  compilation); with ``--jit`` also the compiled NLP from the JIT cache (the first build of a
+  structure compiles with gcc for minutes and is reported separately);
 * the NLP build time of both;
 * the same command with ``--method shooting`` (default budget of simulations): wall time
   and measuring time.
@@ -15,9 +15,9 @@ Measured in one run:
 baselines and verification inside both); ``time_ratio_vs_shooting`` = collocation measuring
 time / shooting measuring time. The last line reads
 ``bench_optimize: wall_s=<t> build_s=<b> speedup_vs_shooting=<r> time_ratio_vs_shooting=<q>``,
-with the JIT-cached configuration (the fastest) in ``wall_s`` and ``build_s``.
+with the default configuration in ``wall_s`` and ``build_s``.
 
-Run: ``python benchmarks/bench_optimize.py [--problem PATH] [--no-jit]``.
+Run: ``python benchmarks/bench_optimize.py [--problem PATH] [--jit]``.
 """
 
 from __future__ import annotations
@@ -43,17 +43,19 @@ def _run(problem, method, options):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problem", default=str(ROOT / "problems" / "prototype-116.toml"))
-    ap.add_argument("--no-jit", action="store_true", help="skip the JIT configuration (no gcc)")
+    ap.add_argument("--jit", action="store_true", help="also time the compiled, cached NLP (needs gcc; the first "
+                                                         "build of a structure compiles for minutes)")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     print(f"problem: {problem.name}")
 
-    wall_exp, res_exp = _run(problem, "collocation", {"jit": False})
-    print(f"collocation (expand, no cache): wall {wall_exp:.2f} s, build {res_exp.solver['build_time_s']:.2f} s, "
-          f"solve {res_exp.solver['solve_time_s']:.2f} s, {res_exp.solver['iterations']} iterations, "
-          f"measuring time {res_exp.measuring_time_s:.4f} s, verified {res_exp.verified}")
-    best = (wall_exp, res_exp)
-    if not args.no_jit:
+    wall_def, res_def = _run(problem, "collocation", {"jit": False})
+    print(f"collocation (default: structured derivatives): wall {wall_def:.2f} s, build "
+          f"{res_def.solver['build_time_s']:.2f} s, solve {res_def.solver['solve_time_s']:.2f} s, "
+          f"{res_def.solver['iterations']} iterations, measuring time {res_def.measuring_time_s:.4f} s, "
+          f"verified {res_def.verified}")
+    best = (wall_def, res_def)
+    if args.jit:
         t0 = time.perf_counter()
         _, res_cold = _run(problem, "collocation", {"jit": True})   # compiles on a cache miss
         cold = time.perf_counter() - t0
@@ -63,7 +65,6 @@ def main() -> None:
         print(f"collocation (JIT, cached): wall {wall_jit:.2f} s, build {res_jit.solver['build_time_s']:.2f} s, "
               f"solve {res_jit.solver['solve_time_s']:.2f} s, {res_jit.solver['iterations']} iterations, "
               f"measuring time {res_jit.measuring_time_s:.4f} s, verified {res_jit.verified}")
-        best = (wall_jit, res_jit)
     wall_sh, res_sh = _run(problem, "shooting", {})
     print(f"shooting: wall {wall_sh:.2f} s ({res_sh.shooting.n_simulations} simulations, search "
           f"{res_sh.shooting.wall_time_s:.2f} s), measuring time {res_sh.measuring_time_s:.4f} s")

@@ -186,8 +186,10 @@ class MeasuringTimeOCP:
                            boundary=[ocp.BoundaryConstraint("valve closes at close_dp", valve_closes)],
                            control_form="linear", degree=settings["degree"], scheme=settings["scheme"])
         t0 = time.perf_counter()
+        # structured exact derivatives (per-interval SX blocks, 0.3 s to build) unless the
+        # compiled, cached NLP is asked for (--jit)
         self.nlp = self.ocp.build(linear_solver=settings["linear_solver"], ipopt_options=IPOPT_OPTIONS,
-                                  jit=settings["jit"], expand=not settings["jit"])
+                                  jit=settings["jit"], derivatives="mx" if settings["jit"] else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
 

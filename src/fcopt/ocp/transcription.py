@@ -1314,8 +1314,11 @@ def _derivative_mode(derivatives: str | None, expand: bool | None, jit: bool) ->
     """The derivative mode from ``derivatives`` and the older ``expand`` flag."""
     if derivatives is not None and derivatives not in DERIVATIVES:
         raise OptionError(f"derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
-    if expand is not None and not isinstance(expand, bool):
-        raise OptionError(f"expand must be True or False, got {expand!r}")
+    if expand is not None:
+        # bool() as before derivatives existed, for 0/1 and numpy booleans; not for strings.
+        if not isinstance(expand, (bool, int, np.bool_)) or expand not in (0, 1):
+            raise OptionError(f"expand must be True or False, got {expand!r}")
+        expand = bool(expand)
     if jit:
         if expand:
             raise OptionError("jit=True needs expand=False: expanded C is unrolled and takes gcc minutes")
