@@ -175,3 +175,24 @@ def test_collocation_targets_other_problems(name):
     if name == "prototype-065":
         assert res.measuring_time_s >= 0.95 * res.bound.bound_s
         assert res.measuring_time_s >= 1.9 * res.best_constant.measuring_time_s
+
+
+def test_refinement_repairs_a_failed_verification(problem_116):
+    """Without a margin the first optimum breaches the band between nodes and in simulation;
+    the verify-refine loop splits intervals, widens the margin and ends verified."""
+    res = optimize_problem(problem_116, method="collocation", options={"margin_pa": 0.0})
+    history = res.solver["history"]
+    assert len(history) >= 2 and history[1]["reason"]          # the first solve failed verification
+    assert res.verified, res.verification.message
+    assert history[-1]["intervals"][2] > history[0]["intervals"][2]
+
+
+def test_unverified_result_exits_3_and_keeps_results(tmp_path):
+    """No margin and no refinement: reported as unverified, exit code 3, results written."""
+    out = tmp_path / "unverified"
+    res = CliRunner().invoke(app, ["optimize", P116, "--margin-pa", "0", "--max-refinements", "0",
+                                   "--out", str(out), "-q"])
+    assert res.exit_code == 3, res.output
+    assert "not verified" in res.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verified"] is False and summary["verification_message"]

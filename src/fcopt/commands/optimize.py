@@ -81,6 +81,8 @@ def optimize(
                                                "(pardiso and HSL are refused)")] = "mumps",
     margin_pa: Annotated[float, typer.Option("--margin-pa", help="Collocation solves with |dp| <= dp_max - margin "
                                              "and verifies at dp_max")] = 4.0,
+    max_refinements: Annotated[int, typer.Option("--max-refinements", min=0, help="Re-solves on a refined mesh "
+                                                 "(and a 1 Pa wider margin) while verification fails")] = 2,
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
@@ -94,7 +96,8 @@ def optimize(
     folder = out_dir(out, prob.name, "optimize")
     with _ProgressView(quiet) as view:
         options = ({"max_simulations": shooting_budget} if method is Method.shooting else
-                   {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa})
+                   {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa,
+                    "max_refinements": max_refinements})
         result = optimize_problem(prob, method=method.value, progress=view, options=options)
 
     def write(tmp: Path):

@@ -409,6 +409,7 @@ class CollocationSession:
                                "optimisation_cells_pipe": mt.settings["cells_pipe"],
                                "intervals": [ph.n_intervals for ph in mt.ocp.phases],
                                "degree": mt.settings["degree"], "scheme": mt.settings["scheme"],
+                               "derivatives": mt.nlp.derivatives,
                                "verification_cells_per_volume": self.problem.grid.cells_per_volume},
         }
         return CollocationResult(profile_time=mt.profile(sol), predicted_measuring_time_s=float(sol.durations[2]),
