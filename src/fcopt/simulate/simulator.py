@@ -1,10 +1,10 @@
 """Forward simulation of the plant with SUNDIALS CVODES (through CasADi), with events.
 
-The check valve's hysteresis is exact: the valve state is an integrator state with zero
-derivative that a zero-crossing event toggles (opens at ``open_dp_pa``, closes at
-``close_dp_pa``). The end of the stroke (or a piston running back into the inlet's dead
-volume) is a terminal event: a ``stopped`` flag freezes every state, and the outputs are cut
-at the stop time. The same plant Function as the optimiser's is integrated.
+The check valve's hysteresis is exact: its target (open or closed) is a parameter of each
+integrator call, toggled at zero crossings of dp - close_dp (when open) or open_dp - dp (when
+closed), located to 1e-9 s. The end of the stroke (or a piston running back into the inlet's
+dead volume) is a terminal event that ends the run at its exact time. The same plant Function
+as the optimiser's is integrated.
 """
 
 from __future__ import annotations
@@ -129,20 +129,23 @@ class Simulator:
                                         x[1] > options.min_position_m - 0.05), 1.0, 0.0)
         ode = alive * h * plant.f(x, u_expr, pp, valve)
         names = plant.parameter_names
+        # event indicators, positive while nothing happens, as one Function of (dp, s): used on
+        # the output samples of every chunk and, through the state, to locate a crossing
+        dp_s, s_s, v_s = ca.SX.sym("dp"), ca.SX.sym("s"), ca.SX.sym("valve")
         open_dp = pp[names.index("check_valve.open_dp_pa")]
         close_dp = pp[names.index("check_valve.close_dp_pa")]
-        dp = plant.dp(x, pp)
         if plant.config.valve_enabled:
-            valve_zero = (valve * (dp - close_dp) + (1.0 - valve) * (open_dp - dp)) / _VALVE_SCALE_PA
+            valve_zero = (v_s * (dp_s - close_dp) + (1.0 - v_s) * (open_dp - dp_s)) / _VALVE_SCALE_PA
         else:
-            valve_zero = 1.0 + 0.0 * dp
-        s = x[1]
-        zero = ca.vertcat(valve_zero, options.stop_position_m - s, s - options.min_position_m)
-        self._zero = ca.Function("event_indicators", [x, params], [zero])
+            valve_zero = 1.0 + 0.0 * dp_s
+        g = ca.vertcat(valve_zero, options.stop_position_m - s_s, s_s - options.min_position_m)
+        indicators = ca.Function("event_indicators_dp_s", [dp_s, s_s, v_s, pp], [g])
+        self._indicators_map = indicators.map(self.CHUNK_OUTPUTS)
+        self._indicators_one = indicators
+        self._zero = ca.Function("event_indicators", [x, params], [indicators(plant.dp(x, pp), x[1], valve, pp)])
         self._dp_row = OUTPUT_NAMES.index("dp_pa")
         self._s_row = OUTPUT_NAMES.index("s_m")
-        self._open_dp_index = names.index("check_valve.open_dp_pa")
-        self._close_dp_index = names.index("check_valve.close_dp_pa")
+        self._np = plant.p_nominal.size
         dae = {"x": x, "p": params, "ode": ode}
         opts = {"abstol": options.atol, "reltol": options.rtol, "max_order": options.max_order,
                 "max_num_steps": options.max_num_steps, "disable_internal_warnings": True}
@@ -198,16 +201,9 @@ class Simulator:
         return t_left + hi, x_hi
 
     def _indicators(self, y: np.ndarray, valve: float, p: np.ndarray) -> np.ndarray:
-        """Event indicators from output columns (same formulas as the ``event_indicators``
-        Function, which locates the crossings): valve, end of stroke, running back."""
-        dp = y[self._dp_row]
-        s = y[self._s_row]
-        if self.plant.config.valve_enabled:
-            close_dp, open_dp = p[self._close_dp_index], p[self._open_dp_index]
-            g_valve = (valve * (dp - close_dp) + (1.0 - valve) * (open_dp - dp)) / _VALVE_SCALE_PA
-        else:
-            g_valve = np.ones_like(dp)
-        return np.vstack([g_valve, self.options.stop_position_m - s, s - self.options.min_position_m])
+        """Event indicators on output columns: valve, end of stroke, running back."""
+        fn = self._indicators_map if y.shape[1] == self.CHUNK_OUTPUTS else self._indicators_one.map(y.shape[1])
+        return np.array(fn(y[self._dp_row][None, :], y[self._s_row][None, :], valve, p))
 
     def run(self, p: np.ndarray, x0: np.ndarray, valve_open0: float, q: np.ndarray | None = None) -> Trajectory:
         """Integrate from ``x0`` (scaled) with parameters ``p`` and schedule values ``q``.
