@@ -71,7 +71,6 @@ class CollocationResult:
     max_abs_dp_between_nodes_pa : largest |dp| of the collocation polynomials in the
         measuring phase, sampled between the nodes.
     stats : JSON-safe solver statistics and settings.
-    shooting : always None (kept for the optimize summary).
     """
 
     profile_time: VoltageProfile
@@ -79,7 +78,6 @@ class CollocationResult:
     durations_s: tuple[float, float, float]
     max_abs_dp_between_nodes_pa: float
     stats: dict
-    shooting: None = None
 
 
 class MeasuringTimeOCP:
@@ -466,9 +464,3 @@ class CollocationSession:
         return None, (f"{prob.name}: infeasible: {why}. Relaxed problem ({duration:g} s of measurement): the smallest "
                 f"achievable max |dp| is {band:.1f} Pa (> dp_max {prob.limits.dp_max_pa:g} Pa); the voltage is at its "
                 f"upper bound at {100 * at_max:.0f} % of the mesh points; active constraints: {top or 'none'}")
-
-
-def solve_measuring_time(problem: Problem, *, best_voltage_v: float | None = None,
-                         progress: Callable[[str, dict], None] | None = None, **options) -> CollocationResult:
-    """Maximise the measuring time by collocation (one solve, no verification)."""
-    return CollocationSession(problem, best_voltage_v=best_voltage_v, progress=progress, **options).first()

@@ -154,39 +154,37 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
                                best_coarse.evaluations)
     bound = kinematic_bound(runs)
     shooting = None
+
+    def verify(profile, predicted=float("nan"), between_nodes=float("nan")):
+        say("verify", {})
+        return verify_profile(problem, profile, runs=runs, predicted_measuring_time_s=predicted,
+                              between_nodes_dp_pa=between_nodes)
+
     if method == "shooting":
         shooting = shooting_search(runs, max_simulations=budget,
                                    progress=lambda n, t: say("shooting", {"simulations": n, "best_s": t,
                                                                           "budget": budget}))
-        duration = problem.simulation.duration_s
-        profile_time = shooting.profile.to_profile(duration)
-        predicted = float("nan")
+        profile_time = shooting.profile.to_profile(problem.simulation.duration_s)
         solver = {"method": "shooting", "n_simulations": shooting.n_simulations,
                   "wall_time_s": shooting.wall_time_s, "search": "bounded Nelder-Mead with restarts",
                   "settings": {"max_simulations": budget}, "discretisation": {
                       "cells_per_volume": problem.grid.cells_per_volume, "cells_pipe": problem.grid.cells_pipe}}
+        report, sim, prof_pos = verify(profile_time)
     else:
         from fcopt.design.collocation import CollocationSession
 
         session = CollocationSession(problem, best_voltage_v=best.voltage_v, progress=say, coarse_runs=coarse,
                                      **options)
         colloc = session.first()
-        say("verify", {})
-        report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=runs,
-                                               predicted_measuring_time_s=colloc.predicted_measuring_time_s,
-                                               between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
+        report, sim, prof_pos = verify(colloc.profile_time, colloc.predicted_measuring_time_s,
+                                       colloc.max_abs_dp_between_nodes_pa)
         # refine and re-solve while simulation and collocation disagree
         while not report.verified and session.can_refine():
             colloc = session.refine(report.message)
-            say("verify", {})
-            report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=runs,
-                                                   predicted_measuring_time_s=colloc.predicted_measuring_time_s,
-                                               between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
+            report, sim, prof_pos = verify(colloc.profile_time, colloc.predicted_measuring_time_s,
+                                           colloc.max_abs_dp_between_nodes_pa)
         profile_time = colloc.profile_time
         solver = colloc.stats
-    if method == "shooting":
-        say("verify", {})
-        report, sim, prof_pos = verify_profile(problem, profile_time, runs=runs, predicted_measuring_time_s=predicted)
     return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
                           verified=report.verified, verification=report, profile_time=profile_time,
                           profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,

@@ -82,8 +82,3 @@ class PeakReturnRamp:
         t = np.array(knots)
         return VoltageProfile(by="time", knots=tuple(float(v) for v in t),
                               voltages_v=tuple(float(v) for v in self.voltage_at(t)))
-
-    def sampled(self, t_end_s: float, n: int = 400):
-        """The profile as (t, U) samples, e.g. for a profile CSV."""
-        t = np.linspace(0.0, t_end_s, n)
-        return t, self.voltage_at(t)
