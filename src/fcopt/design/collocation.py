@@ -91,13 +91,17 @@ class MeasuringTimeOCP:
     """
 
     def __init__(self, problem: Problem, settings: dict, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None):
+                 relaxed_duration_s: float | None = None, plant=None):
         self.problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
         cfg = replace(PlantConfig.from_problem(problem), cells_per_volume=settings["cells_per_volume"],
                       cells_pipe=settings["cells_pipe"])
-        self.plant = plant = build_plant(problem, cfg)
+        # a plant of the same structure (e.g. the coarse simulations') is reused, not rebuilt
+        if plant is None or (plant.config.cells_per_volume, plant.config.cells_pipe) != (
+                cfg.cells_per_volume, cfg.cells_pipe):
+            plant = build_plant(problem, cfg)
+        self.plant = plant
         self.p = plant.parameters(problem)
         names = plant.parameter_names
         self._i_close = names.index("check_valve.close_dp_pa")
@@ -295,7 +299,8 @@ class CollocationSession:
         self.say("collocation", {"message": "building the NLP" + (
             " (JIT: the first build of a structure compiles for ~2-3 min, then it is cached)"
             if settings["jit"] else "")})
-        mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s)
+        reuse = self._coarse_runs.plant if self._coarse_runs is not None else None
+        mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s, plant=reuse)
         self.build_time_s += mt.build_time_s
         return mt
 

@@ -581,23 +581,20 @@ class Problem:
     def _layout_bounds(self, L: _Layout) -> None:
         ph = L.phase
         nx, nu = self.n_x, self.n_u
-        xlb = np.empty(nx)
-        xub = np.empty(nx)
-        for j, s in enumerate(self._states):
-            lo, hi = s.lower, s.upper
-            if s.name in ph.bounds:
-                lo, hi = _bound_pair(ph.bounds[s.name], f"phase {ph.name!r} bounds[{s.name!r}]")
-            xlb[j], xub[j] = _scaled_bounds(lo, hi, s)
+        def scaled(decls):
+            lb, ub = np.empty(len(decls)), np.empty(len(decls))
+            for j, v in enumerate(decls):
+                lo, hi = v.lower, v.upper
+                if v.name in ph.bounds:
+                    lo, hi = _bound_pair(ph.bounds[v.name], f"phase {ph.name!r} bounds[{v.name!r}]")
+                lb[j], ub[j] = _scaled_bounds(lo, hi, v)
+            return lb, ub
+
+        xlb, xub = scaled(self._states)
         L.x_lb = np.repeat(xlb[:, None], L.n_nodes, axis=1)
         L.x_ub = np.repeat(xub[:, None], L.n_nodes, axis=1)
         n_c = L.U.shape[1]
-        ulb = np.empty(nu)
-        uub = np.empty(nu)
-        for j, cd in enumerate(self._controls):
-            lo, hi = cd.lower, cd.upper
-            if cd.name in ph.bounds:
-                lo, hi = _bound_pair(ph.bounds[cd.name], f"phase {ph.name!r} bounds[{cd.name!r}]")
-            ulb[j], uub[j] = _scaled_bounds(lo, hi, cd)
+        ulb, uub = scaled(self._controls)
         L.u_lb = np.repeat(ulb[:, None], n_c, axis=1)
         L.u_ub = np.repeat(uub[:, None], n_c, axis=1)
         for where, col in (("initial", 0), ("final", -1)):
