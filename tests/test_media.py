@@ -361,9 +361,13 @@ def test_real_gas_matches_coolprop(name):
     # Enthalpy differences to 50 J/kg, i.e. 0.02 K of temperature at cp ~ 2.2 kJ/(kg K)
     # (measured <= 3 J/kg).
     assert worst["dh"] <= 50.0, worst
-    # Viscosity to 1 %: CoolProp's own correlations are uncertain by 2-3 %, and mu only
-    # enters the Reynolds number of friction laws (measured <= 0.07 %).
-    assert worst["mu"] <= 1e-2, worst
+    # Viscosity to 3 %, the reference's own uncertainty: the methane viscosity correlations
+    # behind CoolProp are stated to 2-3 % in the dense gas, and two releases inside the declared
+    # range disagree by 2 % here (7.2, friction theory of Quinones-Cisneros and Deiters 2006:
+    # surrogate within 0.07 %; 8.1, the REFPROP 10.1 correlation: surrogate within 2.0 %). mu
+    # only enters the Reynolds number of the friction laws, where 3 % changes a pressure loss by
+    # under 1 % in the turbulent range.
+    assert worst["mu"] <= 3e-2, worst
 
 
 def _coolprop_critical_flow_factor_by_pressure(cp, state, p0, T0):
