@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import casadi as ca
 
-from fcopt.components.smooth import logistic_step, smooth_signed_sqrt
+from fcopt.components.smooth import logistic_step, smooth_one_sided_sqrt
 
 
 def check_valve_mass_flow(dp_pa, rho, open_fraction, area_m2, zeta, dp_width_pa: float):
-    """Mass flow through the (partly) open check valve, dp = zeta rho/2 v**2.
+    """Mass flow through the (partly) open check valve, volume 1 -> 2 only.
 
-    ``open_fraction`` is 1 when open and 0 when closed; the simulator switches it by events
-    with the exact hysteresis (opens at ``open_dp``, closes at ``close_dp``).
+    m = f A sqrt(2 rho max(dp, 0) / zeta): a check valve passes no gas backwards, whatever
+    its plate's position. ``open_fraction`` f is 1 when open and 0 when closed; the simulator
+    switches its target by events with the exact hysteresis (opens at ``open_dp``, closes at
+    ``close_dp``). The square root is smoothed over ``dp_width_pa`` (see
+    :func:`~fcopt.components.smooth.smooth_one_sided_sqrt`), which keeps it >= 0 everywhere.
     """
-    return open_fraction * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_signed_sqrt(dp_pa, dp_width_pa)
+    return open_fraction * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_one_sided_sqrt(dp_pa, dp_width_pa)
 
 
 def smooth_open_fraction(dp_pa, close_dp_pa, valve_width_pa: float):

@@ -44,6 +44,30 @@ def smooth_signed_sqrt(x, width: float):
     return x / (x * x + width * width) ** 0.25
 
 
+def smooth_relu(x, width: float):
+    """``max(x, 0)`` approximated by ``(x + sqrt(x**2 + width**2)) / 2``; exact for ``width == 0``.
+
+    Positive everywhere (it decays like width**2 / (4|x|) for x << -width), so a flow law built
+    on it never changes sign.
+    """
+    if _is_zero(width):
+        return ca.fmax(x, 0.0)
+    return 0.5 * (x + ca.sqrt(x * x + width * width))
+
+
+def smooth_one_sided_sqrt(x, width: float):
+    """``sqrt(max(x, 0))`` with a finite slope at 0, never negative.
+
+    ``r / (r**2 + width**2)**(1/4)`` with ``r = smooth_relu(x, width)``: linear in r for
+    r << width (the laminar limit of an orifice), equal to sqrt(x) to relative order
+    (width/x)**2 for x >> width, and of order width**(3/2) / |x| for x << -width.
+    """
+    if _is_zero(width):
+        return ca.sqrt(ca.fmax(x, 0.0))
+    r = smooth_relu(x, width)
+    return r / (r * r + width * width) ** 0.25
+
+
 def logistic_step(x, width: float):
     """Heaviside step ``x > 0`` approximated by ``1 / (1 + exp(-x / width))``."""
     if _is_zero(width):

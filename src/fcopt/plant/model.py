@@ -141,7 +141,7 @@ OUTPUTS: tuple[tuple[str, str, str], ...] = (
     ("motor_force_n", "N", "linear-motor force"),
     ("gas_velocity_m_per_s", "m/s", "nozzle volume flow over the bore area (the velocity to match)"),
     ("inflow_velocity_m_per_s", "m/s", "gas velocity entering the cylinder"),
-    ("meter_flow_m3_per_h", "m3/h", "volume flow through the turbine meter at supply state"),
+    ("meter_flow_m3_per_h", "m3/h", "volume flow through the turbine meter at the meter's state"),
     ("nozzle_kg_per_s", "kg/s", "mass flow through the nozzle bank"),
     ("inflow_kg_per_s", "kg/s", "mass flow from the supply"),
     ("gas_mass_kg", "kg", "gas mass in pipe and cylinder"),
@@ -150,6 +150,13 @@ OUTPUTS: tuple[tuple[str, str, str], ...] = (
     ("rolling_resistance_n", "N", "rolling resistance"),
     ("sensor_v_m_per_s", "m/s", "flow-sensor velocity in the piston (inverse of eq. 5)"),
     ("valve_open", "-", "check valve open fraction"),
+    ("meter_pressure_pa", "Pa", "static pressure at the turbine meter (supply minus the filter loss)"),
+    ("meter_temperature_k", "K", "gas temperature at the turbine meter (the supply temperature)"),
+    ("meter_density_kg_per_m3", "kg/m3", "gas density at the turbine meter"),
+    ("upstream_gas_mass_kg", "kg", "gas mass between the meter and the piston (feed pipe and volume 1)"),
+    ("volume1_pressure_pa", "Pa", "mean pressure of volume 1 (cells of equal length)"),
+    ("volume1_temperature_k", "K", "mean temperature of volume 1"),
+    ("volume1_density_kg_per_m3", "kg/m3", "mean density of volume 1"),
 )
 OUTPUT_NAMES: tuple[str, ...] = tuple(o[0] for o in OUTPUTS)
 
@@ -364,6 +371,10 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         zeta_in = P["upstream.filter_zeta"] + P["upstream.meter_zeta"]
         dp_loss0 = friction.loss_pressure_drop_pa(zeta_in, rho_f0, v_f0, vw) + friction.friction_pressure_drop_pa(
             mp[0], rho_f0, mup[0], D_p, A_p, 0.5 * lenp, rough_p, vw)
+        # the meter sits behind the filter: its static pressure is the supply's minus the
+        # filter's loss; throttling keeps the temperature (ideal gas; the real-gas Joule-Thomson
+        # change over tens of Pa is below 1e-4 K)
+        p_meter = p_in - friction.loss_pressure_drop_pa(P["upstream.filter_zeta"], rho_in, mp[0] / (rho_in * A_p), vw)
         inert0 = (P["upstream.inlet_length_m"] + 0.5 * lenp) / A_p
         dm_pipe.append((p_in - pp[0] - 0.5 * rhop[0] * vp_c[0] ** 2 - dp_loss0) / inert0)
         for k in range(1, Np):
@@ -402,6 +413,7 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         h_into_cyl = h1[0]
         inflow = 0.0 * v
         mp = ca.SX(0, 1)
+        p_meter = p_in + 0.0 * v
 
     # ---- piston coupling: leakage and check valve ----------------------------------------------
     dp_piston = p1[N - 1] - p2[0]
@@ -536,9 +548,25 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
             gas_mass = gas_mass + sum(x[idx["rho_pipe"]][k] for k in range(Np)) * A_p * lenp
         sensor_v = leakage.sensor_velocity_from_leak(leak_vol, problem.leakage.sensor_c_m_s, problem.leakage.sensor_d_m2)
         inflow_v = mdot_into_cyl / (rho1[0] * A_c)
-        y = ca.vertcat(s, v, dp_piston, u, p1[N - 1], p2[0], T1[N - 1], T2[0], leak_mass, valve_m, f_motor,
-                       V_N / A_c + 0.0 * v, inflow_v, inflow / rho_in * 3600.0, mdot_out, inflow, gas_mass,
-                       ramp, f_cable, f_roll, sensor_v, valve_fraction)
+        rho_meter = _density_symbolic(medium, props, p_meter, T_in, rho_ref)
+        upstream_mass = sum(rho1[i] for i in range(N)) * A_c * len1
+        if Np:
+            upstream_mass = upstream_mass + sum(x[idx["rho_pipe"]][k] for k in range(Np)) * A_p * lenp
+        values = {
+            "s_m": s, "v_m_per_s": v, "dp_pa": dp_piston, "u_v": u, "p1_pa": p1[N - 1], "p2_pa": p2[0],
+            "T1_k": T1[N - 1], "T2_k": T2[0], "leak_kg_per_s": leak_mass, "valve_kg_per_s": valve_m,
+            "motor_force_n": f_motor, "gas_velocity_m_per_s": V_N / A_c + 0.0 * v,
+            "inflow_velocity_m_per_s": inflow_v, "meter_flow_m3_per_h": inflow / rho_meter * 3600.0,
+            "nozzle_kg_per_s": mdot_out, "inflow_kg_per_s": inflow, "gas_mass_kg": gas_mass,
+            "ramp_fraction": ramp, "cable_drag_n": f_cable, "rolling_resistance_n": f_roll,
+            "sensor_v_m_per_s": sensor_v, "valve_open": valve_fraction,
+            "meter_pressure_pa": p_meter, "meter_temperature_k": T_in + 0.0 * v,
+            "meter_density_kg_per_m3": rho_meter, "upstream_gas_mass_kg": upstream_mass,
+            "volume1_pressure_pa": sum(p1) / N, "volume1_temperature_k": sum(T1[i] for i in range(N)) / N,
+            "volume1_density_kg_per_m3": sum(rho1[i] for i in range(N)) / N,
+        }
+        # keyed by name and assembled in the order of OUTPUTS, so the two cannot drift apart
+        y = ca.vertcat(*(values[name] for name in OUTPUT_NAMES))
         return xdot_scaled, y
 
     xdot_sw, y_sw = assemble(valve_in)

@@ -20,7 +20,9 @@ CSV_COLUMNS: tuple[str, ...] = (
     "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
     "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s", "inflow_velocity_m_per_s",
     "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "ramp_fraction", "cable_drag_n",
-    "rolling_resistance_n", "sensor_v_m_per_s",
+    "rolling_resistance_n", "sensor_v_m_per_s", "inflow_kg_per_s", "meter_pressure_pa", "meter_temperature_k",
+    "meter_density_kg_per_m3", "upstream_gas_mass_kg", "volume1_pressure_pa", "volume1_temperature_k",
+    "volume1_density_kg_per_m3",
 )
 
 
