@@ -30,7 +30,9 @@ import numpy as np
 
 from fcopt.plant import build_plant, steady_initial_state
 from fcopt.problem import load_problem
-from fcopt.simulate import ConstantVoltage, SimulationOptions, Simulator, measuring_window, simulate_problem
+from fcopt.simulate import (ConstantVoltage, SimulationOptions, Simulator, WindowCriteria, measuring_window,
+                            simulate_problem)
+from fcopt.simulate.simulator import output_series
 from fcopt.studies.verification import event_segments, radau_functions, radau_replay
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,8 +58,8 @@ def _best(fn, repeat: int) -> tuple[float, object]:
 def cvodes_replay(plant, schedule, p, reference, options, *, record_time: bool = False):
     """The reference run's segments with one CVODES integrator each (built here, not timed).
 
-    Returns (integrators, call) where call() integrates all segments and returns the states
-    on the output grid plus the summed CVODES statistics.
+    Returns call, which integrates all segments and returns the times, the states on the output
+    grid, the summed CVODES statistics and the valve target of every sample.
     """
     x = ca.SX.sym("x", plant.nx)
     target = ca.SX.sym("valve_target")
@@ -74,17 +76,18 @@ def cvodes_replay(plant, schedule, p, reference, options, *, record_time: bool =
 
     def call():
         xk = np.asarray(reference.initial.x, dtype=float)
-        ts, xs, stats = [], [], {}
+        ts, xs, gs, stats = [], [], [], {}
         for a, b, g, integ in segments:
             res = np.array(integ(x0=xk, p=g)["xf"])
             grid = np.unique(np.r_[t_ref[(t_ref > a) & (t_ref < b)], b])
             ts.append(np.r_[a, grid])
             xs.append(np.hstack([xk[:, None], res]))
+            gs.append(np.full(grid.size + 1, float(g)))
             for k, v in integ.stats().items():
                 if isinstance(v, (int, float)) and (k.startswith("n") or k.startswith("t_wall")):
                     stats[k] = stats.get(k, 0) + v
             xk = res[:, -1]
-        return np.concatenate(ts), np.hstack(xs), stats
+        return np.concatenate(ts), np.hstack(xs), stats, np.concatenate(gs)
 
     return call
 
@@ -140,15 +143,14 @@ def main(argv=None) -> int:
     wall_cv, wall_sp, radau = float("inf"), float("inf"), None
     for k in range(args.repeat):
         t0 = time.perf_counter()
-        t_cv, x_cv, st_cv = replay()
+        t_cv, x_cv, st_cv, g_cv = replay()
         wall_cv = min(wall_cv, time.perf_counter() - t0)
         if k < n_scipy:
             run = radau_replay(problem, plant, schedule, reference, p=p, functions=funcs)
             wall_sp, radau = min(wall_sp, run.wall_time_s), radau or run
-    dp_cv = np.array(plant.dp.map(t_cv.size)(x_cv, ca.repmat(ca.DM(p), 1, t_cv.size))).ravel()
-    phys = plant.unscale(x_cv)
-    win_cv = measuring_window(t_cv, dp_cv, phys[plant.index["s"]], phys[plant.index["v"]],
-                              dp_max_pa=problem.limits.dp_max_pa, end_position_m=problem.cylinder.end_of_measurement_m)
+    out_cv = output_series(plant, schedule, x_cv, p, g_cv)
+    out_cv["t_s"] = t_cv
+    win_cv = measuring_window(out_cv, WindowCriteria.from_problem(problem, plant.nominal_mass_flow_kg_per_s))
     T_sim, T_cv, T_sp = reference.window.duration_s, win_cv.duration_s, radau.window.duration_s
     ratio = wall_sp / wall_cv
     print(f"same {len(segs)} event segments, same output grid, rtol {options.rtol:g}, atol {options.atol:g}:")

@@ -15,9 +15,9 @@ from fcopt.components import friction, leakage, motor, smooth
 def test_smooth_forms_converge_to_exact_laws(x):
     """Error falls with the width and vanishes at width 0 (the exact law)."""
     exact = {"sign": math.copysign(1.0, x), "abs": abs(x), "ssqrt": math.copysign(math.sqrt(abs(x)), x),
-             "step": 1.0 if x > 0 else 0.0}
+             "step": 1.0 if x > 0 else 0.0, "relu": max(x, 0.0), "osqrt": math.sqrt(max(x, 0.0))}
     funcs = {"sign": smooth.smooth_sign, "abs": smooth.smooth_abs, "ssqrt": smooth.smooth_signed_sqrt,
-             "step": smooth.logistic_step}
+             "step": smooth.logistic_step, "relu": smooth.smooth_relu, "osqrt": smooth.smooth_one_sided_sqrt}
     for name, fn in funcs.items():
         errors = [abs(float(fn(x, w)) - exact[name]) for w in (1e-1, 1e-2, 1e-3)]
         assert errors[2] < errors[0] or errors[0] < 1e-12, (name, errors)
@@ -85,12 +85,36 @@ def test_annular_gap_laminar_limit_and_couette():
 
 def test_motor_law_and_ramp():
     """Eq. (16): zero force at v = v_S U (no offset), slope -alpha (I - I_S)/U; ramp 10 % / 90 %."""
-    alpha, c, i_s, vs = 89.0, 4.835, 3.88, 0.3725
+    alpha, current, i_s, vs = 89.0, 4.3, 3.88, 0.51
     u = 1.95
-    current = float(motor.motor_current_a(u, c))
     assert float(motor.motor_force_n(vs * u, u, alpha, current, i_s, vs, 0.0)) == pytest.approx(0.0, abs=1e-12)
     slope = float(motor.motor_force_n(0.1, u, alpha, current, i_s, vs, 0.0)) - float(
         motor.motor_force_n(0.0, u, alpha, current, i_s, vs, 0.0))
     assert slope / 0.1 == pytest.approx(-alpha * (current - i_s) / u, rel=1e-12)
     assert float(motor.inverter_ramp(0.468, 0.468, 0.264)) == pytest.approx(0.1, rel=1e-9)
     assert float(motor.inverter_ramp(0.468 + 0.264, 0.468, 0.264)) == pytest.approx(0.9, rel=1e-9)
+    # one current at every voltage: the thrust at standstill is alpha (I - I_S) v_S r(t) whatever U
+    # is (the paper's Fig. 6, the same start-up acceleration at every control voltage)
+    for ramp in (0.1, 0.5, 1.0):
+        forces = [float(motor.motor_force_n(0.0, uu, alpha, current, i_s, vs, 0.0, ramp)) for uu in (1.0, 1.95, 3.0)]
+        assert forces == pytest.approx([alpha * (current - i_s) * vs * ramp] * 3, rel=1e-12)
+    # slip: 1 at standstill, 0 at the synchronous velocity v_S U
+    assert float(motor.motor_slip(0.0, u, vs)) == 1.0
+    assert float(motor.motor_slip(vs * u, u, vs)) == pytest.approx(0.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("width", [0.0, 1.0, 10.0])
+def test_check_valve_passes_no_gas_backwards(width):
+    """One-sided orifice: m = f A sqrt(2 rho max(dp, 0) / zeta) >= 0 for every dp and opening."""
+    from fcopt.components import check_valve
+
+    dps = np.r_[-np.logspace(3, -3, 40), 0.0, np.logspace(-3, 3, 40)]
+    for f in (0.0, 0.3, 1.0):
+        flows = np.array([float(check_valve.check_valve_mass_flow(dp, 1.2, f, 3e-3, 5.0, width)) for dp in dps])
+        assert np.all(flows >= 0.0)
+        if width == 0.0:
+            exact = f * 3e-3 * np.sqrt(2 * 1.2 * np.maximum(dps, 0.0) / 5.0)
+            assert flows == pytest.approx(exact, rel=1e-14, abs=1e-300)
+    # far above the smoothing width the exact orifice law holds to (width/dp)^2 relative
+    big = float(check_valve.check_valve_mass_flow(400.0, 1.2, 1.0, 3e-3, 5.0, 1.0))
+    assert big == pytest.approx(3e-3 * math.sqrt(2 * 1.2 * 400.0 / 5.0), rel=1e-5)

@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from fcopt.cli import app
 from fcopt.errors import DataFileError
-from fcopt.simulate import (ConstantVoltage, SimulationOptions, Simulator, VoltageProfile, measuring_window,
+from fcopt.simulate import (ConstantVoltage, SimulationOptions, Simulator, VoltageProfile, WindowCriteria,
+                            measuring_window,
                             read_voltage_profile, simulate_problem, write_voltage_profile)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,21 +64,77 @@ def test_simulator_reuse_with_new_values(problem_116, plant_116):
     assert fast.end_velocity_m_per_s > slow.end_velocity_m_per_s + 0.02
 
 
+def _window(t, dp, s, v, **criteria):
+    base = dict(dp_max_pa=50.0, end_position_m=4.0)
+    return measuring_window({"t_s": t, "dp_pa": dp, "s_m": s, "v_m_per_s": v, **criteria.pop("series", {})},
+                            WindowCriteria(**{**base, **criteria}))
+
+
 def test_measuring_window_on_analytic_signal():
-    """dp = 40 sin(t) + 20 t on a coarse grid: band edges are interpolated linearly."""
+    """dp = 100 (t - 5) on a coarse grid: band edges are interpolated linearly."""
     t = np.linspace(0.0, 10.0, 2001)
     dp = 100.0 * (t - 5.0)               # crosses -50 at 4.5 s and +50 at 5.5 s
     s = 0.5 * t
     v = np.full_like(t, 0.5)
-    w = measuring_window(t, dp, s, v, dp_max_pa=50.0, end_position_m=4.0)
+    w = _window(t, dp, s, v)
     assert w.start_s == pytest.approx(4.5, abs=1e-12)
     assert w.end_s == pytest.approx(5.5, abs=1e-12)
-    assert w.end_reason == "dp above band"
+    assert w.end_reason == "dp above band" and w.start_reason == "dp below band"
+    # the mean of a linear dp over a symmetric window is 0; its rms is 50/sqrt(3) (the trapezoid
+    # rule on dp^2 with 5 ms steps over-estimates the mean square by h^2 dp'^2 / 6 = 4e-2 Pa^2)
+    assert w.mean_dp_window_pa == pytest.approx(0.0, abs=1e-9)
+    assert w.rms_dp_window_pa == pytest.approx(50.0 / np.sqrt(3.0), rel=1e-4)
     # the end-of-measurement position cuts the window: s = 2.6 m at t = 5.2 s
-    w = measuring_window(t, dp, s, v, dp_max_pa=50.0, end_position_m=2.6)
+    w = _window(t, dp, s, v, end_position_m=2.6)
     assert w.end_s == pytest.approx(5.2, abs=1e-12) and w.end_reason == "end of measurement position"
-    w = measuring_window(t, dp + 1000.0, s, v, dp_max_pa=50.0, end_position_m=4.0)
-    assert w.duration_s == 0.0 and w.end_reason == "never in band"
+    # a fixed start trigger at s = 2.4 m (t = 4.8 s) opens it
+    w = _window(t, dp, s, v, start_position_m=2.4)
+    assert w.start_s == pytest.approx(4.8, abs=1e-12) and w.start_reason == "before start position"
+    w = _window(t, dp + 1000.0, s, v)
+    assert w.duration_s == 0.0 and w.end_reason == "never valid"
+
+
+def test_measuring_window_valve_closed_and_leak_budget():
+    """A closing valve opens the window; a leak budget shortens a window with dp on one side."""
+    t = np.linspace(0.0, 10.0, 4001)
+    dp = np.full_like(t, 20.0)
+    s = 0.5 * t
+    v = np.full_like(t, 0.5)
+    # valve flow decaying exp(-t / 0.5 s) from the nominal flow: below 1e-4 after 0.5 ln(1e4) s
+    valve = np.exp(-t / 0.5)
+    w = _window(t, dp, s, v, max_valve_flow_fraction=1e-4, nominal_mass_flow_kg_per_s=1.0,
+                series={"valve_kg_per_s": valve})
+    assert w.start_s == pytest.approx(0.5 * np.log(1e4), abs=1e-4)
+    assert w.start_reason == "check valve open"
+    assert w.max_valve_flow_fraction_window <= 1e-4
+    # leak 1e-3 m3/s against a sweep of 0.5 m/s on 1 m2: fraction 2e-3 everywhere; a budget of 1e-3
+    # is never met, a budget of 5e-3 always
+    leak = np.full_like(t, 1e-3)
+    w = _window(t, dp, s, v, max_leak_fraction=5e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == pytest.approx(10.0) and w.leak_fraction_window == pytest.approx(2e-3, rel=1e-9)
+    w = _window(t, dp, s, v, max_leak_fraction=1e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == 0.0
+    # a leak that changes sign at t = 5 s: the net leak over a window centred on 5 s vanishes,
+    # so the budget allows the whole run; windows on one side would be capped at the budget
+    leak = 1e-3 * np.sign(t - 5.0)
+    w = _window(t, dp, s, v, max_leak_fraction=1e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == pytest.approx(10.0) and abs(w.leak_fraction_window) <= 1e-3
+
+
+def test_measuring_window_meter_swing():
+    """The meter flow must stay within the tolerance of its window mean: a ramp of 1 %/s allows
+    a window of 2 s around any point (deviation +-1 % at the ends), the longest such window."""
+    t = np.linspace(0.0, 10.0, 2001)
+    dp = np.zeros_like(t)
+    s = 0.3 * t
+    v = np.full_like(t, 0.3)
+    q = 100.0 * (1.0 + 0.01 * (t - 5.0))
+    w = _window(t, dp, s, v, meter_flow_tolerance=0.01, series={"meter_flow_m3_per_h": q})
+    # a linear ramp with mean q_m over [a, a + T] deviates by 0.5 T x 1 %/s x 100 / q_m: <= 1 % gives
+    # T <= 2 q_m / 100, longest at the top of the ramp, T = 2.2 s (window [7.8, 10], q_m = 108.9)
+    assert w.duration_s == pytest.approx(2.0 * (1.0 + 0.01 * (10 - 0.5 * w.duration_s - 5.0)), abs=0.01)
+    assert w.meter_flow_swing_window <= 0.01
+    assert w.window_limited_by == "meter flow swing"
 
 
 @pytest.mark.parametrize("text, fragments", [

@@ -117,22 +117,38 @@ class CableSection:
 
 @dataclass(frozen=True)
 class MotorSection:
-    """Linear motor law (paper eq. 16) and inverter current ramp."""
+    """Linear motor law (paper eq. 16) with the inverter's current ramp, and the law's range.
+
+    F = alpha (I(t) - I_S)(v_S - v/U) + F_F, where the inverter ramp raises the
+    torque-producing current I(t) - I_S to I - I_S over its rise time. The law is empirical:
+    the optimiser stays inside the voltage and slip range it was fitted over and below the
+    thrust limit, and simulations report whether a profile leaves them.
+    """
 
     alpha_n_s_v_per_m_a: float = _key("alpha in F = alpha (I - I_S)(v_S - v/U) + F_F (kept positive)",
                                       "N s V/(m A)", minimum=0.0, maximum=1e6, exclusive_minimum=True)
-    current_per_volt_a_per_v: float = _key("Motor current per volt of control voltage, I = c U (the inverter's "
-                                           "V/f characteristic)", "A/V", minimum=0.0, maximum=1e4,
-                                           exclusive_minimum=True)
-    magnetizing_current_a: float = _key("Magnetising current I_S (I > I_S over the inverter's voltage range)", "A",
-                                        minimum=0.0, maximum=1e4)
-    sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S", "m/(s V)", minimum=0.0,
-                                          maximum=100.0, exclusive_minimum=True)
-    ramp_start_s: float = _key("Time after release at which the inverter current reaches 10 %", "s",
+    current_a: float = _key("Motor current I once the inverter's ramp is complete (one current at every "
+                            "control voltage)", "A", minimum=0.0, maximum=1e4, exclusive_minimum=True)
+    magnetizing_current_a: float = _key("Magnetising current I_S (< current_a): the part of the current that "
+                                        "produces no thrust", "A", minimum=0.0, maximum=1e4)
+    sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S: the synchronous velocity is v_S U",
+                                          "m/(s V)", minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    ramp_start_s: float = _key("Time after release at which the inverter's current ramp reaches 10 %", "s",
                                minimum=0.0, maximum=60.0)
-    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter current ramp", "s", minimum=0.0,
+    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter's current ramp", "s", minimum=0.0,
                                    maximum=60.0, exclusive_minimum=True)
     friction_force_n: float = _key("Force offset F_F of the motor law", "N", default=0.0, minimum=-1e5, maximum=1e5)
+    law_min_voltage_v: float = _key("Lowest control voltage of the measurements the law was fitted to", "V",
+                                    default=1.0, minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    law_max_voltage_v: float = _key("Highest control voltage of the measurements the law was fitted to", "V",
+                                    default=3.0, minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    law_min_slip: float = _key("Lowest slip 1 - v/(v_S U) the law was fitted over (0: synchronous; below it "
+                               "the motor would brake as a generator, a regime eq. 16 was not fitted to)",
+                               default=0.0, minimum=-1.0, maximum=1.0)
+    law_max_slip: float = _key("Highest slip the law was fitted over (1: standstill)", default=1.0, minimum=0.0,
+                               maximum=2.0, exclusive_minimum=True)
+    max_force_n: float = _key("Thrust limit of the motor and inverter (current limit); the optimiser keeps "
+                              "|F| below it", "N", default=200.0, minimum=0.0, maximum=1e6, exclusive_minimum=True)
 
 
 @dataclass(frozen=True)
@@ -212,10 +228,33 @@ class BaselineSection:
 
 @dataclass(frozen=True)
 class LimitsSection:
-    """Validity of a calibration."""
+    """Validity of a calibration: when a sample belongs to the measuring window.
+
+    A sample is valid while |dp| <= dp_max_pa, the check valve is shut, the meter sees a
+    steady flow, the piston moves forward past ``start_position_m`` and before
+    ``[cylinder] end_of_measurement_m``; over the window, the leak past the piston stays a small
+    correction. The window is the longest run of valid samples that meets all of this. Setting
+    ``max_valve_flow_fraction``, ``meter_flow_tolerance`` and ``max_leak_fraction`` to 1 gives the
+    bare dp-band definition.
+    """
 
     dp_max_pa: float = _key("Largest admissible |dp| across the piston while measuring", "Pa", default=50.0,
                             minimum=0.0, maximum=1e5, exclusive_minimum=True)
+    max_valve_flow_fraction: float = _key(
+        "Largest check-valve flow, as a fraction of the nominal mass flow, for the valve to count as shut. "
+        "1e-4: gas bypassing the piston enters the reference volume one to one, and 1e-4 is a tenth of a "
+        "transfer meter's typical 0.1 % uncertainty", default=1e-4, minimum=0.0, maximum=1.0)
+    meter_flow_tolerance: float = _key(
+        "Largest relative deviation of the meter's volume flow from its mean over the window. 0.01: a "
+        "turbine meter's error curve changes by well under 0.01 % over +-1 % of flow, so the meter "
+        "reads one point of its curve", default=0.01, minimum=0.0, maximum=1.0)
+    max_leak_fraction: float = _key(
+        "Largest leaked volume over the window (the leakage law integrated) relative to the volume the "
+        "piston swept. 0.005: with a leakage coefficient known to 10 %, the correction's uncertainty "
+        "stays <= 0.05 %", default=0.005, minimum=0.0, maximum=1.0)
+    start_position_m: float = _key(
+        "Trigger position the piston must have passed before the window may open (the paper's fixed "
+        "start point); 0: no fixed start", "m", default=0.0, minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -410,11 +449,19 @@ def _cross_check(s: Mapping[str, Any], origin: str) -> None:
         raise ProblemFileError(f"{origin}: [cylinder] end_of_measurement_m: expected a value <= stroke_m = "
                                f"{cyl.stroke_m:g} m, got {cyl.end_of_measurement_m:g}")
     motor = s["motor"]
-    current_at_min = motor.current_per_volt_a_per_v * s["inverter"].min_voltage_v
-    if motor.magnetizing_current_a >= current_at_min:
-        raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below the motor current "
-                               f"at the lowest inverter voltage ({current_at_min:g} A = current_per_volt_a_per_v x "
-                               f"[inverter] min_voltage_v), got {motor.magnetizing_current_a:g}")
+    if motor.magnetizing_current_a >= motor.current_a:
+        raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below current_a = "
+                               f"{motor.current_a:g} A, got {motor.magnetizing_current_a:g}")
+    if motor.law_min_voltage_v >= motor.law_max_voltage_v:
+        raise ProblemFileError(f"{origin}: [motor] law_min_voltage_v: expected a value below law_max_voltage_v = "
+                               f"{motor.law_max_voltage_v:g} V, got {motor.law_min_voltage_v:g}")
+    if motor.law_min_slip >= motor.law_max_slip:
+        raise ProblemFileError(f"{origin}: [motor] law_min_slip: expected a value below law_max_slip = "
+                               f"{motor.law_max_slip:g}, got {motor.law_min_slip:g}")
+    if s["limits"].start_position_m >= cyl.end_of_measurement_m:
+        raise ProblemFileError(f"{origin}: [limits] start_position_m: expected a value below [cylinder] "
+                               f"end_of_measurement_m = {cyl.end_of_measurement_m:g} m, got "
+                               f"{s['limits'].start_position_m:g}")
     valve = s["check_valve"]
     if valve.close_dp_pa >= valve.open_dp_pa:
         raise ProblemFileError(f"{origin}: [check_valve] close_dp_pa: expected a value below open_dp_pa = "
@@ -534,7 +581,9 @@ def schema_markdown() -> str:
             lines.append(f"| `{f.name}` | {meta['unit']} | {default} | {ftype} {allowed} | {meta['description']} |")
         lines.append("")
     lines += ["Cross-checks: `start_position_m < end_of_measurement_m <= stroke_m`, "
-              "`magnetizing_current_a < current_a`, `close_dp_pa < open_dp_pa`, "
+              "`magnetizing_current_a < current_a`, `law_min_voltage_v < law_max_voltage_v`, "
+              "`law_min_slip < law_max_slip`, `[limits] start_position_m < end_of_measurement_m`, "
+              "`close_dp_pa < open_dp_pa`, "
               "`min_voltage_v < max_voltage_v`, and the baseline voltage inside the inverter range.", ""]
     return "\n".join(lines)
 

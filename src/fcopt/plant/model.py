@@ -54,7 +54,7 @@ PARAMETER_KEYS: tuple[str, ...] = (
     "cable.mass_kg",
     "cable.length_m",
     "motor.alpha_n_s_v_per_m_a",
-    "motor.current_per_volt_a_per_v",
+    "motor.current_a",
     "motor.magnetizing_current_a",
     "motor.sync_velocity_m_per_s_v",
     "motor.friction_force_n",
@@ -130,13 +130,14 @@ class PlantConfig:
 OUTPUTS: tuple[tuple[str, str, str], ...] = (
     ("s_m", "m", "piston position"),
     ("v_m_per_s", "m/s", "piston velocity"),
-    ("dp_pa", "Pa", "differential pressure p1 - p2 across the piston"),
+    ("dp_pa", "Pa", "differential pressure p1 - p2 across the piston, at its faces (where the sensor reads)"),
     ("u_v", "V", "inverter control voltage"),
-    ("p1_pa", "Pa", "pressure in volume 1 at the piston"),
-    ("p2_pa", "Pa", "pressure in volume 2 at the piston"),
+    ("p1_pa", "Pa", "pressure in volume 1 at the piston face (reconstructed from the two nearest cells)"),
+    ("p2_pa", "Pa", "pressure in volume 2 at the piston face (reconstructed from the two nearest cells)"),
     ("T1_k", "K", "temperature in volume 1 at the piston"),
     ("T2_k", "K", "temperature in volume 2 at the piston"),
     ("leak_kg_per_s", "kg/s", "leakage past the piston, volume 1 -> 2"),
+    ("leak_m3_per_s", "m3/s", "leakage volume flow past the piston by the leakage law, volume 1 -> 2"),
     ("valve_kg_per_s", "kg/s", "check-valve flow, volume 1 -> 2"),
     ("motor_force_n", "N", "linear-motor force"),
     ("gas_velocity_m_per_s", "m/s", "nozzle volume flow over the bore area (the velocity to match)"),
@@ -157,6 +158,7 @@ OUTPUTS: tuple[tuple[str, str, str], ...] = (
     ("volume1_pressure_pa", "Pa", "mean pressure of volume 1 (cells of equal length)"),
     ("volume1_temperature_k", "K", "mean temperature of volume 1"),
     ("volume1_density_kg_per_m3", "kg/m3", "mean density of volume 1"),
+    ("motor_slip", "-", "slip of the linear motor, 1 - v/(v_S U)"),
 )
 OUTPUT_NAMES: tuple[str, ...] = tuple(o[0] for o in OUTPUTS)
 
@@ -416,7 +418,12 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         p_meter = p_in + 0.0 * v
 
     # ---- piston coupling: leakage and check valve ----------------------------------------------
-    dp_piston = p1[N - 1] - p2[0]
+    # pressures at the piston faces, half a cell from the cell centres: linear extrapolation
+    # from the two cells next to the piston (second order on the stretching grid, whose cells
+    # are of equal length within a volume); one cell per volume reads its centre
+    p1_face = 1.5 * p1[N - 1] - 0.5 * p1[N - 2] if N > 1 else p1[N - 1]
+    p2_face = 1.5 * p2[0] - 0.5 * p2[1] if N > 1 else p2[0]
+    dp_piston = p1_face - p2_face
     rho_gap = 0.5 * (rho1[N - 1] + rho2[0])
     h_gap = 0.5 * (h1[N - 1] + h2[0])
     mu_gap = 0.5 * (mu1[N - 1] + mu2[0])
@@ -513,10 +520,9 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         # piston
         ramp = motor.inverter_ramp(t, P["motor.ramp_start_s"], P["motor.ramp_rise_time_s"])
         if cfg.motor_enabled:
-            current = motor.motor_current_a(u, P["motor.current_per_volt_a_per_v"])
-            f_motor = ramp * motor.motor_force_n(v, u, P["motor.alpha_n_s_v_per_m_a"], current,
-                                                 P["motor.magnetizing_current_a"], P["motor.sync_velocity_m_per_s_v"],
-                                                 P["motor.friction_force_n"])
+            f_motor = motor.motor_force_n(v, u, P["motor.alpha_n_s_v_per_m_a"], P["motor.current_a"],
+                                          P["motor.magnetizing_current_a"], P["motor.sync_velocity_m_per_s_v"],
+                                          P["motor.friction_force_n"], ramp)
         else:
             f_motor = 0.0 * v
         f_roll = piston.rolling_resistance_n(v, P["piston.mass_kg"], P["piston.rolling_coefficient"], vw)
@@ -553,8 +559,9 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         if Np:
             upstream_mass = upstream_mass + sum(x[idx["rho_pipe"]][k] for k in range(Np)) * A_p * lenp
         values = {
-            "s_m": s, "v_m_per_s": v, "dp_pa": dp_piston, "u_v": u, "p1_pa": p1[N - 1], "p2_pa": p2[0],
-            "T1_k": T1[N - 1], "T2_k": T2[0], "leak_kg_per_s": leak_mass, "valve_kg_per_s": valve_m,
+            "s_m": s, "v_m_per_s": v, "dp_pa": dp_piston, "u_v": u, "p1_pa": p1_face, "p2_pa": p2_face,
+            "T1_k": T1[N - 1], "T2_k": T2[0], "leak_kg_per_s": leak_mass, "leak_m3_per_s": leak_vol,
+            "valve_kg_per_s": valve_m,
             "motor_force_n": f_motor, "gas_velocity_m_per_s": V_N / A_c + 0.0 * v,
             "inflow_velocity_m_per_s": inflow_v, "meter_flow_m3_per_h": inflow / rho_meter * 3600.0,
             "nozzle_kg_per_s": mdot_out, "inflow_kg_per_s": inflow, "gas_mass_kg": gas_mass,
@@ -564,6 +571,7 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
             "meter_density_kg_per_m3": rho_meter, "upstream_gas_mass_kg": upstream_mass,
             "volume1_pressure_pa": sum(p1) / N, "volume1_temperature_k": sum(T1[i] for i in range(N)) / N,
             "volume1_density_kg_per_m3": sum(rho1[i] for i in range(N)) / N,
+            "motor_slip": motor.motor_slip(v, u, P["motor.sync_velocity_m_per_s_v"]),
         }
         # keyed by name and assembled in the order of OUTPUTS, so the two cannot drift apart
         y = ca.vertcat(*(values[name] for name in OUTPUT_NAMES))

@@ -1,10 +1,10 @@
 """Forward simulation (SUNDIALS CVODES through CasADi), events, measuring time."""
 
-from fcopt.simulate.metrics import MeasuringWindow, measuring_window
+from fcopt.simulate.metrics import MeasuringWindow, WindowCriteria, measuring_window
 from fcopt.simulate.profiles import ConstantVoltage, VoltageProfile, read_voltage_profile, write_voltage_profile
 from fcopt.simulate.run import CSV_COLUMNS, SimulationResult, simulate_problem
 from fcopt.simulate.simulator import SimulationOptions, Simulator, Trajectory
 
-__all__ = ["MeasuringWindow", "measuring_window", "ConstantVoltage", "VoltageProfile", "read_voltage_profile",
+__all__ = ["MeasuringWindow", "WindowCriteria", "measuring_window", "ConstantVoltage", "VoltageProfile", "read_voltage_profile",
            "write_voltage_profile", "CSV_COLUMNS", "SimulationResult", "simulate_problem", "SimulationOptions",
            "Simulator", "Trajectory"]

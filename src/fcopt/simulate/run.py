@@ -11,18 +11,18 @@ import numpy as np
 from fcopt.plant import InitialState, Plant, PlantConfig, build_plant, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.results import provenance, write_csv, write_json
-from fcopt.simulate.metrics import MeasuringWindow, measuring_window
+from fcopt.simulate.metrics import MeasuringWindow, WindowCriteria, measuring_window
 from fcopt.simulate.profiles import ConstantVoltage
 from fcopt.simulate.simulator import SimulationOptions, Simulator, Trajectory
 
 #: Columns of simulation.csv (and trajectory.csv), in order, with units in the names.
 CSV_COLUMNS: tuple[str, ...] = (
-    "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
+    "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s", "leak_m3_per_s",
     "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s", "inflow_velocity_m_per_s",
     "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "ramp_fraction", "cable_drag_n",
     "rolling_resistance_n", "sensor_v_m_per_s", "inflow_kg_per_s", "meter_pressure_pa", "meter_temperature_k",
     "meter_density_kg_per_m3", "upstream_gas_mass_kg", "volume1_pressure_pa", "volume1_temperature_k",
-    "volume1_density_kg_per_m3",
+    "volume1_density_kg_per_m3", "motor_slip",
 )
 
 
@@ -116,9 +116,7 @@ def simulate_problem(problem: Problem, schedule=None, *, plant: Plant | None = N
     initial = initial or steady_initial_state(plant, p, s0_m=problem.cylinder.start_position_m)
     simulator = simulator or Simulator(plant, schedule, options)
     traj = simulator.run(p, initial.x, initial.valve_open, schedule.values())
-    window = measuring_window(traj.t_s, traj["dp_pa"], traj["s_m"], traj["v_m_per_s"],
-                              dp_max_pa=problem.limits.dp_max_pa,
-                              end_position_m=problem.cylinder.end_of_measurement_m)
+    window = measuring_window(traj.outputs, WindowCriteria.from_problem(problem, plant.nominal_mass_flow_kg_per_s))
     v = traj["v_m_per_s"]
     return SimulationResult(problem=problem, schedule=schedule, trajectory=traj, window=window, initial=initial,
                             peak_velocity_m_per_s=float(np.max(v)), end_velocity_m_per_s=float(v[-1]),

@@ -298,6 +298,26 @@ class Simulator:
                           stop_reason=reason, n_events=n_events, stats=info)
 
 
+def output_series(plant: Plant, schedule, x_scaled: np.ndarray, p: np.ndarray, valve_target: np.ndarray,
+                  q: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Plant outputs along a state trajectory (states in columns), by output name.
+
+    For trajectories that another integrator produced (replays, verification): the outputs
+    come from the same plant Function as the simulator's, with the schedule's voltage.
+    """
+    x = np.asarray(x_scaled, dtype=float)
+    n = x.shape[1]
+    xs = ca.SX.sym("x", plant.nx)
+    pp = ca.SX.sym("p", plant.p_nominal.size)
+    u_expr, qs = schedule.expression(xs[0], xs[1])
+    valve = ca.SX.sym("valve_target")
+    fn = ca.Function("output_series", [xs, pp, qs, valve], [plant.outputs(xs, u_expr, pp, valve)])
+    q = schedule.values() if q is None else np.asarray(q, dtype=float)
+    y = np.array(fn.map(n)(x, ca.repmat(ca.DM(p), 1, n), ca.repmat(ca.DM(q), 1, n),
+                           np.asarray(valve_target, dtype=float)[None, :]))
+    return {name: y[i].copy() for i, name in enumerate(OUTPUT_NAMES)}
+
+
 def _first_line(exc: Exception) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__

@@ -35,7 +35,8 @@ from fcopt.plant import InitialState, Plant, build_plant, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.results import json_safe, provenance
 from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult, Simulator, simulate_problem
-from fcopt.simulate.metrics import measuring_window
+from fcopt.simulate.metrics import WindowCriteria, measuring_window
+from fcopt.simulate.simulator import output_series
 
 #: progress(done_runs, total_runs, label) after every simulation of a verification
 Progress = Callable[[int, int, str], None]
@@ -877,12 +878,10 @@ def radau_replay(problem: Problem, plant: Plant, schedule, reference: Simulation
         x = sol.y[:, -1].copy()
     t = np.concatenate(ts)
     xx = np.hstack(xs)
-    phys = plant.unscale(xx)
-    dp = np.array(plant.dp.map(t.size)(xx, ca.repmat(ca.DM(p), 1, t.size))).ravel()
-    outputs = {"t_s": t, "s_m": phys[plant.index["s"]], "v_m_per_s": phys[plant.index["v"]], "dp_pa": dp,
-               "valve_target": np.concatenate(targets)}
-    window = measuring_window(t, dp, outputs["s_m"], outputs["v_m_per_s"], dp_max_pa=problem.limits.dp_max_pa,
-                              end_position_m=problem.cylinder.end_of_measurement_m)
+    valve_targets = np.concatenate(targets)
+    outputs = output_series(plant, schedule, xx, p, valve_targets)
+    outputs.update(t_s=t, valve_target=valve_targets)
+    window = measuring_window(outputs, WindowCriteria.from_problem(problem, plant.nominal_mass_flow_kg_per_s))
     return ReplayRun(t_s=t, x=xx, outputs=outputs, window=window, n_rhs=n_rhs, n_jac=n_jac, n_lu=n_lu,
                      wall_time_s=wall, stop_time_s=float(t[-1]))
 
