@@ -32,3 +32,12 @@ def baseline_116(problem_116, plant_116):
     from fcopt.simulate import simulate_problem
 
     return simulate_problem(problem_116, plant=plant_116)
+
+
+@pytest.fixture(scope="session")
+def bare_band_116(problem_116, plant_116):
+    """The baseline at 116 m3/h judged by the paper's bare dp band (the loosest [limits])."""
+    from fcopt.problem import BARE_BAND_LIMITS
+    from fcopt.simulate import simulate_problem
+
+    return simulate_problem(problem_116.replace(**BARE_BAND_LIMITS), plant=plant_116)

@@ -20,16 +20,25 @@ P116 = str(ROOT / "problems" / "prototype-116.toml")
 runner = CliRunner()
 
 
-def test_baseline_behaves_like_the_paper(baseline_116):
-    """2.5 s +- 0.2 s inside +-50 Pa at 1.95 V, ended by dp drifting above the band (issue, Fig. 10)."""
-    w = baseline_116.window
+def test_baseline_behaves_like_the_paper(bare_band_116, baseline_116):
+    """2.5 s +- 0.2 s inside +-50 Pa at 1.95 V, ended by dp drifting above the band (Fig. 14)."""
+    w = bare_band_116.window
     assert 2.3 <= w.duration_s <= 2.7
     assert w.end_reason == "dp above band"
-    t = baseline_116.trajectory.t_s
-    dp = baseline_116.trajectory["dp_pa"]
+    t = bare_band_116.trajectory.t_s
+    dp = bare_band_116.trajectory["dp_pa"]
     after = (t > w.end_s) & (t < w.end_s + 1.0)
     assert np.all(np.diff(dp[after]) > 0), "dp keeps rising after the window (cable drag)"
-    assert baseline_116.trajectory.stop_reason == "end of stroke"
+    assert bare_band_116.trajectory.stop_reason == "end of stroke"
+    # the valid window is part of the bare band and meets every condition of [limits]
+    v = baseline_116.window
+    lim = baseline_116.problem.limits
+    assert 0 < v.duration_s < w.duration_s
+    assert w.start_s - 1e-9 <= v.start_s and v.end_s <= w.end_s + 1e-9
+    assert abs(v.leak_fraction_window) <= lim.max_leak_fraction
+    assert v.meter_flow_swing_window <= lim.meter_flow_tolerance
+    assert v.max_valve_flow_fraction_window <= lim.max_valve_flow_fraction
+    assert v.max_abs_dp_pa <= lim.dp_max_pa
 
 
 def test_valve_hysteresis_is_exact(baseline_116, problem_116):
@@ -56,12 +65,26 @@ def test_profile_schedules_match_constant_voltage(problem_116, plant_116, baseli
 
 
 def test_simulator_reuse_with_new_values(problem_116, plant_116):
-    """One built simulator serves new voltages; higher voltage -> faster piston."""
+    """One built simulator serves new voltages; a higher voltage gives more thrust at speed.
+
+    At the gas velocity the motor's thrust is K (v_S - v/U): 2.1 V instead of 1.8 V adds
+    K v (1/1.8 - 1/2.1), which the gas takes up as a lower dp (less the share the leakage
+    carries, well under half here).
+    """
     sim = Simulator(plant_116, ConstantVoltage(1.95), SimulationOptions.from_problem(problem_116))
     slow = simulate_problem(problem_116, ConstantVoltage(1.8), simulator=sim)
     fast = simulate_problem(problem_116, ConstantVoltage(2.1), simulator=sim)
-    # the gas pushes back (dp builds up), so the difference is well below 0.15 V x v_S
-    assert fast.end_velocity_m_per_s > slow.end_velocity_m_per_s + 0.02
+    m = problem_116.motor
+    k = m.alpha_n_s_v_per_m_a * (m.current_a - m.magnetizing_current_a)
+    v_gas = float(slow.trajectory["gas_velocity_m_per_s"][0])
+    area = np.pi / 4 * problem_116.cylinder.diameter_m ** 2
+    expected = k * v_gas * (1 / 1.8 - 1 / 2.1) / area
+
+    def mean_dp(res):
+        t = res.trajectory.t_s
+        return float(res.trajectory["dp_pa"][(t > 3.0) & (t < 4.0)].mean())
+
+    assert 0.5 * expected < mean_dp(slow) - mean_dp(fast) < 1.05 * expected
 
 
 def _window(t, dp, s, v, **criteria):
@@ -168,7 +191,7 @@ def test_profile_round_trip(tmp_path):
     assert back.by == "position" and back.knots == prof.knots and back.voltages_v == prof.voltages_v
 
 
-def test_cli_simulate_writes_results(tmp_path):
+def test_cli_simulate_writes_results(tmp_path, baseline_116):
     out = tmp_path / "run"
     res = runner.invoke(app, ["simulate", P116, "--out", str(out), "--quiet"])
     assert res.exit_code == 0, res.output
@@ -176,7 +199,10 @@ def test_cli_simulate_writes_results(tmp_path):
     for name in ("simulation.csv", "summary.json", "velocity.png", "dp.png", "overview.png"):
         assert (out / name).is_file()
     summary = json.loads((out / "summary.json").read_text())
-    assert 2.3 < summary["measuring_time_s"] < 2.7
+    assert summary["measuring_time_s"] == pytest.approx(baseline_116.window.duration_s, rel=1e-9)
+    for key in ("leak_fraction_window", "max_valve_flow_fraction_window", "meter_flow_swing_window",
+                "mean_dp_window_pa", "rms_dp_window_pa", "start_velocity_ratio", "window_limited_by"):
+        assert key in summary and key in summary["window"]
     prov = summary["provenance"]
     assert prov["problem_sha256"] and prov["casadi_version"] and prov["fcopt_version"]
     assert prov["discretisation"]["cells_per_volume"] == 8

@@ -117,27 +117,33 @@ class CableSection:
 
 @dataclass(frozen=True)
 class MotorSection:
-    """Linear motor law (paper eq. 16) with the inverter's current ramp, and the law's range.
+    """Linear motor law (paper eq. 16), the inverter's current limit and ramp, the law's range.
 
-    F = alpha (I(t) - I_S)(v_S - v/U) + F_F, where the inverter ramp raises the
-    torque-producing current I(t) - I_S to I - I_S over its rise time. The law is empirical:
-    the optimiser stays inside the voltage and slip range it was fitted over and below the
-    thrust limit, and simulations report whether a profile leaves them.
+    F = r(t) clamp(alpha (I - I_S)(v_S - v/U) + F_F, -F_max, F_max) with I = I_0 + c U: the
+    inverter ramps its output r(t) up after release and its current limit caps the thrust at
+    F_max. The law is empirical: the optimiser stays inside the voltage and slip range it was
+    fitted over, and simulations report whether a profile leaves them.
     """
 
     alpha_n_s_v_per_m_a: float = _key("alpha in F = alpha (I - I_S)(v_S - v/U) + F_F (kept positive)",
                                       "N s V/(m A)", minimum=0.0, maximum=1e6, exclusive_minimum=True)
-    current_a: float = _key("Motor current I once the inverter's ramp is complete (one current at every "
-                            "control voltage)", "A", minimum=0.0, maximum=1e4, exclusive_minimum=True)
-    magnetizing_current_a: float = _key("Magnetising current I_S (< current_a): the part of the current that "
-                                        "produces no thrust", "A", minimum=0.0, maximum=1e4)
+    magnetizing_current_a: float = _key("Magnetising current I_S (below the motor current over the law's "
+                                        "voltage range): the part that produces no thrust", "A", minimum=0.0,
+                                        maximum=1e4)
     sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S: the synchronous velocity is v_S U",
                                           "m/(s V)", minimum=0.0, maximum=100.0, exclusive_minimum=True)
-    ramp_start_s: float = _key("Time after release at which the inverter's current ramp reaches 10 %", "s",
+    ramp_start_s: float = _key("Time after release at which the inverter's output ramp reaches 10 %", "s",
                                minimum=0.0, maximum=60.0)
-    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter's current ramp", "s", minimum=0.0,
+    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter's output ramp", "s", minimum=0.0,
                                    maximum=60.0, exclusive_minimum=True)
+    current_per_volt_a_per_v: float = _key("Motor current per volt of control voltage c in I = I_0 + c U (a V/f "
+                                           "inverter keeps the flux constant: I_0 = 0)", "A/V", default=0.0,
+                                           minimum=0.0, maximum=1e4)
+    current_base_a: float = _key("Voltage-independent motor current I_0 in I = I_0 + c U (a current-controlled "
+                                 "inverter: c = 0)", "A", default=0.0, minimum=0.0, maximum=1e4)
     friction_force_n: float = _key("Force offset F_F of the motor law", "N", default=0.0, minimum=-1e5, maximum=1e5)
+    max_force_n: float = _key("Thrust limit of the inverter's current limit: the law's thrust is capped at +-F_max",
+                              "N", default=1e4, minimum=0.0, maximum=1e6, exclusive_minimum=True)
     law_min_voltage_v: float = _key("Lowest control voltage of the measurements the law was fitted to", "V",
                                     default=1.0, minimum=0.0, maximum=100.0, exclusive_minimum=True)
     law_max_voltage_v: float = _key("Highest control voltage of the measurements the law was fitted to", "V",
@@ -147,8 +153,6 @@ class MotorSection:
                                default=0.0, minimum=-1.0, maximum=1.0)
     law_max_slip: float = _key("Highest slip the law was fitted over (1: standstill)", default=1.0, minimum=0.0,
                                maximum=2.0, exclusive_minimum=True)
-    max_force_n: float = _key("Thrust limit of the motor and inverter (current limit); the optimiser keeps "
-                              "|F| below it", "N", default=200.0, minimum=0.0, maximum=1e6, exclusive_minimum=True)
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,12 @@ class LimitsSection:
         "start point); 0: no fixed start", "m", default=0.0, minimum=0.0)
 
 
+#: ``[limits]`` values that reduce the valid window to the paper's bare dp band (|dp| <= dp_max,
+#: moving forward, before the end position), to measure the price of validity.
+BARE_BAND_LIMITS: dict[str, float] = {"limits.max_valve_flow_fraction": 1.0, "limits.meter_flow_tolerance": 1.0,
+                                      "limits.max_leak_fraction": 1.0}
+
+
 @dataclass(frozen=True)
 class GridSection:
     """Finite-volume discretisation (results must converge with it)."""
@@ -291,6 +301,8 @@ class SmoothingSection:
                                          "m/s", default=1e-3, minimum=0.0, maximum=1.0)
     valve_width_pa: float = _key("Width of the smooth valve opening used by the optimiser", "Pa", default=10.0,
                                  minimum=0.0, maximum=1e4, exclusive_minimum=True)
+    force_width_n: float = _key("Width of the smooth thrust limit of the motor (clamp at +-max_force_n)", "N",
+                                default=0.5, minimum=0.0, maximum=100.0)
 
 
 _SECTIONS: dict[str, type] = {
@@ -361,7 +373,7 @@ class Problem:
 def _split_key(dotted_key: str, origin: str) -> tuple[str, str]:
     parts = dotted_key.split(".")
     if len(parts) != 2:
-        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'motor.current_a'")
+        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'flow.flow_m3_per_h'")
     section, key = parts
     if section not in _SECTIONS:
         raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
@@ -449,9 +461,11 @@ def _cross_check(s: Mapping[str, Any], origin: str) -> None:
         raise ProblemFileError(f"{origin}: [cylinder] end_of_measurement_m: expected a value <= stroke_m = "
                                f"{cyl.stroke_m:g} m, got {cyl.end_of_measurement_m:g}")
     motor = s["motor"]
-    if motor.magnetizing_current_a >= motor.current_a:
-        raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below current_a = "
-                               f"{motor.current_a:g} A, got {motor.magnetizing_current_a:g}")
+    current_at_min = motor.current_base_a + motor.current_per_volt_a_per_v * motor.law_min_voltage_v
+    if motor.magnetizing_current_a >= current_at_min:
+        raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below the motor current "
+                               f"at the law's lowest voltage ({current_at_min:g} A = current_base_a + "
+                               f"current_per_volt_a_per_v x law_min_voltage_v), got {motor.magnetizing_current_a:g}")
     if motor.law_min_voltage_v >= motor.law_max_voltage_v:
         raise ProblemFileError(f"{origin}: [motor] law_min_voltage_v: expected a value below law_max_voltage_v = "
                                f"{motor.law_max_voltage_v:g} V, got {motor.law_min_voltage_v:g}")
@@ -492,7 +506,7 @@ def _parse_toml(path: Path) -> dict[str, Any]:
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``section.key=value`` (value as a TOML literal, else a bare string)."""
     if "=" not in text:
-        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. motor.current_a=8.5")
+        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. flow.flow_m3_per_h=90")
     key, value = text.split("=", 1)
     key, value = key.strip(), value.strip()
     try:
@@ -581,7 +595,7 @@ def schema_markdown() -> str:
             lines.append(f"| `{f.name}` | {meta['unit']} | {default} | {ftype} {allowed} | {meta['description']} |")
         lines.append("")
     lines += ["Cross-checks: `start_position_m < end_of_measurement_m <= stroke_m`, "
-              "`magnetizing_current_a < current_a`, `law_min_voltage_v < law_max_voltage_v`, "
+              "`magnetizing_current_a` below the motor current at `law_min_voltage_v`, `law_min_voltage_v < law_max_voltage_v`, "
               "`law_min_slip < law_max_slip`, `[limits] start_position_m < end_of_measurement_m`, "
               "`close_dp_pa < open_dp_pa`, "
               "`min_voltage_v < max_voltage_v`, and the baseline voltage inside the inverter range.", ""]

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import math
 
-from fcopt.components.smooth import logistic_step
+from fcopt.components.smooth import logistic_step, smooth_max, smooth_min
 
 #: 10-90 % rise of a logistic step equals 2 ln 9 times its scale.
 _RISE_PER_SCALE = 2.0 * math.log(9.0)
 
 
 def inverter_ramp(t_s, ramp_start_s, ramp_rise_time_s):
-    """Fraction of the torque-producing current I - I_S reached at time ``t_s`` after release.
+    """Fraction of the inverter's output reached at time ``t_s`` after release.
 
     The frequency inverter ramps its output up after release (the paper: the motor inactive
-    for the first ~0.5 s, Fig. 9; a shorter rise gives a faster acceleration, Fig. 7); the
-    torque-producing part of the current follows the ramp. Modelled as a logistic step that
+    for the first ~0.5 s, Fig. 9; a shorter rise gives a faster acceleration, Fig. 7).
+    Modelled as a logistic step that
     reaches 10 % at ``ramp_start_s`` and 90 % one ``ramp_rise_time_s`` later (smooth, so the
     optimiser can use it as is).
     """
@@ -24,16 +24,22 @@ def inverter_ramp(t_s, ramp_start_s, ramp_rise_time_s):
     return logistic_step(t_s - centre, scale)
 
 
-def motor_force_n(v_m_per_s, u_v, alpha, current_a, magnetizing_current_a,
-                  sync_velocity_m_per_s_v, friction_force_n, ramp_fraction=1.0):
-    """Thrust of the linear motor, paper eq. (16), with the inverter's current ramp.
+def motor_current_a(u_v, current_base_a, current_per_volt_a_per_v):
+    """Motor current after the inverter's ramp, I = I_0 + c U.
 
-    F = alpha (I(t) - I_S) (v_S - v/U) + F_F with I(t) - I_S = r(t) (I - I_S): one motor
-    current I once the ramp r(t) is complete. The paper prints the factor as (v/U - v_S) with
+    A V/f inverter keeps the flux constant, so its current grows with the control voltage
+    (I_0 = 0); a current-controlled one drives one current at every voltage (c = 0).
+    """
+    return current_base_a + current_per_volt_a_per_v * u_v
+
+
+def motor_force_n(v_m_per_s, u_v, alpha, current_a, magnetizing_current_a,
+                  sync_velocity_m_per_s_v, friction_force_n):
+    """Steady-state thrust of the linear motor, paper eq. (16).
+
+    F = alpha (I - I_S) (v_S - v/U) + F_F. The paper prints the factor as (v/U - v_S) with
     a negative fitted alpha; fcopt keeps alpha > 0 so that the force is positive below the
-    synchronous velocity v_S * U and falls steeply with velocity. At standstill the thrust,
-    alpha (I - I_S) v_S r(t), does not depend on U: the start-up acceleration is the same at
-    every control voltage (paper Fig. 6).
+    synchronous velocity v_S * U and falls steeply with velocity.
 
     Parameters
     ----------
@@ -43,10 +49,22 @@ def motor_force_n(v_m_per_s, u_v, alpha, current_a, magnetizing_current_a,
     current_a, magnetizing_current_a : motor current I and magnetising current I_S (A).
     sync_velocity_m_per_s_v : normalised synchronous velocity v_S (m/s per V).
     friction_force_n : F_F (N).
-    ramp_fraction : r(t) of :func:`inverter_ramp` (1 once the ramp is complete).
     """
-    return alpha * (current_a - magnetizing_current_a) * ramp_fraction * (
-        sync_velocity_m_per_s_v - v_m_per_s / u_v) + friction_force_n
+    return alpha * (current_a - magnetizing_current_a) * (sync_velocity_m_per_s_v - v_m_per_s / u_v) \
+        + friction_force_n
+
+
+def driven_thrust_n(law_force_n, ramp_fraction, max_force_n, width_n: float):
+    """Thrust the inverter delivers: the law's, limited to +-max_force_n, scaled by its ramp.
+
+    F = r(t) clamp(F_16, -F_max, F_max). The inverter's current limit caps the thrust at high
+    slip, where eq. 16 (fitted near synchronism) would ask for more current than it gives; while
+    the limit binds the thrust is the same at every control voltage, so is the start-up
+    acceleration (paper Fig. 6), and a faster ramp accelerates harder (Fig. 7). The clamp is
+    smoothed over ``width_n`` (0: exact).
+    """
+    upper = smooth_min(law_force_n, max_force_n, width_n)
+    return ramp_fraction * smooth_max(upper, -max_force_n, width_n)
 
 
 def motor_slip(v_m_per_s, u_v, sync_velocity_m_per_s_v):

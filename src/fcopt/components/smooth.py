@@ -44,6 +44,23 @@ def smooth_signed_sqrt(x, width: float):
     return x / (x * x + width * width) ** 0.25
 
 
+def smooth_min(a, b, width: float):
+    """``min(a, b)`` approximated by ``(a + b - sqrt((a - b)**2 + width**2)) / 2``; exact for 0.
+
+    Below both arguments everywhere, by at most ``width / 2`` (where a = b).
+    """
+    if _is_zero(width):
+        return ca.fmin(a, b)
+    return 0.5 * (a + b - ca.sqrt((a - b) ** 2 + width * width))
+
+
+def smooth_max(a, b, width: float):
+    """``max(a, b)`` approximated by ``(a + b + sqrt((a - b)**2 + width**2)) / 2``; exact for 0."""
+    if _is_zero(width):
+        return ca.fmax(a, b)
+    return 0.5 * (a + b + ca.sqrt((a - b) ** 2 + width * width))
+
+
 def smooth_relu(x, width: float):
     """``max(x, 0)`` approximated by ``(x + sqrt(x**2 + width**2)) / 2``; exact for ``width == 0``.
 

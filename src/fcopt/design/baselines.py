@@ -8,7 +8,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcopt.design.runs import RigRuns
+from fcopt.errors import InfeasibleError
 from fcopt.simulate import ConstantVoltage
+
+
+def usable_voltage_range(problem) -> tuple[float, float]:
+    """Voltages a profile may use: the inverter's range within the range the motor law was fitted over."""
+    inv, motor = problem.inverter, problem.motor
+    lo, hi = max(inv.min_voltage_v, motor.law_min_voltage_v), min(inv.max_voltage_v, motor.law_max_voltage_v)
+    if lo >= hi:
+        raise InfeasibleError(f"{problem.name}: the inverter's range [{inv.min_voltage_v:g}, {inv.max_voltage_v:g}] V "
+                              f"and the motor law's [{motor.law_min_voltage_v:g}, {motor.law_max_voltage_v:g}] V "
+                              "do not overlap")
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -43,7 +55,7 @@ def best_constant_voltage(runs: RigRuns, *, centre_v: float | None = None, half_
     bracket and a golden-section search refines inside it to ``refine_tol_v``.
     """
     prob = runs.problem
-    lo_lim, hi_lim = prob.inverter.min_voltage_v, prob.inverter.max_voltage_v
+    lo_lim, hi_lim = usable_voltage_range(prob)
     centre = prob.baseline.voltage_v if centre_v is None else centre_v
     grid = np.linspace(max(lo_lim, centre - half_width_v), min(hi_lim, centre + half_width_v), coarse_points)
     evals: list[ConstantVoltageResult] = []
@@ -79,7 +91,8 @@ class KinematicBound:
     """Upper bound on the measuring time from kinematics alone.
 
     No profile can measure before the piston has reached the gas velocity; the fastest way
-    there is full thrust (the highest voltage from release, through the inverter ramp). From
+    there is full thrust (the highest voltage of the motor law's range from release, through
+    the inverter ramp). From
     that position ``accel_position_m`` on, the piston sweeps the rest of the usable stroke at
     the gas velocity: ``bound_s = (end_of_measurement - accel_position) / gas_velocity``.
 
@@ -100,7 +113,7 @@ class KinematicBound:
 def kinematic_bound(runs: RigRuns) -> KinematicBound:
     """Kinematic upper bound on the measuring time (see :class:`KinematicBound`)."""
     prob = runs.problem
-    res = runs.run(ConstantVoltage(prob.inverter.max_voltage_v))
+    res = runs.run(ConstantVoltage(usable_voltage_range(prob)[1]))
     tr = res.trajectory
     v_gas = float(tr["gas_velocity_m_per_s"][0])
     v = tr["v_m_per_s"]

@@ -6,21 +6,29 @@ switched plant model as the simulator (no smoothed valve):
 1. ``release``: valve open (target 1), from the steady initial state; ``dp >= close_dp`` on
    the way, and the phase ends where dp reaches ``close_dp`` (the valve's closing event).
 2. ``accelerate``: valve closed; ``dp <= open_dp`` (it stays closed).
-3. ``measure``: ``|dp| <= dp_max - margin`` and ``s <= s_max``; its duration is maximised.
+3. ``measure``: the valid measuring window (:mod:`fcopt.simulate.metrics`), whose duration is
+   maximised: ``|dp| <= dp_max - margin``, ``s <= s_max``, the check valve shut, the meter
+   flow within its tolerance of its mean over the phase (the mean is an NLP variable tied to
+   the meter volume integrated over the phase), the leaked volume within its share of the swept
+   volume, and, if given, the start trigger passed.
 
-The control is the inverter voltage, piecewise linear and continuous, within the inverter's
-range and slew limit. All durations are free (carried per interval, so the KKT system stays
-banded). Rig coefficients and the initial state are NLP parameters: one built solver serves
-every parameter set with the same structure (``fcopt.ocp`` caches compiled solvers).
+In every phase the motor stays inside the range its law was fitted over: the voltage within
+``[motor] law_min_voltage_v .. law_max_voltage_v`` (and the inverter's range and slew limit) and
+the slip within ``law_min_slip .. law_max_slip``; the thrust limit is part of the law.
+
+All durations are free (carried per interval, so the KKT system stays banded). Rig
+coefficients and the initial state are NLP parameters: one built solver serves every parameter
+set with the same structure.
 
 The optimisation runs on a coarse grid (2 cells per cylinder volume, 2 pipe cells) and every
 optimum is verified by simulation on the problem's grid (:mod:`fcopt.design.verification`):
-that is what decides. The margin (default 4 Pa) keeps the fine-grid, between-node dp inside
-the 50 Pa band.
+that is what decides. The margins of :class:`CollocationSettings` keep the fine-grid result
+inside the limits that the coarse grid was solved for.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable
@@ -29,34 +37,82 @@ import casadi as ca
 import numpy as np
 
 from fcopt import ocp
-from fcopt.design.baselines import best_constant_voltage
+from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
 from fcopt.design.runs import RigRuns
 from fcopt.design.shapes import PeakReturnRamp
 from fcopt.errors import InfeasibleError, OptionError
-from fcopt.plant import PlantConfig, build_plant, steady_initial_state
+from fcopt.plant import OUTPUT_NAMES, PlantConfig, build_plant, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 
-#: IPOPT settings that worked on this problem (DESIGN.md §7): monotone barrier from a good
-#: guess, small initial mu and bound push so the feasible guess is not pushed away.
+#: IPOPT settings that work on this problem: a monotone barrier from a good guess, a small
+#: initial mu and bound push so that the feasible guess is not pushed away.
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
                  "tol": 1e-8, "max_iter": 400}
 
-DEFAULTS = {
-    "cells_per_volume": 2,
-    "cells_pipe": 2,
-    "margin_pa": 4.0,
-    "intervals_release": 16,
-    "intervals_accelerate": 8,
-    "intervals_measure": 50,
-    "measure_start_fraction": 0.15,
-    "measure_start_intervals": 20,
-    "degree": 3,
-    "scheme": "radau",
-    "linear_solver": "mumps",
-    "jit": False,
-    "max_refinements": 2,
-}
+#: Scale of constraints written in differential pressure (one unit = 100 Pa, the scale of the
+#: plant's states, so that they are O(1) like the states).
+_DP_SCALE_PA = 100.0
+
+
+@dataclass(frozen=True)
+class CollocationSettings:
+    """Settings of the collocation problem, each with the reason for its default.
+
+    Attributes
+    ----------
+    cells_per_volume, cells_pipe : grid of the optimisation model. 2 + 2 cells: the NLP stays
+        small (about 20 states) and the measuring time of a profile agrees with the problem's
+        8 cells to about 1e-3 (docs/verification.md); verification on the problem's grid decides.
+    margin_pa : the band is solved for dp_max - margin: the fine grid and the between-node
+        values differ from the coarse nodes by a few Pa.
+    validity_share : share of the valid-window limits (meter tolerance, leak budget, valve
+        flow) the coarse problem may use; the rest is margin for the fine-grid verification.
+    intervals_release, intervals_accelerate, intervals_measure : mesh intervals per phase; the
+        start-up needs steps of ~0.03 s, the measuring phase is smooth.
+    measure_start_fraction, measure_start_intervals : short intervals at the start of the
+        measuring phase, where the piston settles on its gas springs (between-node dp errors
+        concentrate there).
+    degree, scheme : collocation polynomial (Radau IIA of degree 3).
+    linear_solver : IPOPT's linear solver (MUMPS; SPRAL is the alternative).
+    jit : compile the NLP with gcc and cache it (``--jit``).
+    max_refinements : re-solves on a refined mesh while verification fails.
+    """
+
+    cells_per_volume: int = 2
+    cells_pipe: int = 2
+    margin_pa: float = 4.0
+    validity_share: float = 0.8
+    intervals_release: int = 16
+    intervals_accelerate: int = 8
+    intervals_measure: int = 50
+    measure_start_fraction: float = 0.15
+    measure_start_intervals: int = 20
+    degree: int = 3
+    scheme: str = "radau"
+    linear_solver: str = "mumps"
+    jit: bool = False
+    max_refinements: int = 2
+
+    @classmethod
+    def from_options(cls, options: dict | None) -> "CollocationSettings":
+        """Settings from a mapping of option names (the CLI's), validated."""
+        options = dict(options or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(options) - names
+        if unknown:
+            raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
+                              f"{', '.join(sorted(names))}")
+        settings = cls(**options)
+        if not float(settings.margin_pa) >= 0:
+            raise OptionError(f"margin_pa: expected a value >= 0, got {settings.margin_pa!r}")
+        if not 0 < float(settings.validity_share) <= 1:
+            raise OptionError(f"validity_share: expected a value in (0, 1], got {settings.validity_share!r}")
+        return replace(settings, linear_solver=ocp.check_linear_solver(settings.linear_solver))
+
+    def to_dict(self) -> dict:
+        """JSON-safe fields."""
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
@@ -80,34 +136,93 @@ class CollocationResult:
     stats: dict
 
 
+class _PlantSymbols:
+    """The plant's dynamics and outputs as CasADi Functions of the augmented state.
+
+    The state vector of the collocation problem is the plant's, followed by two integrals used
+    by the valid window: the meter volume (over the nominal volume flow, in s) and the leaked
+    volume (over the nominal volume flow, in s).
+    """
+
+    INTEGRALS = ("meter_volume", "leak_volume")
+
+    def __init__(self, plant, n_p: int, extra_p: int = 0):
+        self.plant = plant
+        nx = plant.nx
+        self.nx = nx + len(self.INTEGRALS)
+        self.x = ca.SX.sym("x", self.nx)
+        self.u = ca.SX.sym("u")
+        self.p = ca.SX.sym("p", n_p + extra_p)
+        xp, pp = self.x[:nx], self.p[:n_p]
+        self._row = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+        self.y = {}
+        self.f = {}
+        for target, key in ((1.0, "open"), (0.0, "closed")):
+            y = plant.outputs(xp, self.u, pp, target)
+            q_rel = y[self._row["meter_flow_m3_per_h"]] / (3600.0 * self.volume_flow_nominal(pp))
+            leak_rel = y[self._row["leak_m3_per_s"]] / self.volume_flow_nominal(pp)
+            xdot = ca.vertcat(plant.f(xp, self.u, pp, target), q_rel, leak_rel)
+            self.f[key] = ca.Function(f"plant_valve_{key}", [self.x, self.u, self.p], [xdot])
+            self.y[key] = y
+
+    @staticmethod
+    def volume_flow_nominal(p):
+        """The nozzle's volume flow in m3/s (a parameter of the plant)."""
+        from fcopt.plant import PARAMETER_KEYS
+
+        return p[PARAMETER_KEYS.index("flow.flow_m3_per_h")] / 3600.0
+
+    def output(self, name: str, valve: str = "closed"):
+        """A plant output as an expression of (x, u, p)."""
+        return self.y[valve][self._row[name]]
+
+    def function(self, name: str, expr) -> ca.Function:
+        """A Function (x, u, p) -> expr."""
+        return ca.Function(name.replace(" ", "_").replace(":", ""), [self.x, self.u, self.p], [expr])
+
+    @property
+    def i_meter(self) -> int:
+        return self.plant.nx
+
+    @property
+    def i_leak(self) -> int:
+        return self.plant.nx + 1
+
+
 class MeasuringTimeOCP:
     """The transcribed measuring-time problem for one plant structure.
 
     Parameters
     ----------
     problem : the problem (its grid is replaced by the optimisation grid).
-    settings : see :data:`DEFAULTS`.
+    settings : the collocation settings.
     meshes : interval fractions per phase (default from the settings).
+    relaxed_duration_s : build the relaxed problem instead (see :func:`relaxed_guess`): a
+        measuring phase of this fixed length whose band half-width is minimised.
+    plant : a built plant of the optimisation grid's structure to reuse.
     """
 
-    def __init__(self, problem: Problem, settings: dict, meshes: list | None = None,
+    def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
                  relaxed_duration_s: float | None = None, plant=None):
         self.problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
-        cfg = replace(PlantConfig.from_problem(problem), cells_per_volume=settings["cells_per_volume"],
-                      cells_pipe=settings["cells_pipe"])
-        # a plant of the same structure (e.g. the coarse simulations') is reused, not rebuilt
-        if plant is None or (plant.config.cells_per_volume, plant.config.cells_pipe) != (
-                cfg.cells_per_volume, cfg.cells_pipe):
-            plant = build_plant(problem, cfg)
-        self.plant = plant
+        self.plant = plant = self._plant(problem, settings, plant)
         self.p = plant.parameters(problem)
         names = plant.parameter_names
         self._i_close = names.index("check_valve.close_dp_pa")
         self._i_open = names.index("check_valve.open_dp_pa")
-        nx = plant.nx
-        # --- declarations ------------------------------------------------------------------
+        n_p = self.p.size
+        lim, motor = problem.limits, problem.motor
+        # one extra NLP parameter after the rig's: the band half-width (relaxed problem) or the
+        # meter's mean flow over the window
+        sym = _PlantSymbols(plant, n_p, extra_p=1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0)
+        self.sym = sym
+        self.dp_solve_pa = lim.dp_max_pa - settings.margin_pa
+        if self.dp_solve_pa <= 0:
+            raise OptionError(f"margin_pa {settings.margin_pa:g}: must be below [limits] dp_max_pa {lim.dp_max_pa:g}")
+
+        # ---- declarations: states (the plant's and two integrals) and the voltage -----------
         states = []
         for st in plant.states:
             lo, hi = -np.inf, np.inf
@@ -116,87 +231,158 @@ class MeasuringTimeOCP:
             elif st.name == "v":
                 lo, hi = -1.0, 3.0
             states.append(ocp.State(st.name, unit=st.unit, description=st.description, lower=lo, upper=hi))
-        inv = problem.inverter
-        controls = [ocp.Control("u", unit="V", description="inverter control voltage", lower=inv.min_voltage_v,
-                                upper=inv.max_voltage_v, ref0=inv.min_voltage_v, ref=inv.max_voltage_v,
-                                rate=inv.slew_rate_v_per_s)]
-        x = ca.SX.sym("x", nx)
-        u = ca.SX.sym("u")
-        p = ca.SX.sym("p", self.p.size)
-        f_open = ca.Function("plant_valve_open", [x, u, p], [plant.f(x, u, p, 1.0)])
-        f_closed = ca.Function("plant_valve_closed", [x, u, p], [plant.f(x, u, p, 0.0)])
-        dp = plant.dp(x, p)
-        dp_max = problem.limits.dp_max_pa - settings["margin_pa"]
-        if dp_max <= 0:
-            raise OptionError(f"margin_pa {settings['margin_pa']:g}: must be below [limits] dp_max_pa "
-                              f"{problem.limits.dp_max_pa:g}")
-        self.dp_solve_pa = dp_max
-        g_rel = ca.Function("valve_open_dp", [x, u, p], [(dp - p[self._i_close]) / 100.0])
-        g_acc = ca.Function("valve_closed_dp", [x, u, p], [(dp - p[self._i_open]) / 100.0])
-        s_max = problem.cylinder.end_of_measurement_m
-        n_p = self.p.size
-        if self.relaxed:
-            # diagnosis: the band half-width b is a decision variable (the last entry of the
-            # parameter vector), the measuring phase has a fixed duration, b is minimised
-            pe = ca.SX.sym("p_ext", n_p + 1)
-            f_open = ca.Function("plant_valve_open", [x, u, pe], [plant.f(x, u, pe[:n_p], 1.0)])
-            f_closed = ca.Function("plant_valve_closed", [x, u, pe], [plant.f(x, u, pe[:n_p], 0.0)])
-            dp_e = plant.dp(x, pe[:n_p])
-            g_rel = ca.Function("valve_open_dp", [x, u, pe], [(dp_e - pe[self._i_close]) / 100.0])
-            g_acc = ca.Function("valve_closed_dp", [x, u, pe], [(dp_e - pe[self._i_open]) / 100.0])
-            # the valve must stay closed too: above open_dp it would reopen (the phase's model)
-            g_meas = ca.Function("band", [x, u, pe], [ca.vertcat((dp_e - pe[n_p]) / problem.limits.dp_max_pa,
-                                                                 (dp_e + pe[n_p]) / problem.limits.dp_max_pa,
-                                                                 x[plant.index["s"]],
-                                                                 (dp_e - pe[self._i_open]) / 100.0)])
-            band_bounds = dict(lower=[-np.inf, 0.0, -np.inf, -np.inf], upper=[0.0, np.inf, s_max, 0.0])
-        else:
-            g_meas = ca.Function("band", [x, u, p], [ca.vertcat(dp / problem.limits.dp_max_pa, x[plant.index["s"]])])
-            band_bounds = dict(lower=[-dp_max / problem.limits.dp_max_pa, -np.inf],
-                               upper=[dp_max / problem.limits.dp_max_pa, s_max])
-        if meshes is None:
-            n_start = settings["measure_start_intervals"]
-            n_rest = settings["intervals_measure"] - n_start
-            frac = settings["measure_start_fraction"]
-            meshes = [settings["intervals_release"], settings["intervals_accelerate"],
-                      np.r_[np.full(n_start, frac / n_start), np.full(n_rest, (1 - frac) / n_rest)]]
-        self.meshes = meshes
+        states.append(ocp.State("meter_volume", unit="s", description="meter volume over the nominal flow"))
+        states.append(ocp.State("leak_volume", unit="s", description="leaked volume over the nominal flow"))
+        u_lo, u_hi = usable_voltage_range(problem)
+        controls = [ocp.Control("u", unit="V", description="inverter control voltage", lower=u_lo, upper=u_hi,
+                                ref0=u_lo, ref=u_hi, rate=problem.inverter.slew_rate_v_per_s)]
+
+        # ---- path constraints -------------------------------------------------------------------
+        x, u, p = sym.x, sym.u, sym.p
+        dp = plant.dp(x[:plant.nx], p[:n_p])
+        slip = sym.output("motor_slip")
+        motor_range = ocp.PathConstraint("motor slip within the law's range", sym.function("slip", slip),
+                                         lower=motor.law_min_slip, upper=max(motor.law_max_slip, 1.0 + 1e-9))
+        valve_open = ocp.PathConstraint("valve open: dp >= close_dp",
+                                        sym.function("valve_open_dp", (dp - p[self._i_close]) / _DP_SCALE_PA),
+                                        lower=0.0, unit="100 Pa")
+        valve_closed = ocp.PathConstraint("valve closed: dp <= open_dp",
+                                          sym.function("valve_closed_dp", (dp - p[self._i_open]) / _DP_SCALE_PA),
+                                          upper=0.0, unit="100 Pa")
+        measure_path = [valve_closed, motor_range] + self._window_path(problem, settings, sym, dp, n_p)
+
+        # ---- phases -------------------------------------------------------------------------------
+        self.meshes = meshes if meshes is not None else self._default_meshes(settings)
+        plant_states = [st.name for st in plant.states]
         phases = [
-            ocp.Phase("release", ocp.Duration(0.02, 5.0, 0.6), meshes[0], dynamics=f_open, runtime_initial=True,
-                      path=[ocp.PathConstraint("valve open: dp >= close_dp", g_rel, lower=0.0, unit="100 Pa")]),
-            ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), meshes[1], dynamics=f_closed,
-                      path=[ocp.PathConstraint("valve closed: dp <= open_dp", g_acc, upper=0.0, unit="100 Pa")]),
+            ocp.Phase("release", ocp.Duration(0.02, 5.0, 0.6), self.meshes[0], dynamics=sym.f["open"],
+                      runtime_initial=plant_states, initial={"meter_volume": 0.0, "leak_volume": 0.0},
+                      path=[valve_open, motor_range]),
+            ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[1], dynamics=sym.f["closed"],
+                      path=[valve_closed, motor_range]),
             ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
-                      ocp.Duration(0.05, 60.0, 3.0), meshes[2], dynamics=f_closed, path_at_ends=True,
-                      path=[ocp.PathConstraint("band", g_meas, **band_bounds)]),
+                      ocp.Duration(0.05, 60.0, 3.0), self.meshes[2], dynamics=sym.f["closed"], path_at_ends=True,
+                      path=measure_path),
         ]
+
+        # ---- parameters, boundary conditions, objective -------------------------------------------
         params = [ocp.RuntimeParameter(k, value=float(v)) for k, v in zip(names, self.p)]
         if self.relaxed:
             params.append(ocp.Parameter("band_pa", unit="Pa", lower=0.0, upper=1e5, ref=100.0, guess=200.0))
-        i_close = self._i_close
-
-        def valve_closes(sym):
-            xf = sym.final("release")
-            return (plant.dp(xf, sym.p[:n_p]) - sym.p[i_close]) / 100.0
-
+        if lim.meter_flow_tolerance < 1.0 and not self.relaxed:
+            params.append(ocp.Parameter("meter_mean", unit="-", lower=0.5, upper=1.5, guess=1.0,
+                                        description="mean meter flow over the window, over the nominal flow"))
+        boundary = [ocp.BoundaryConstraint("valve closes at close_dp", self._valve_closes(n_p))]
+        if not self.relaxed:
+            boundary += self._window_boundary(problem, settings, plant, n_p)
         if self.relaxed:
-            objective = lambda sym: sym.parameter("band_pa") / problem.limits.dp_max_pa  # noqa: E731
+            objective = lambda s: s.parameter("band_pa") / lim.dp_max_pa  # noqa: E731
         else:
-            objective = lambda sym: -sym.duration("measure")  # noqa: E731
-        self.ocp = ocp.OCP(states, controls, f_closed, phases, parameters=params,
-                           objective=objective,
-                           boundary=[ocp.BoundaryConstraint("valve closes at close_dp", valve_closes)],
-                           control_form="linear", degree=settings["degree"], scheme=settings["scheme"])
+            objective = lambda s: -s.duration("measure")  # noqa: E731
+        self.ocp = ocp.OCP(states, controls, sym.f["closed"], phases, parameters=params, objective=objective,
+                           boundary=boundary, control_form="linear", degree=settings.degree, scheme=settings.scheme)
+
+        # ---- build ----------------------------------------------------------------------------------
         t0 = time.perf_counter()
-        # structured exact derivatives (per-interval SX blocks, 0.3 s to build) unless the
+        # structured exact derivatives (per-interval SX blocks, a fraction of a second) unless the
         # compiled, cached NLP is asked for (--jit)
-        self.nlp = self.ocp.build(linear_solver=settings["linear_solver"], ipopt_options=IPOPT_OPTIONS,
-                                  jit=settings["jit"], derivatives="mx" if settings["jit"] else "structured")
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS,
+                                  jit=settings.jit, derivatives="mx" if settings.jit else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
 
+    # -- construction helpers ---------------------------------------------------------------------
+    @staticmethod
+    def _plant(problem: Problem, settings: CollocationSettings, plant):
+        cfg = replace(PlantConfig.from_problem(problem), cells_per_volume=settings.cells_per_volume,
+                      cells_pipe=settings.cells_pipe)
+        # a plant of the same structure (e.g. the coarse simulations') is reused, not rebuilt
+        if plant is not None and (plant.config.cells_per_volume, plant.config.cells_pipe) == (
+                cfg.cells_per_volume, cfg.cells_pipe):
+            return plant
+        return build_plant(problem, cfg)
+
+    @staticmethod
+    def _default_meshes(settings: CollocationSettings) -> list:
+        n_start = settings.measure_start_intervals
+        n_rest = settings.intervals_measure - n_start
+        frac = settings.measure_start_fraction
+        return [settings.intervals_release, settings.intervals_accelerate,
+                np.r_[np.full(n_start, frac / n_start), np.full(n_rest, (1 - frac) / n_rest)]]
+
+    def _window_path(self, problem, settings, sym: _PlantSymbols, dp, n_p) -> list:
+        """The valid window's sample-wise conditions in the measuring phase."""
+        lim = problem.limits
+        x, p = sym.x, sym.p
+        s_max = problem.cylinder.end_of_measurement_m
+        s = x[self.plant.index["s"]]
+        if self.relaxed:
+            # the band half-width b is the last parameter; the valve must stay closed too:
+            # above open_dp it would reopen (the phase's model)
+            band = p[n_p]
+            g = ca.vertcat((dp - band) / lim.dp_max_pa, (dp + band) / lim.dp_max_pa, s)
+            return [ocp.PathConstraint("band (relaxed)", sym.function("band", g), lower=[-np.inf, 0.0, -np.inf],
+                                       upper=[0.0, np.inf, s_max])]
+        share = settings.validity_share
+        path = [ocp.PathConstraint("band", sym.function("band", ca.vertcat(dp / lim.dp_max_pa, s)),
+                                   lower=[-self.dp_solve_pa / lim.dp_max_pa, -np.inf],
+                                   upper=[self.dp_solve_pa / lim.dp_max_pa, s_max])]
+        if lim.max_valve_flow_fraction < 1.0:
+            valve_frac = sym.output("valve_kg_per_s") / (lim.max_valve_flow_fraction
+                                                         * self.plant.nominal_mass_flow_kg_per_s)
+            path.append(ocp.PathConstraint("check valve shut", sym.function("valve_shut", valve_frac),
+                                           upper=share, unit="of max_valve_flow_fraction"))
+        if lim.meter_flow_tolerance < 1.0:
+            # |Q / Q_n - q_mean| <= share x tolerance x q_mean, with q_mean the NLP variable
+            # "meter_mean" (the last parameter), tied to the phase's meter volume by a boundary row
+            q_rel = sym.output("meter_flow_m3_per_h") / (3600.0 * _PlantSymbols.volume_flow_nominal(p[:n_p]))
+            q_mean = p[n_p]
+            g = (q_rel - q_mean) / (lim.meter_flow_tolerance * q_mean)
+            path.append(ocp.PathConstraint("meter flow steady", sym.function("meter_steady", g), lower=-share,
+                                           upper=share, unit="of meter_flow_tolerance"))
+        return path
+
+    def _valve_closes(self, n_p):
+        plant, i_close = self.plant, self._i_close
+
+        def valve_closes(s):
+            xf = s.final("release")
+            return (plant.dp(xf[:plant.nx], s.p[:n_p]) - s.p[i_close]) / _DP_SCALE_PA
+
+        return valve_closes
+
+    def _window_boundary(self, problem, settings, plant, n_p) -> list:
+        """The valid window's whole-window conditions on the measuring phase."""
+        lim = problem.limits
+        i_s, i_q, i_l = plant.index["s"], self.sym.i_meter, self.sym.i_leak
+        rows = []
+        if lim.meter_flow_tolerance < 1.0:
+            rows.append(ocp.BoundaryConstraint(
+                "meter mean over the window",
+                lambda s: (s.final("measure")[i_q] - s.initial("measure")[i_q]) / s.duration("measure")
+                - s.parameter("meter_mean")))
+        if lim.max_leak_fraction < 1.0:
+            area = np.pi / 4.0 * problem.cylinder.diameter_m ** 2
+            budget = settings.validity_share * lim.max_leak_fraction
+
+            def leak_margin(s):
+                # leaked volume against the budget's share of the swept volume, both over the
+                # nominal volume flow (s): |V_leak| <= budget x A x (s_end - s_start)
+                v_n = _PlantSymbols.volume_flow_nominal(s.p[:n_p])
+                leaked = s.final("measure")[i_l] - s.initial("measure")[i_l]
+                swept = area * (s.final("measure")[i_s] - s.initial("measure")[i_s]) / v_n
+                return ca.vertcat(leaked - budget * swept, -leaked - budget * swept)
+
+            rows.append(ocp.BoundaryConstraint("leak budget", leak_margin, lower=[-np.inf, -np.inf],
+                                               upper=[0.0, 0.0]))
+        if lim.start_position_m > 0:
+            rows.append(ocp.BoundaryConstraint("start trigger passed", lambda s: s.initial("measure")[i_s],
+                                               lower=lim.start_position_m, upper=np.inf))
+        return rows
+
+    # -- solving and reading a solution ------------------------------------------------------------
     def solve(self, x0: np.ndarray, guess, callback=None):
-        """Solve for the initial state ``x0`` (scaled) from ``guess``."""
+        """Solve for the initial plant state ``x0`` (scaled) from ``guess``."""
         return self.nlp.solve(x0=x0, guess=guess, callback=callback)
 
     def profile(self, sol) -> VoltageProfile:
@@ -217,52 +403,72 @@ class MeasuringTimeOCP:
         tau = (np.arange(samples_per_interval) + 0.5) / samples_per_interval
         t = (ph.mesh_time[k][:, None] + tau[None, :] * np.diff(ph.mesh_time)[:, None]).ravel()
         xs = ph.state(t)
-        dp = np.array(self._dp_fun.map(t.size)(xs.T, self.p)).ravel()
+        pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]
+        dp = np.array(self._dp_fun.map(t.size)(xs.T, pp)).ravel()
         return float(np.max(np.abs(dp)))
 
 
+def augmented_guess(runs: RigRuns, result, durations) -> ocp.Guess:
+    """A collocation guess from a simulation: its states, the two integrals, its voltage."""
+    tr = result.trajectory
+    ts, xs, us = tr.t_s, tr.x, tr["u_v"]
+    v_n = runs.problem.flow.flow_m3_per_h / 3600.0
+    q_rel = tr["meter_flow_m3_per_h"] / 3600.0 / v_n
+    leak_rel = tr["leak_m3_per_s"] / v_n
+    z_q = np.r_[0.0, np.cumsum(0.5 * (q_rel[1:] + q_rel[:-1]) * np.diff(ts))]
+    z_l = np.r_[0.0, np.cumsum(0.5 * (leak_rel[1:] + leak_rel[:-1]) * np.diff(ts))]
+    rows = np.vstack([xs, z_q, z_l])
+
+    def trajectory(t):
+        return np.array([np.interp(t, ts, r) for r in rows]), [float(np.interp(t, ts, us))]
+
+    params = {}
+    w = result.window
+    if runs.problem.limits.meter_flow_tolerance < 1.0 and w.duration_s > 0:
+        params["meter_mean"] = float(w.mean_meter_flow_m3_per_h / runs.problem.flow.flow_m3_per_h)
+    return ocp.Guess(trajectory=trajectory, durations=list(durations), parameters=params or None)
+
+
 def _guess_from(runs: RigRuns, schedule) -> tuple[Any, float] | None:
-    """A collocation guess from a simulation: trajectory, phase durations, its window."""
+    """A collocation guess from a simulated schedule whose valid window follows the valve's closing."""
     res = runs.run(schedule)
     tr = res.trajectory
-    target = tr["valve_target"]
-    switches = np.nonzero(np.diff(target) != 0)[0]
+    switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
     w = res.window
     if switches.size == 0 or w.duration_s <= 0:
         return None
     t_close = float(tr.t_s[switches[0]])
     if w.start_s <= t_close:
         return None
-    xs, ts, us = tr.x, tr.t_s, tr["u_v"]
-
-    def trajectory(t):
-        return np.array([np.interp(t, ts, xs[i]) for i in range(xs.shape[0])]), [float(np.interp(t, ts, us))]
-
-    guess = ocp.Guess(trajectory=trajectory, durations=[t_close, max(w.start_s - t_close, 2e-3), w.duration_s])
+    guess = augmented_guess(runs, res, [t_close, max(w.start_s - t_close, 2e-3), w.duration_s])
     return guess, w.duration_s
+
+
+#: Peak-return-ramp start-ups tried as guesses around the best constant voltage: (peak above it,
+#: drop below it) in V. The paper's hand-tuned profile peaks 0.85 V above its final level; the
+#: three shapes bracket that by about a factor of two.
+_CANDIDATE_SHAPES_V = ((0.8, 0.2), (0.5, 0.1), (1.2, 0.3))
+#: Times (s) of the candidate peaks: from just after the inverter's ramp to the piston reaching
+#: the gas velocity at constant voltage.
+_CANDIDATE_PEAK_S = (0.45, 0.55)
+#: Slope (V/s) of the candidates' final ramp, against the cable drag that grows along the stroke.
+_CANDIDATE_RAMP_V_PER_S = 0.04
 
 
 def candidate_guesses(runs: RigRuns, u_best_v: float):
     """Schedules to start from: the best constant voltage and peak-return-ramp shapes near it."""
+    lo, hi = usable_voltage_range(runs.problem)
     slew = runs.problem.inverter.slew_rate_v_per_s
-    inv = runs.problem.inverter
-    clip = lambda u: float(min(max(u, inv.min_voltage_v), inv.max_voltage_v))  # noqa: E731
+    clip = lambda u: float(min(max(u, lo), hi))  # noqa: E731
     yield ConstantVoltage(u_best_v)
-    for peak, drop in ((0.8, 0.2), (0.5, 0.1), (1.2, 0.3)):
-        yield PeakReturnRamp(clip(u_best_v + peak), 0.45, 0.55, clip(u_best_v - drop), 0.04, slew)
+    for peak, drop in _CANDIDATE_SHAPES_V:
+        yield PeakReturnRamp(clip(u_best_v + peak), *_CANDIDATE_PEAK_S, clip(u_best_v - drop),
+                             _CANDIDATE_RAMP_V_PER_S, slew)
 
 
-def check_options(options: dict) -> dict:
-    """Validate collocation options (names, linear solver) before any work; return settings."""
-    unknown = set(options) - set(DEFAULTS)
-    if unknown:
-        raise OptionError(f"collocation: unknown option(s) {', '.join(sorted(unknown))}; known: "
-                          f"{', '.join(DEFAULTS)}")
-    settings = {**DEFAULTS, **options}
-    settings["linear_solver"] = ocp.check_linear_solver(settings["linear_solver"])
-    if not 0 <= float(settings["margin_pa"]):
-        raise OptionError(f"margin_pa: expected a value >= 0, got {settings['margin_pa']!r}")
-    return settings
+def check_options(options: dict) -> CollocationSettings:
+    """Validate collocation options (names, values, linear solver) before any work."""
+    return CollocationSettings.from_options(options)
 
 
 class CollocationSession:
@@ -273,7 +479,8 @@ class CollocationSession:
     problem : the problem.
     best_voltage_v : best constant voltage (centre of the candidate guesses).
     progress : callback(stage, info).
-    options : see :data:`DEFAULTS`.
+    coarse_runs : simulations on the optimisation grid to reuse.
+    options : see :class:`CollocationSettings`.
     """
 
     def __init__(self, problem: Problem, *, best_voltage_v: float | None = None,
@@ -295,10 +502,10 @@ class CollocationSession:
         self.say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
                            "inf_du": info.inf_du, "mu": info.mu})
 
-    def _build(self, settings, meshes=None, relaxed_duration_s=None) -> MeasuringTimeOCP:
+    def _build(self, settings: CollocationSettings, meshes=None, relaxed_duration_s=None) -> MeasuringTimeOCP:
         self.say("collocation", {"message": "building the NLP" + (
             " (JIT: the first build of a structure compiles for ~2-3 min, then it is cached)"
-            if settings["jit"] else "")})
+            if settings.jit else "")})
         reuse = self._coarse_runs.plant if self._coarse_runs is not None else None
         mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s, plant=reuse)
         self.build_time_s += mt.build_time_s
@@ -316,11 +523,11 @@ class CollocationSession:
         self.mt = self._build(settings)
         cr = self._coarse_runs
         if cr is not None and (cr.plant.config.cells_per_volume, cr.plant.config.cells_pipe) == (
-                settings["cells_per_volume"], settings["cells_pipe"]):
+                settings.cells_per_volume, settings.cells_pipe):
             self.opt_runs = cr
         else:
-            self.opt_runs = RigRuns(prob, cells_per_volume=settings["cells_per_volume"],
-                                    cells_pipe=settings["cells_pipe"], options=SimulationOptions.from_problem(prob))
+            self.opt_runs = RigRuns(prob, cells_per_volume=settings.cells_per_volume,
+                                    cells_pipe=settings.cells_pipe, options=SimulationOptions.from_problem(prob))
         best_u = (self.best_voltage_v if self.best_voltage_v is not None
                   else best_constant_voltage(self.opt_runs).voltage_v)
         candidates = []
@@ -335,11 +542,11 @@ class CollocationSession:
             guess_time, guess, guess_sched = candidates[0]
             described = guess_sched.describe()
         else:
-            # no simulated schedule holds the band: find a feasible start with the relaxed
+            # no simulated schedule has a valid window: find a feasible start with the relaxed
             # problem (band half-width minimised over a short measuring phase); if even that
             # needs more than the band, the request is infeasible
-            why = (f"no start-up holds |dp| <= {prob.limits.dp_max_pa:g} Pa in simulation (best constant voltage "
-                   f"{best_u:.3f} V and peak-return-ramp shapes near it)")
+            why = (f"no start-up gives a valid window in simulation (best constant voltage {best_u:.3f} V and "
+                   "peak-return-ramp shapes near it)")
             relaxed, message = self.relaxed(why, best_u)
             if relaxed is None:
                 raise InfeasibleError(message)
@@ -356,7 +563,7 @@ class CollocationSession:
 
     def can_refine(self) -> bool:
         """True while refinements are left."""
-        return self.refinements < self.settings["max_refinements"]
+        return self.refinements < self.settings.max_refinements
 
     def refine(self, reason: str) -> CollocationResult:
         """Split the intervals with the largest between-node errors, widen the margin by 1 Pa,
@@ -373,8 +580,7 @@ class CollocationSession:
             for k, f in enumerate(ph.mesh):
                 parts.extend([f / 2, f / 2] if k in worst else [f])
             meshes.append(np.asarray(parts))
-        settings = dict(self.settings)
-        settings["margin_pa"] = self.mt.settings["margin_pa"] + 1.0
+        settings = replace(self.mt.settings, margin_pa=self.mt.settings.margin_pa + 1.0)
         self.say("collocation", {"message": f"refining ({reason})"})
         previous = self.sol
         self.mt = self._build(settings, meshes)
@@ -387,7 +593,7 @@ class CollocationSession:
         mt, sol = self.mt, self.sol
         dp_nodes = mt.dp_between_nodes(sol)
         self.history.append({
-            "intervals": [ph.n_intervals for ph in mt.ocp.phases], "margin_pa": mt.settings["margin_pa"],
+            "intervals": [ph.n_intervals for ph in mt.ocp.phases], "margin_pa": mt.settings.margin_pa,
             "status": sol.stats.status, "iterations": sol.stats.iterations,
             "predicted_measuring_time_s": float(sol.durations[2]), "max_abs_dp_between_nodes_pa": dp_nodes,
             "reason": reason})
@@ -407,11 +613,11 @@ class CollocationSession:
             "dp_solve_limit_pa": mt.dp_solve_pa,
             **self.guess_info,
             "history": list(self.history),
-            "settings": dict(mt.settings) | {"ipopt": IPOPT_OPTIONS},
-            "discretisation": {"optimisation_cells_per_volume": mt.settings["cells_per_volume"],
-                               "optimisation_cells_pipe": mt.settings["cells_pipe"],
+            "settings": mt.settings.to_dict() | {"ipopt": IPOPT_OPTIONS},
+            "discretisation": {"optimisation_cells_per_volume": mt.settings.cells_per_volume,
+                               "optimisation_cells_pipe": mt.settings.cells_pipe,
                                "intervals": [ph.n_intervals for ph in mt.ocp.phases],
-                               "degree": mt.settings["degree"], "scheme": mt.settings["scheme"],
+                               "degree": mt.settings.degree, "scheme": mt.settings.scheme,
                                "derivatives": mt.nlp.derivatives,
                                "verification_cells_per_volume": self.problem.grid.cells_per_volume},
         }
@@ -423,17 +629,18 @@ class CollocationSession:
         """The relaxed problem: the smallest achievable max |dp| over a short measurement.
 
         Solves the same three phases with a measuring phase of fixed length (0.5 s), the band
-        half-width as the decision variable (minimised) and the valve closed. Returns (solution,
-        message): the solution when the band fits within dp_max - margin (a feasible start for
-        the real problem), else (None, a diagnosis with the smallest band and the active
-        constraints).
+        half-width as the decision variable (minimised) and the valve closed (the other window
+        conditions dropped). Returns (solution, message): the solution when the band fits within
+        dp_max - margin (a feasible start for the real problem), else (None, a diagnosis with the
+        smallest band and the active constraints).
         """
         prob = self.problem
         duration = 0.5
-        full = self.opt_runs.run(ConstantVoltage(prob.inverter.max_voltage_v)).trajectory
+        u_hi = usable_voltage_range(prob)[1]
+        full = self.opt_runs.run(ConstantVoltage(u_hi)).trajectory
         v_gas = float(full["gas_velocity_m_per_s"][0])
         v_peak = float(np.max(full["v_m_per_s"]))
-        speed = (f"at the highest voltage ({prob.inverter.max_voltage_v:g} V) the piston peaks at {v_peak:.3f} m/s "
+        speed = (f"at the highest voltage of the motor law ({u_hi:g} V) the piston peaks at {v_peak:.3f} m/s "
                  f"against a gas velocity of {v_gas:.3f} m/s")
         why = f"{why}; {speed}"
         try:
@@ -442,30 +649,26 @@ class CollocationSession:
             tr = res.trajectory
             switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
             t_close = float(tr.t_s[switches[0]]) if switches.size else 0.3
-            xs, ts, us = tr.x, tr.t_s, tr["u_v"]
-
-            def trajectory(t):
-                return np.array([np.interp(t, ts, xs[i]) for i in range(xs.shape[0])]), [float(np.interp(t, ts, us))]
-
-            guess = ocp.Guess(trajectory=trajectory, durations=[t_close, 0.5, duration],
+            guess = augmented_guess(self.opt_runs, res, [t_close, 0.5, duration])
+            guess = ocp.Guess(trajectory=guess.trajectory, durations=guess.durations,
                               parameters={"band_pa": float(np.max(np.abs(tr["dp_pa"])))})
             sol = self._solve(mt, guess)
         except Exception as exc:  # the diagnosis must not hide the original reason
             return None, f"{prob.name}: infeasible: {why}; the relaxed problem could not be solved either ({exc})"
         if not sol.stats.success:
             return None, (f"{prob.name}: infeasible: {why}. Even the relaxed problem ({duration:g} s of measurement with "
-                    f"the band half-width free and the valve closed) has no solution ({sol.stats.status}): no profile "
-                    f"keeps dp below open_dp, the check valve would keep reopening")
+                          f"the band half-width free and the valve closed) has no solution ({sol.stats.status}): no "
+                          "profile keeps dp below open_dp, the check valve would keep reopening")
         band = sol.parameters["band_pa"]
         if band <= self.mt.dp_solve_pa:
             return sol, ""
         u_all = np.concatenate([ph.controls[:, 0] for ph in sol.phases])
-        at_max = float(np.mean(u_all >= prob.inverter.max_voltage_v - 1e-3))
+        at_max = float(np.mean(u_all >= u_hi - 1e-3))
         active = {}
         for row in sol.active(tol=1e-5):
             key = f"{row.label.name} ({row.label.phase})" if hasattr(row, "label") else str(row)
             active[key] = active.get(key, 0) + 1
         top = ", ".join(f"{k}: {n} nodes" for k, n in sorted(active.items(), key=lambda kv: -kv[1])[:4])
         return None, (f"{prob.name}: infeasible: {why}. Relaxed problem ({duration:g} s of measurement): the smallest "
-                f"achievable max |dp| is {band:.1f} Pa (> dp_max {prob.limits.dp_max_pa:g} Pa); the voltage is at its "
-                f"upper bound at {100 * at_max:.0f} % of the mesh points; active constraints: {top or 'none'}")
+                      f"achievable max |dp| is {band:.1f} Pa (> dp_max {prob.limits.dp_max_pa:g} Pa); the voltage is at "
+                      f"its upper bound at {100 * at_max:.0f} % of the mesh points; active constraints: {top or 'none'}")

@@ -54,12 +54,14 @@ PARAMETER_KEYS: tuple[str, ...] = (
     "cable.mass_kg",
     "cable.length_m",
     "motor.alpha_n_s_v_per_m_a",
-    "motor.current_a",
+    "motor.current_base_a",
+    "motor.current_per_volt_a_per_v",
     "motor.magnetizing_current_a",
     "motor.sync_velocity_m_per_s_v",
     "motor.friction_force_n",
     "motor.ramp_start_s",
     "motor.ramp_rise_time_s",
+    "motor.max_force_n",
     "leakage.a_m3_per_s_sqrt_pa",
     "leakage.b_m3_per_s",
     "leakage.gap_m",
@@ -114,6 +116,7 @@ class PlantConfig:
     dp_width_pa: float = 1.0
     velocity_width_m_per_s: float = 1e-3
     valve_width_pa: float = 10.0
+    force_width_n: float = 0.5
 
     @classmethod
     def from_problem(cls, problem: Problem, **changes) -> "PlantConfig":
@@ -122,7 +125,8 @@ class PlantConfig:
                   medium=problem.gas.medium, leakage_model=problem.leakage.model,
                   nozzle_model=problem.flow.nozzle_model, dp_width_pa=problem.smoothing.dp_width_pa,
                   velocity_width_m_per_s=problem.smoothing.velocity_width_m_per_s,
-                  valve_width_pa=problem.smoothing.valve_width_pa)
+                  valve_width_pa=problem.smoothing.valve_width_pa,
+                  force_width_n=problem.smoothing.force_width_n)
         return replace(cfg, **changes)
 
 
@@ -222,7 +226,7 @@ class Plant:
         """Parameter vector from a problem (default: the nominal one) with overrides.
 
         Overrides use problem-file keys with the dot replaced by a double underscore, or a
-        dict passed as ``**{"motor.current_a": 8.0}``.
+        dict passed as ``**{"motor.current_per_volt_a_per_v": 5.0}``.
         """
         if problem is None:
             p = self.p_nominal.copy()
@@ -520,9 +524,11 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         # piston
         ramp = motor.inverter_ramp(t, P["motor.ramp_start_s"], P["motor.ramp_rise_time_s"])
         if cfg.motor_enabled:
-            f_motor = motor.motor_force_n(v, u, P["motor.alpha_n_s_v_per_m_a"], P["motor.current_a"],
-                                          P["motor.magnetizing_current_a"], P["motor.sync_velocity_m_per_s_v"],
-                                          P["motor.friction_force_n"], ramp)
+            current = motor.motor_current_a(u, P["motor.current_base_a"], P["motor.current_per_volt_a_per_v"])
+            f_law = motor.motor_force_n(v, u, P["motor.alpha_n_s_v_per_m_a"], current,
+                                        P["motor.magnetizing_current_a"], P["motor.sync_velocity_m_per_s_v"],
+                                        P["motor.friction_force_n"])
+            f_motor = motor.driven_thrust_n(f_law, ramp, P["motor.max_force_n"], cfg.force_width_n)
         else:
             f_motor = 0.0 * v
         f_roll = piston.rolling_resistance_n(v, P["piston.mass_kg"], P["piston.rolling_coefficient"], vw)

@@ -134,6 +134,13 @@ class MeasuringWindow:
         """JSON-safe fields."""
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in self.__dict__.items()}
 
+    def validity(self) -> dict:
+        """The figures that show how the window is won (also at the top level of summaries)."""
+        keys = ("leak_fraction_window", "max_valve_flow_fraction_window", "meter_flow_swing_window",
+                "mean_dp_window_pa", "rms_dp_window_pa", "start_velocity_ratio", "window_limited_by")
+        d = self.to_dict()
+        return {k: d[k] for k in keys}
+
     def describe(self) -> str:
         """The window's validity figures in one line."""
         if self.duration_s <= 0:

@@ -68,6 +68,7 @@ class SimulationResult:
             "schedule": self.schedule.describe(),
             "measuring_time_s": self.window.duration_s,
             "window": self.window.to_dict(),
+            **self.window.validity(),
             "dp_max_pa": self.problem.limits.dp_max_pa,
             "end_of_measurement_m": self.problem.cylinder.end_of_measurement_m,
             "peak_velocity_m_per_s": self.peak_velocity_m_per_s,

@@ -87,26 +87,29 @@ def _on_grid(tr, name: str, t_grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def _common_grid(ref, other, t_from_s: float) -> np.ndarray:
+def _common_grid(ref, other, t_from_s: float, t_to_s: float = float("inf")) -> np.ndarray:
     t = np.asarray(ref.t_s, dtype=float)
     t = t[_unique_samples(t)]
-    t_end = min(float(ref.t_s[-1]), float(other.t_s[-1]))
+    t_end = min(float(ref.t_s[-1]), float(other.t_s[-1]), t_to_s)
     return t[(t >= t_from_s) & (t <= t_end)]
 
 
-def difference_series(ref, other, name: str, *, t_from_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def difference_series(ref, other, name: str, *, t_from_s: float = 0.0,
+                      t_to_s: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
     """(t, |other - ref|) of output ``name`` of two trajectory-likes (``t_s`` and ``[name]``).
 
-    Both are interpolated linearly onto the reference's output times from ``t_from_s`` to the
-    end of the shorter run; at repeated event times the state after the event is used.
+    Both are interpolated linearly onto the reference's output times from ``t_from_s`` to
+    ``t_to_s`` or the end of the shorter run; at repeated event times the state after the event
+    is used.
     """
-    t = _common_grid(ref, other, t_from_s)
+    t = _common_grid(ref, other, t_from_s, t_to_s)
     return t, np.abs(_on_grid(other, name, t) - _on_grid(ref, name, t))
 
 
-def series_difference(ref, other, name: str, *, t_from_s: float = 0.0) -> SeriesDifference:
+def series_difference(ref, other, name: str, *, t_from_s: float = 0.0,
+                      t_to_s: float = float("inf")) -> SeriesDifference:
     """Largest and rms difference of output ``name`` on ``ref``'s samples (see :func:`difference_series`)."""
-    t, d = difference_series(ref, other, name, t_from_s=t_from_s)
+    t, d = difference_series(ref, other, name, t_from_s=t_from_s, t_to_s=t_to_s)
     if t.size == 0:
         return SeriesDifference(float("nan"), float("nan"), float("nan"))
     k = int(np.argmax(d))
@@ -318,14 +321,19 @@ class VerificationPlan:
     cells_per_volume, cells_pipe : grid sequences (the finest is the reference).
     grid_rtol : tolerance of the grid studies (tight, so that the discretisation error shows).
     grid_limit : largest relative measuring-time difference of the problem's grid to the finest
-        (issue: 3 %).
+        (3 %).
+    transient_window_s, transient_dp_limit_pa : the start-up transient (the valve closes and the
+        piston settles on its gas springs) and the largest |dp| difference of the problem's grid to
+        the finest there (2 Pa: half the optimiser's default margin).
     settings_cells, settings_output_steps_s : grids and output steps of the settings study.
     settings_high_order_cells : grids run with BDF order 5 (CVODES' default) for comparison.
     settings_limit : largest relative spread of measuring times over the output steps (0.5 %,
         as for the tolerance).
     voltages_v : Fig. 6 voltages; velocity_margin_m_per_s : smallest increase of peak and end
         velocity per voltage step (5 mm/s: 15x the largest velocity difference between rtol
-        1e-6 and 1e-10 on the prototype, 0.34 mm/s).
+        1e-6 and 1e-10 on the prototype, 0.34 mm/s); start_up_tolerance : largest relative
+        spread over the voltages of the time the piston needs to reach half the gas velocity
+        (2 %: "the acceleration is the same", Fig. 6).
     rise_times_s : Fig. 7 inverter rise times; acceleration_margin : smallest relative increase
         of the max acceleration per shorter rise time (2 %: 7x its spread over rtol 1e-6 / 1e-9
         and output steps 1 / 2 ms, <= 0.3 % on both prototypes); end_velocity_tolerance_m_per_s :
@@ -336,6 +344,8 @@ class VerificationPlan:
         this velocity of the reference run (1 s after the motor takes over; 0.3 % of the gas
         velocity); initial_limit : relative measuring-time difference (0.5 %).
     solver_limit : relative measuring-time difference between CVODES and scipy Radau (0.5 %).
+    law_changes : the law sensitivities reported by the ``laws`` study: (label, key, factor)
+        applied to the problem's value.
     quick : the plan of ``fcopt verify --quick``.
     """
 
@@ -346,12 +356,15 @@ class VerificationPlan:
     cells_pipe: tuple[int, ...] = (2, 4, 8, 16)
     grid_rtol: float = 1e-8
     grid_limit: float = 0.03
+    transient_window_s: tuple[float, float] = (0.6, 1.3)
+    transient_dp_limit_pa: float = 2.0
     settings_cells: tuple[int, ...] = (8, 16, 32)
     settings_output_steps_s: tuple[float, ...] = (0.0005, 0.002, 0.01)
     settings_high_order_cells: tuple[int, ...] = (8, 16)
     settings_limit: float = 0.005
     voltages_v: tuple[float, ...] = (1.5, 1.75, 1.95, 2.25, 2.5)
     velocity_margin_m_per_s: float = 0.005
+    start_up_tolerance: float = 0.02
     rise_times_s: tuple[float, ...] = (0.1, 0.264, 0.5, 1.0)
     acceleration_margin: float = 0.02
     end_velocity_tolerance_m_per_s: float = 1e-3
@@ -363,6 +376,14 @@ class VerificationPlan:
     settle_bound_m_per_s: float = 2e-3
     initial_limit: float = 0.005
     solver_limit: float = 0.005
+    law_changes: tuple[tuple[str, str, float], ...] = (
+        ("leakage a, b x2", "leakage", 2.0), ("leakage a, b x0.5", "leakage", 0.5),
+        ("cable mass +10 %", "cable.mass_kg", 1.1), ("cable mass -10 %", "cable.mass_kg", 0.9),
+        ("v_S +1 %", "motor.sync_velocity_m_per_s_v", 1.01), ("v_S -1 %", "motor.sync_velocity_m_per_s_v", 0.99),
+        ("c +2 %", "motor.current_per_volt_a_per_v", 1.02), ("c -2 %", "motor.current_per_volt_a_per_v", 0.98),
+        ("c_R +10 %", "piston.rolling_coefficient", 1.1), ("c_R -10 %", "piston.rolling_coefficient", 0.9),
+        ("thrust limit +10 %", "motor.max_force_n", 1.1), ("thrust limit -10 %", "motor.max_force_n", 0.9),
+        ("meter zeta x2", "upstream.meter_zeta", 2.0))
     quick: bool = False
 
     @classmethod
@@ -497,6 +518,20 @@ def _grid(problem: Problem, key: str, cells: Sequence[int], own: int, plan: Veri
     checks = [_check(key, f"{own} vs {finest} cells", f"|T({own}) - T({finest})| / T({finest}) < "
                      f"{plan.grid_limit:.0%}: the problem's grid fixes the measuring time", change, plan.grid_limit,
                      change < plan.grid_limit)]
+    if key == "grid" and not isinstance(ref, str):
+        # the measuring time of a constant voltage is set by a quasi-static balance, the same on
+        # every grid: the transient after the valve closes is what tests the gas columns
+        a, b = plan.transient_window_s
+        own_run = results[cells.index(own)]
+        errs = [series_difference(ref.trajectory, r.trajectory, "dp_pa", t_from_s=a, t_to_s=b).max_abs
+                if not isinstance(r, str) else float("nan") for r in results]
+        own_err = errs[cells.index(own)] if not isinstance(own_run, str) else float("nan")
+        checks.append(_check(key, f"dp transient on {own} cells",
+                             f"max |dp - dp({finest} cells)| over {a:g}-{b:g} s (the start-up transient, where the "
+                             f"gas columns matter) < {plan.transient_dp_limit_pa:g} Pa on the problem's grid; by grid: "
+                             + ", ".join(f"{n} cells {e:.3g} Pa" for n, e in zip(cells, errs)),
+                             0.0 if own == finest else own_err, plan.transient_dp_limit_pa,
+                             own == finest or own_err < plan.transient_dp_limit_pa))
     coarse = figs[:-1]
     # convergence: each refinement brings the series closer to the finest grid's (needs at
     # least two coarser grids to say anything)
@@ -594,6 +629,14 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None, *, pla
     figs = [_figures(f"{u:g} V", u, r) for u, r in zip(volts, results)]
     m = plan.velocity_margin_m_per_s
     checks = []
+    starts = [_time_to_reach(r, 0.5) for r in results]
+    finite = [t for t in starts if math.isfinite(t)]
+    spread = (max(finite) - min(finite)) / min(finite) if len(finite) == len(starts) and finite else float("nan")
+    checks.append(_check("voltage", "the same start-up",
+                         f"the time to reach half the gas velocity agrees within {plan.start_up_tolerance:.0%} over "
+                         f"the voltages ({', '.join(f'{t:.3f}' for t in starts)} s; paper Fig. 6: 'the acceleration "
+                         "is the same'); relative spread", spread, plan.start_up_tolerance,
+                         spread < plan.start_up_tolerance))
     for name, attr in (("peak velocity", "peak_velocity_m_per_s"), ("end velocity", "end_velocity_m_per_s")):
         steps = [getattr(b, attr) - getattr(a, attr) for a, b in zip(figs[:-1], figs[1:])]
         smallest = min(steps) if steps else float("nan")
@@ -603,11 +646,26 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None, *, pla
     notes = (f"constant control voltage from release, {problem.flow.flow_m3_per_h:g} m3/h",
              "peak velocity: largest v of the run; end velocity: v at the end of the run (the end of the stroke, "
              "the same position for every run)",
-             "max acceleration is reported, not checked: with the inverter's V/f law (I = c U) the motor force, "
-             "and so the acceleration, grows with U, whereas the paper finds it 'the same'")
+             "start-up: the time from release to half the gas velocity; while the inverter's current limit caps "
+             "the thrust it is the same at every voltage")
     return Study(key="voltage", title="Control voltage (paper Fig. 6)", parameter="control voltage / V",
                  runs=tuple(figs), reference="", checks=tuple(checks), notes=notes,
                  results=tuple(None if isinstance(r, str) else r for r in results))
+
+
+def _time_to_reach(run, fraction: float) -> float:
+    """Time at which the piston first reaches ``fraction`` of the gas velocity (nan if never)."""
+    if isinstance(run, str):
+        return float("nan")
+    tr = run.trajectory
+    v = np.asarray(tr["v_m_per_s"])
+    target = fraction * float(tr["gas_velocity_m_per_s"][0])
+    k = np.nonzero(v >= target)[0]
+    if k.size == 0 or k[0] == 0:
+        return float("nan")
+    i = int(k[0])
+    t = np.asarray(tr.t_s)
+    return float(t[i - 1] + (t[i] - t[i - 1]) * (target - v[i - 1]) / (v[i] - v[i - 1]))
 
 
 def rise_time_study(problem: Problem, plan: VerificationPlan | None = None, *, plant: Plant | None = None,
