@@ -239,7 +239,7 @@ def test_per_interval_durations_are_equal_and_banded() -> None:
     a, b = pi.solve(), sc.solve()
     assert a.success and b.success
     assert a.durations == pytest.approx(b.durations, abs=1e-6)
-    T = a.x[pi._layouts[1].off_T:pi._layouts[1].off_T + 20]
+    T = a.x[pi.grid.phases[1].offset_t:pi.grid.phases[1].offset_t + 20]
     assert np.ptp(T) < 1e-8
 
 

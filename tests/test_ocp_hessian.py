@@ -1,4 +1,4 @@
-"""Structured derivatives of fcopt.ocp (``Problem(derivatives="structured")``).
+"""Structured derivatives of fcopt.ocp (``Transcription(derivatives="structured")``).
 
 The gradient, constraint Jacobian and upper-triangular Hessian of the Lagrangian that the
 structured mode hands to IPOPT are compared with the ones CasADi builds itself from the
@@ -27,7 +27,7 @@ from fcopt.ocp import (
     RuntimeParameter,
     State,
 )
-from fcopt.ocp.transcription import DEFAULT_DERIVATIVES
+from fcopt.ocp.transcription import DEFAULT_DERIVATIVES, DERIVATIVES
 from test_ocp import bryson_denham, double_integrator, measuring_run
 
 RTOL = 1e-11  # relative to the largest reference entry (or 1)
@@ -157,25 +157,19 @@ def test_runtime_parameters_resolve_without_rebuild() -> None:
         assert a.durations == pytest.approx(b.durations, abs=X_ATOL)
 
 
-def test_derivative_option_and_backward_compatible_expand() -> None:
+def test_derivative_option() -> None:
     ocp = double_integrator(4)
     assert ocp.build().derivatives == DEFAULT_DERIVATIVES == "structured"
-    old = ocp.build(expand=True)
-    assert old.derivatives == "expand" and old.expand
-    plain = ocp.build(expand=False)
-    assert plain.derivatives == "mx" and not plain.expand
-    assert ocp.build(derivatives="structured", expand=False).derivatives == "structured"
+    for mode in DERIVATIVES:
+        assert ocp.build(derivatives=mode).derivatives == mode
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
         ({"derivatives": "sx"}, "derivatives must be one of"),
-        ({"derivatives": "structured", "expand": True}, "contradicts"),
-        ({"derivatives": "expand", "expand": False}, "contradicts"),
         ({"derivatives": "structured", "jit": True}, "must be 'mx'"),
-        ({"expand": "yes"}, "True or False"),
-        ({"derivatives": "structured", "nlpsol_options": {"hess_lag": None}}, "Problem arguments"),
+        ({"derivatives": "structured", "nlpsol_options": {"hess_lag": None}}, "Transcription arguments"),
     ],
 )
 def test_bad_derivative_options_raise(kwargs: dict, match: str) -> None:

@@ -57,9 +57,9 @@ def test_default_options_per_solver() -> None:
         ({"ipopt_options": {"not_an_option": 1}}, "No such IPOPT option"),
         ({"ipopt_options": {"tol": "abc"}}, "type mismatch"),
         ({"nlpsol_options": {"bogus": 1}}, "Unknown option: bogus"),
-        ({"nlpsol_options": {"expand": True}}, "Problem arguments"),
+        ({"nlpsol_options": {"expand": True}}, "Transcription arguments"),
         ({"map_parallelization": "gpu"}, "map_parallelization"),
-        ({"jit": True, "expand": True}, "expand=False"),
+        ({"jit": True, "derivatives": "expand"}, "must be 'mx'"),
     ],
 )
 def test_bad_options_raise_option_error(kwargs: dict, match: str) -> None:
@@ -99,7 +99,7 @@ def test_callback_can_stop_and_errors_propagate() -> None:
 
     with pytest.raises(KeyError, match="from the hook"):
         pb.solve(x0=[-1.0, 0.0], callback=boom)
-    assert pb.solve(x0=[-1.0, 0.0]).success  # the Problem is still usable
+    assert pb.solve(x0=[-1.0, 0.0]).success  # the Transcription is still usable
 
 
 def test_callback_needs_live_problem() -> None:
@@ -128,7 +128,7 @@ def test_jit_build_is_cached(tmp_path) -> None:
 
 def test_expanded_and_unexpanded_graphs_agree() -> None:
     ref = double_integrator(20).build().solve(x0=[-1.0, 0.0])
-    exp = double_integrator(20).build(expand=True).solve(x0=[-1.0, 0.0])
+    exp = double_integrator(20).build(derivatives="expand").solve(x0=[-1.0, 0.0])
     assert ref.success and exp.success
     # Same NLP, evaluated by the MX or the SX virtual machine: IPOPT's path may differ in
     # rounding only, so the optima agree to its tolerance.

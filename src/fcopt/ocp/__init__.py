@@ -1,12 +1,13 @@
 """Generic direct collocation for multi-phase optimal control (Radau IIA / Gauss-Legendre).
 
-Knows nothing about the Flow Comparator. Declare states, controls and parameters once,
-describe phases, build once (:meth:`OCP.build` -> :class:`Problem`), solve many times with
-new runtime parameters and warm starts, refine the mesh with :func:`refine`.
+Knows no particular plant. Declare states, controls and parameters once, describe phases,
+build once (:meth:`OCP.build` -> :class:`Transcription`), solve many times with new runtime
+parameters and warm starts, refine the mesh with :func:`refine`.
 See docs/ocp.md.
 """
 
 from fcopt.ocp.collocation import Collocation, collocation, collocation_points
+from fcopt.ocp.guess import Guess
 from fcopt.ocp.model import (
     OCP,
     BoundaryConstraint,
@@ -34,7 +35,7 @@ from fcopt.ocp.solver import (
     SolverStats,
     check_linear_solver,
 )
-from fcopt.ocp.transcription import Guess, Problem
+from fcopt.ocp.transcription import DERIVATIVES, Transcription
 
 __all__ = [
     "OCP",
@@ -45,6 +46,7 @@ __all__ = [
     "ConstraintTable",
     "Control",
     "DEFAULT_IPOPT_OPTIONS",
+    "DERIVATIVES",
     "Duration",
     "Guess",
     "IterationInfo",
@@ -54,7 +56,6 @@ __all__ = [
     "PathConstraint",
     "Phase",
     "PhaseSolution",
-    "Problem",
     "RefinementResult",
     "RefinementStep",
     "RuntimeParameter",
@@ -62,6 +63,7 @@ __all__ = [
     "SolverStats",
     "State",
     "Symbols",
+    "Transcription",
     "check_linear_solver",
     "collocation",
     "collocation_points",

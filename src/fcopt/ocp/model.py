@@ -21,7 +21,7 @@ import numpy as np
 from fcopt.errors import InputError, OptionError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from fcopt.ocp.transcription import Problem
+    from fcopt.ocp.transcription import Transcription
 
 CONTROL_FORMS = ("constant", "linear")
 DURATION_MODES = ("per_interval", "scalar")
@@ -167,7 +167,7 @@ class Parameter(Variable):
 class RuntimeParameter:
     """A fixed parameter whose value is given at solve time (the NLP parameter vector).
 
-    ``value`` is the default used when :meth:`Problem.solve` is not told otherwise.
+    ``value`` is the default used when :meth:`Transcription.solve` is not told otherwise.
     """
 
     name: str
@@ -401,11 +401,10 @@ def casadi_name(text: str) -> str:
 
 def as_function(
     fn: Any, name: str, nx: int, nu: int, npar: int, n_out: int | None = None
-) -> tuple[ca.Function, bool]:
-    """A ``casadi.Function`` (x, u, p, t) from a Function or callable; returns (f, uses_t).
+) -> ca.Function:
+    """A ``casadi.Function`` (x, u, p, t) from a Function or callable of (x, u, p[, t]).
 
-    The returned function always has four inputs; ``uses_t`` tells whether the user's
-    function took time.
+    The returned function always has four inputs, whether or not the user's takes time.
     """
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
@@ -426,12 +425,9 @@ def as_function(
         args = [x, u, p, t][:n_in]
         out = fn(*args)
         out = out[0] if isinstance(out, (list, tuple)) else out
-        uses_t = n_in == 4
     elif callable(fn):
-        n_in = _n_args(fn)
-        uses_t = n_in >= 4
         try:
-            out = fn(x, u, p, t) if uses_t else fn(x, u, p)
+            out = fn(x, u, p, t) if _n_args(fn) >= 4 else fn(x, u, p)
         except Exception as exc:  # a user callable may raise anything while tracing
             raise InputError(f"{name} failed on symbolic arguments: {exc}") from exc
         out = ca.vertcat(*out) if isinstance(out, (list, tuple)) else out
@@ -445,7 +441,7 @@ def as_function(
     if n_out is not None and out.numel() != n_out:
         raise InputError(f"{name} returns {out.numel()} values, expected {n_out}")
     f = ca.Function(casadi_name(name), [x, u, p, t], [out], ["x", "u", "p", "t"], ["out"])
-    return f, uses_t
+    return f
 
 
 class Symbols:
@@ -454,44 +450,41 @@ class Symbols:
     Phases are referenced by index or name; states, controls and parameters by name.
     """
 
-    def __init__(self, problem: Problem) -> None:
-        self._pb = problem
-
-    def _phase(self, phase: int | str) -> int:
-        return self._pb._phase_index(phase)
+    def __init__(self, transcription: Transcription) -> None:
+        self._tr = transcription
 
     def duration(self, phase: int | str) -> ca.MX:
         """Duration of ``phase`` (s)."""
-        return self._pb._layouts[self._phase(phase)].duration
+        return self._tr.phase_symbols(phase).duration
 
     def start_time(self, phase: int | str) -> ca.MX:
         """Start time of ``phase`` (sum of the earlier durations)."""
-        return self._pb._layouts[self._phase(phase)].t0
+        return self._tr.phase_symbols(phase).start_time
 
     def initial(self, phase: int | str, name: str | None = None) -> ca.MX:
         """Initial state vector of ``phase``, or one state by name."""
-        return self._pb._boundary_value(self._phase(phase), "initial", "state", name)
+        return self._tr.boundary_value(phase, "initial", "state", name)
 
     def final(self, phase: int | str, name: str | None = None) -> ca.MX:
         """Final state vector of ``phase``, or one state by name."""
-        return self._pb._boundary_value(self._phase(phase), "final", "state", name)
+        return self._tr.boundary_value(phase, "final", "state", name)
 
     def initial_control(self, phase: int | str, name: str | None = None) -> ca.MX:
         """Control value at the start of ``phase``."""
-        return self._pb._boundary_value(self._phase(phase), "initial", "control", name)
+        return self._tr.boundary_value(phase, "initial", "control", name)
 
     def final_control(self, phase: int | str, name: str | None = None) -> ca.MX:
         """Control value at the end of ``phase``."""
-        return self._pb._boundary_value(self._phase(phase), "final", "control", name)
+        return self._tr.boundary_value(phase, "final", "control", name)
 
     def parameter(self, name: str) -> ca.MX:
         """A static or runtime parameter by name."""
-        return self._pb._parameter_expr(name)
+        return self._tr.parameter_symbol(name)
 
     @property
     def p(self) -> ca.MX:
         """The full parameter vector as passed to the dynamics."""
-        return self._pb._p_full
+        return self._tr.parameter_symbols
 
 
 @dataclass(frozen=True, eq=False)
@@ -599,18 +592,29 @@ class OCP:
                     if unknown:
                         raise InputError(f"Phase {ph.name!r} {key}: unknown names {sorted(unknown)}")
             if ph.runtime_initial is not False:
-                clash = set(self._runtime_initial_names(ph)) & set(ph.initial)
+                clash = set(self.runtime_initial_names(ph)) & set(ph.initial)
                 if clash:
                     raise InputError(
                         f"Phase {ph.name!r}: {sorted(clash)} are both runtime_initial and in initial"
                     )
 
-    def _runtime_initial_names(self, ph: Phase) -> tuple[str, ...]:
+    def runtime_initial_names(self, ph: Phase) -> tuple[str, ...]:
+        """The states of ``ph`` whose initial values are runtime parameters."""
         if ph.runtime_initial is True:
             return tuple(s.name for s in self.states)
         if ph.runtime_initial is False:
             return ()
         return tuple(ph.runtime_initial)
+
+    @property
+    def static_parameters(self) -> tuple[Parameter, ...]:
+        """The optimised parameters, in declaration order."""
+        return tuple(p for p in self.parameters if isinstance(p, Parameter))
+
+    @property
+    def runtime_parameters(self) -> tuple[RuntimeParameter, ...]:
+        """The parameters given at solve time, in declaration order."""
+        return tuple(p for p in self.parameters if isinstance(p, RuntimeParameter))
 
     @property
     def n_x(self) -> int:
@@ -638,10 +642,10 @@ class OCP:
         """A copy with new meshes, one per phase."""
         if len(meshes) != len(self.phases):
             raise InputError(f"meshes: expected {len(self.phases)} entries, got {len(meshes)}")
-        return replace(self, phases=tuple(p.with_mesh(m) for p, m in zip(self.phases, meshes)))
+        return replace(self, phases=tuple(p.with_mesh(m) for p, m in zip(self.phases, meshes, strict=True)))
 
-    def build(self, **options: Any) -> Problem:
-        """Transcribe and create the NLP solver; see :class:`fcopt.ocp.Problem` for options."""
-        from fcopt.ocp.transcription import Problem
+    def build(self, **options: Any) -> Transcription:
+        """Transcribe and create the NLP solver; see :class:`fcopt.ocp.Transcription` for options."""
+        from fcopt.ocp.transcription import Transcription
 
-        return Problem(self, **options)
+        return Transcription(self, **options)

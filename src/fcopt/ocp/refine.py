@@ -29,9 +29,10 @@ from typing import Any
 import numpy as np
 
 from fcopt.errors import InputError
+from fcopt.ocp.guess import GuessLike
 from fcopt.ocp.model import OCP
 from fcopt.ocp.solution import Solution
-from fcopt.ocp.transcription import Guess, Problem, _bound_pair
+from fcopt.ocp.transcription import Transcription
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,25 +83,25 @@ class RefinementResult:
 
     solution: Solution
     ocp: OCP
-    problem: Problem
+    transcription: Transcription
     errors: tuple[MeshError, ...]
     history: tuple[RefinementStep, ...]
     converged: bool
 
 
-def _parameter_values(problem: Problem, sol: Solution) -> np.ndarray:
+def _parameter_values(problem: Transcription, sol: Solution) -> np.ndarray:
     return np.array([sol.parameters[p.name] for p in problem.ocp.parameters], dtype=float)
 
 
-def mesh_errors(problem: Problem, solution: Solution) -> tuple[MeshError, ...]:
-    """Error measures of ``solution`` (a solution of ``problem``) per phase and interval."""
-    coll = problem.collocation
-    taus = coll.test_points()
+def mesh_errors(transcription: Transcription, solution: Solution) -> tuple[MeshError, ...]:
+    """Error measures of ``solution`` (a solution of ``transcription``) per phase and interval."""
+    problem = transcription
+    taus = problem.collocation.test_points()
     pvals = _parameter_values(problem, solution)
     out = []
-    for li, (L, ph) in enumerate(zip(problem._layouts, solution.phases)):
+    for li, (g, ph) in enumerate(zip(problem.grid.phases, solution.phases, strict=True)):
         N = ph.n_intervals
-        if N != L.n_int:
+        if N != g.n_intervals:
             raise InputError("solution does not belong to this problem (mesh differs)")
         h = np.diff(ph.mesh_time)
         t = (ph.mesh_time[:-1, None] + h[:, None] * taus[None, :]).ravel()
@@ -108,18 +109,18 @@ def mesh_errors(problem: Problem, solution: Solution) -> tuple[MeshError, ...]:
         x = ph.state(t)
         xdot = ph.state_derivative(t)
         u = ph.control(t) if problem.n_u else np.zeros((n, 0))
-        fm = problem._dyn[li].map(n)
+        fm = problem.dynamics(li).map(n)
         f = np.asarray(fm(x.T, u.T, pvals, t[None, :])).T
-        r = np.abs(xdot - f) / problem._x_dscale[None, :]
+        r = np.abs(xdot - f) / problem.state_defect_scale[None, :]
         defect = h * r.reshape(N, taus.size, -1).max(axis=(1, 2))
         viol = np.zeros((N, taus.size))
-        pf, plb, pub, pref, _, _ = problem._path[li]
-        if pf is not None:
-            g = np.asarray(pf.map(n)(x.T, u.T, pvals, t[None, :])).T
-            v = np.maximum(np.maximum(plb - g, g - pub), 0.0) / pref
+        path = problem.path_constraints(li)
+        if path is not None:
+            gv = np.asarray(path.fn.map(n)(x.T, u.T, pvals, t[None, :])).T
+            v = np.maximum(np.maximum(path.lower - gv, gv - path.upper), 0.0) / path.ref
             viol = np.maximum(viol, v.max(axis=1).reshape(N, -1))
-        lo, hi = _state_bounds(problem, L.phase)
-        vb = np.maximum(np.maximum(lo - x, x - hi), 0.0) / np.abs(problem._x_scale)
+        lo, hi = problem.state_bounds(li)
+        vb = np.maximum(np.maximum(lo - x, x - hi), 0.0) / np.abs(problem.state_scale)
         viol = np.maximum(viol, vb.max(axis=1).reshape(N, -1))
         path = viol.max(axis=1)
         control = _control_measure(problem, ph)
@@ -127,20 +128,11 @@ def mesh_errors(problem: Problem, solution: Solution) -> tuple[MeshError, ...]:
     return tuple(out)
 
 
-def _state_bounds(problem: Problem, phase: Any) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.array([s.lower for s in problem._states])
-    hi = np.array([s.upper for s in problem._states])
-    for j, s in enumerate(problem._states):
-        if s.name in phase.bounds:
-            lo[j], hi[j] = _bound_pair(phase.bounds[s.name], s.name)
-    return lo, hi
-
-
-def _control_measure(problem: Problem, ph: Any) -> np.ndarray:
+def _control_measure(problem: Transcription, ph: Any) -> np.ndarray:
     N = ph.n_intervals
     if problem.n_u == 0:
         return np.zeros(N)
-    U = ph.controls / np.abs(problem._u_scale)[None, :]
+    U = ph.controls / np.abs(problem.control_scale)[None, :]
     frac = ph.fractions
     if ph.control_form == "linear":
         return np.abs(np.diff(U, axis=0)).max(axis=1) * frac
@@ -183,7 +175,7 @@ def refine(
     build_options: Mapping[str, Any] | None = None,
     params: Mapping[str, float] | None = None,
     x0: Any = None,
-    guess: Solution | Guess | Callable | None = None,
+    guess: GuessLike = None,
     on_step: Callable[[RefinementStep], Any] | None = None,
 ) -> RefinementResult:
     """Solve, estimate errors, split intervals, re-solve warm-started, until accurate.

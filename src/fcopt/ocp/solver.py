@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -75,7 +76,13 @@ def ipopt_options(linear_solver: str, user: Mapping[str, Any] | None) -> dict[st
 
 @dataclass(frozen=True)
 class IterationInfo:
-    """One IPOPT iteration, as passed to a progress callback."""
+    """One IPOPT iteration, as passed to a progress callback.
+
+    ``objective`` is the objective in the problem's own units and sign (as
+    :attr:`Solution.objective <fcopt.ocp.solution.Solution.objective>`); ``inf_pr``,
+    ``inf_du`` and ``mu`` are IPOPT's primal and dual infeasibility and barrier parameter
+    on the scaled NLP.
+    """
 
     iteration: int
     objective: float
@@ -84,14 +91,18 @@ class IterationInfo:
     mu: float
 
 
+#: A progress hook: receives an :class:`IterationInfo` per IPOPT iteration; returning
+#: True stops IPOPT (status ``User_Requested_Stop``).
 IterationHook = Callable[[IterationInfo], Any]
 
 
-class _IterationCallback(ca.Callback):
+class IterationCallback(ca.Callback):
     """CasADi iteration callback that forwards IPOPT's live iteration record to a hook.
 
     The NLP outputs CasADi hands over carry no mu or dual infeasibility, but the solver's
     ``stats()`` holds the iteration record while it runs, so the hook reads it there.
+    CasADi stops IPOPT when the callback returns a nonzero value: the hook's True, or any
+    exception it raises (kept in ``error`` for the caller to re-raise after the solve).
     """
 
     def __init__(self, nx: int, ng: int, npar: int) -> None:
@@ -100,7 +111,15 @@ class _IterationCallback(ca.Callback):
         self.hook: IterationHook | None = None
         self.solver: ca.Function | None = None
         self.error: BaseException | None = None
+        self.objective_scale = 1.0
         self.construct("ocp_iteration", {})
+
+    def arm(self, hook: IterationHook | None, objective_scale: float) -> None:
+        """Forward the next solve's iterations to ``hook``; the NLP objective times
+        ``objective_scale`` is the problem's objective."""
+        self.hook = hook
+        self.error = None
+        self.objective_scale = float(objective_scale)
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -127,7 +146,7 @@ class _IterationCallback(ca.Callback):
             k = len(mu) - 1
             info = IterationInfo(
                 iteration=max(k, 0),
-                objective=float(rec["obj"][k]) if k >= 0 else float(arg[1]),
+                objective=self.objective_scale * (float(rec["obj"][k]) if k >= 0 else float(arg[1])),
                 inf_pr=float(rec["inf_pr"][k]) if k >= 0 else float("nan"),
                 inf_du=float(rec["inf_du"][k]) if k >= 0 else float("nan"),
                 mu=float(mu[k]) if k >= 0 else float("nan"),
@@ -194,6 +213,15 @@ def stats_from(
     )
 
 
+def casadi_message(exc: BaseException) -> str:
+    """The informative line of a CasADi error, without its source-file prefix."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    pick = next((ln for ln in lines if "Unknown option" in ln or "No such" in ln), None)
+    if pick is None:
+        pick = lines[-1] if lines else repr(exc)
+    return re.sub(r"^\S*\.(cpp|hpp):\d+:\s*", "", pick)
+
+
 def default_jit_cache() -> Path:
     """Directory for compiled NLPs: ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``."""
     env = os.environ.get("FCOPT_JIT_CACHE")
@@ -206,8 +234,8 @@ def compile_nlp(
     """Shared library of the NLP functions, compiled with gcc and cached by ``key``.
 
     ``key`` identifies the NLP (its serialised graph); the C code of the derivatives comes
-    from ``make_solver()`` only on a cache miss, since generating it costs as much as a
-    build (1.4 s on the benchmark chain against 0.01 s for serialising the graph).
+    from ``make_solver()`` only on a cache miss, since generating it costs about as much as
+    a build while serialising the graph is cheap.
     """
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
