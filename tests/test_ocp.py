@@ -9,7 +9,9 @@ IPOPT is silent by default (print_level 0, sb yes, print_time False in fcopt.ocp
 
 from __future__ import annotations
 
+import itertools
 import math
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -224,7 +226,7 @@ def test_two_phase_refinement_converges_to_the_kinematic_bound() -> None:
     gaps = [2.5 + h.objective for h in res.history]  # L - 0.5 - T2 >= 0
     assert all(h.success for h in res.history)
     assert all(g > -1e-7 for g in gaps)
-    assert all(a > b for a, b in zip(gaps, gaps[1:])), gaps
+    assert all(a > b for a, b in itertools.pairwise(gaps)), gaps
     assert gaps[-1] < 2e-5 and gaps[-1] < gaps[0] / 100
 
 
@@ -437,6 +439,46 @@ def test_phase_dynamics_override_and_partial_link() -> None:
     assert b.states[0] == pytest.approx([1.0, 2.0], abs=1e-9)
     assert b.states[-1, 0] == pytest.approx(5.0, abs=1e-9)
     assert a.states[-1, 1] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_maximize_reports_the_objective_with_its_sign() -> None:
+    minimised = measuring_run()  # objective -T2
+    maximised = replace(minimised, objective=lambda s: s.duration("measure"), maximize=True)
+    a, b = minimised.build().solve(), maximised.build().solve()
+    assert a.success and b.success
+    assert b.objective == pytest.approx(b.durations[1], rel=1e-12)  # J itself, not -J
+    # The same NLP up to the sign of its objective: the same iterates.
+    assert b.objective == pytest.approx(-a.objective, rel=1e-9)
+    np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
+    res = refine(maximised, tol=1e-6, max_iter=2, objective_tol=None)
+    assert all(h.objective > 0 for h in res.history)
+    with pytest.raises(InputError, match="maximize"):
+        replace(minimised, objective_ref=-1.0)
+
+
+def test_default_guess_runs_free_final_states_to_the_middle_of_their_bounds() -> None:
+    ocp = OCP(
+        states=[State("x", lower=0.0, upper=4.0), State("y"), State("z", lower=-1.0, upper=1.0, ref=2.0)],
+        controls=[Control("u", lower=-1.0, upper=1.0)],
+        dynamics=lambda x, u, p: ca.vertcat(u, x[0], 0),
+        phases=[Phase("a", 1.0, 4, initial={"x": 1.0, "y": 2.0}, final={"z": 0.5}),
+                Phase("b", 1.0, 4, bounds={"x": (0.0, 2.0)}, link_states=["x", "z"])],
+        objective=lambda s: s.final("b", "y"),
+    )
+    tr = ocp.build()
+    w = tr.initial_guess(None)
+    (a, b) = (tr.grid.phases[i] for i in (0, 1))
+    Xa = a.split(w, 3, 1)[0] * tr.state_scale[:, None]
+    Xb = b.split(w, 3, 1)[0] * tr.state_scale[:, None]
+    # Phase a: x from its initial value to the middle of [0, 4]; y unbounded, held; z from
+    # its default guess 0 to its final target.
+    np.testing.assert_allclose(Xa[:, 0], [1.0, 2.0, 0.0])
+    np.testing.assert_allclose(Xa[:, -1], [2.0, 2.0, 0.5])
+    np.testing.assert_allclose(Xa[0], 1.0 + a.node_fraction)  # linear in time
+    # Phase b: linked x and z start where phase a's guess ended, run to the middle of the
+    # phase's bounds; y (not linked, no initial value) starts at its default guess.
+    np.testing.assert_allclose(Xb[:, 0], [2.0, 0.0, 0.5])
+    np.testing.assert_allclose(Xb[:, -1], [1.0, 0.0, 0.0])
 
 
 def test_docs_example_runs() -> None:

@@ -118,9 +118,9 @@ def test_structured_derivatives_equal_casadi_expanded(case: str) -> None:
         w = w0 + 0.3 * rng.standard_normal(w0.size)
         lam_f = rng.uniform(0.5, 2.0)
         lam_g = rng.standard_normal(mine.n_constraints)
-        for a, e, name in zip(gf(w, p), gf0(w, p), ("f", "grad_f")):
+        for a, e, name in zip(gf(w, p), gf0(w, p), ("f", "grad_f"), strict=True):
             assert_rounding_equal(a, e, f"{case}: {name}")
-        for a, e, name in zip(jg(w, p), jg0(w, p), ("g", "jac_g")):
+        for a, e, name in zip(jg(w, p), jg0(w, p), ("g", "jac_g"), strict=True):
             assert_rounding_equal(a, e, f"{case}: {name}")
         assert_rounding_equal(hl(w, p, lam_f, lam_g), hl0(w, p, lam_f, lam_g), f"{case}: hess_lag")
 

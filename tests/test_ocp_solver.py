@@ -6,14 +6,20 @@ Optimum checks use 1e-6 on a discrete optimum that is exact (see tests/test_ocp.
 from __future__ import annotations
 
 import math
+import os
+import signal
+import threading
+import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from fcopt.errors import OptionError
-from fcopt.ocp import DEFAULT_IPOPT_OPTIONS, IterationInfo, check_linear_solver
+from fcopt.ocp import DEFAULT_IPOPT_OPTIONS, DERIVATIVES, IterationInfo, check_linear_solver
 from fcopt.ocp.solver import ipopt_options
-from test_ocp import double_integrator
+from test_ocp import double_integrator, measuring_run
+from test_ocp_perf import chain
 
 
 @pytest.mark.parametrize("name", ["pardiso", "PARDISO"])
@@ -100,6 +106,61 @@ def test_callback_can_stop_and_errors_propagate() -> None:
     with pytest.raises(KeyError, match="from the hook"):
         pb.solve(x0=[-1.0, 0.0], callback=boom)
     assert pb.solve(x0=[-1.0, 0.0]).success  # the Transcription is still usable
+
+
+@pytest.mark.parametrize("mode", DERIVATIVES)
+def test_callback_stop_in_every_derivative_mode(mode: str) -> None:
+    sol = double_integrator(20).build(derivatives=mode).solve(x0=[-1.0, 0.0], callback=lambda i: i.iteration >= 2)
+    assert sol.stats.status == "User_Requested_Stop" and sol.stats.iterations == 2
+
+
+def test_keyboard_interrupt_in_the_callback_is_not_swallowed() -> None:
+    pb = double_integrator(20).build()
+    seen: list[int] = []
+
+    def hook(info: IterationInfo) -> None:
+        seen.append(info.iteration)
+        if info.iteration == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        pb.solve(x0=[-1.0, 0.0], callback=hook)
+    assert seen == [0, 1, 2]  # IPOPT stopped at once
+    assert pb.solve(x0=[-1.0, 0.0]).success
+
+
+@pytest.mark.parametrize("live", [True, False])
+def test_sigint_during_the_solve_raises_keyboard_interrupt(live: bool) -> None:
+    # A real SIGINT while IPOPT runs (not inside the callback): CasADi catches the
+    # KeyboardInterrupt in its C++ layer, the solve must still end in KeyboardInterrupt.
+    pb = chain(10, 100).build(live=live)  # 38 iterations, ~2 s: the signal lands mid-solve
+    seen: list[int] = []
+
+    def hook(info: IterationInfo) -> None:
+        seen.append(info.iteration)
+        if info.iteration == 1:
+            threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    if not live:
+        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+    handler = signal.getsignal(signal.SIGINT)
+    t = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        pb.solve(x0=np.zeros(20), callback=hook if live else None)
+        time.sleep(5.0)  # reached only if the solve ended before the signal: then the test fails below
+    assert time.perf_counter() - t < 4.0
+    assert pb.solver.stats()["return_status"] != "Solve_Succeeded"  # stopped mid-solve
+    if live:
+        assert 2 <= len(seen) < 38
+    assert signal.getsignal(signal.SIGINT) is handler  # restored
+
+
+def test_callback_objective_has_the_problem_sign() -> None:
+    maxi = replace(measuring_run(), objective=lambda s: s.duration("measure"), maximize=True)
+    seen: list[IterationInfo] = []
+    sol = maxi.build().solve(callback=seen.append)
+    assert sol.success and sol.objective > 0
+    assert seen[-1].objective == pytest.approx(sol.objective, rel=1e-12)
 
 
 def test_callback_needs_live_problem() -> None:

@@ -60,6 +60,7 @@ def initial_guess(tr: Transcription, guess: GuessLike, p: np.ndarray) -> np.ndar
     linear = o.control_form == "linear"
     x_ref0, x_scale, u_ref0, u_scale = tr.state_ref0, tr.state_scale, tr.control_ref0, tr.control_scale
     t0 = 0.0
+    end: np.ndarray | None = None  # the previous phase's guessed final state
     for g, dur in zip(tr.grid.phases, durations, strict=True):
         fx = g.node_fraction
         fu = g.control_fraction(linear)
@@ -70,7 +71,8 @@ def initial_guess(tr: Transcription, guess: GuessLike, p: np.ndarray) -> np.ndar
         elif isinstance(guess, Guess) and guess.trajectory is not None:
             X, U = _sample(guess.trajectory, t0 + fx * dur, t0 + fu * dur, tr.n_x, tr.n_u)
         else:
-            X, U = default_profiles(tr, g, x0_vals.get(g.index, {}))
+            X, U = default_profiles(tr, g, x0_vals.get(g.index, {}), end)
+        end = X[-1]
         Xs = (X.T - x_ref0[:, None]) / x_scale[:, None]
         Us = (U.T - u_ref0[:, None]) / u_scale[:, None] if tr.n_u else np.zeros((0, fu.size))
         w[g.offset_x:g.offset_x + Xs.size] = Xs.ravel(order="F")
@@ -121,26 +123,31 @@ def _sample(fn: Callable, tx: np.ndarray, tu: np.ndarray, nx: int, nu: int) -> t
 
 
 def default_profiles(
-    tr: Transcription, g: PhaseGrid, x0: Mapping[int, float]
+    tr: Transcription, g: PhaseGrid, x0: Mapping[int, float], previous_end: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """State and control values at the nodes of phase ``g`` without a guess.
 
-    Each state runs linearly from its initial value (the runtime x0, else the midpoint of
-    the phase's ``initial`` spec, else its declared guess clipped into the bounds) to its
-    final value (the midpoint of the ``final`` spec, else held). Controls hold their
-    declared guesses, clipped into the phase's bounds.
+    Each state runs linearly from its initial value to its final value. Initial: the
+    runtime x0, else the phase's ``initial`` spec (its midpoint for a range), else the
+    previous phase's guessed end for a linked state, else the declared guess clipped into
+    the bounds. Final: the ``final`` spec, else the middle of the phase's bounds if both
+    are finite, else the initial value. Controls hold their declared guesses, clipped into
+    the phase's bounds.
     """
     ph = tr.ocp.phases[g.index]
     fx = g.node_fraction
     fu = g.control_fraction(tr.ocp.control_form == "linear")
     X = np.empty((fx.size, tr.n_x))
     lo, hi = phase_bounds(tr.ocp.states, ph)
+    linked = ph.link_states if previous_end is not None else False
     for j, s in enumerate(tr.ocp.states):
         a = x0.get(j, point(ph.initial.get(s.name)))
+        if a is None and (linked is True or (linked is not False and s.name in linked)):
+            a = float(previous_end[j])
+        a = min(max(s.default_guess(), lo[j]), hi[j]) if a is None else a
         b = point(ph.final.get(s.name))
-        base = min(max(s.default_guess(), lo[j]), hi[j])
-        a = base if a is None else a
-        b = a if b is None else b
+        if b is None:
+            b = 0.5 * (lo[j] + hi[j]) if np.isfinite(lo[j]) and np.isfinite(hi[j]) else a
         X[:, j] = a + (b - a) * fx
     U = np.empty((fu.size, tr.n_u))
     lo, hi = phase_bounds(tr.ocp.controls, ph)

@@ -504,11 +504,15 @@ class OCP:
         :class:`Parameter` (optimised) and :class:`RuntimeParameter` (fixed at solve time),
         in the order of the dynamics' ``p`` vector.
     objective
-        Mayer term: callable receiving :class:`Symbols`, returning a scalar to minimise.
+        Mayer term: callable receiving :class:`Symbols`, returning a scalar.
     boundary
         :class:`BoundaryConstraint` on initial/final values, durations and parameters.
+    maximize
+        Maximise the objective ``J = Mayer + sum of Lagrange terms`` instead of minimising
+        it. Solutions, progress callbacks and refinement report ``J`` itself either way.
     objective_ref
-        The NLP minimises ``(Mayer + sum of Lagrange terms) / objective_ref``.
+        Positive scale of the objective: the NLP minimises ``J / objective_ref`` (or
+        ``-J / objective_ref`` with ``maximize``).
     scheme, degree
         "radau" (default) or "legendre", collocation degree (default 3).
     control_form
@@ -526,6 +530,7 @@ class OCP:
     parameters: Sequence[Parameter | RuntimeParameter] = ()
     objective: Callable[[Symbols], Any] | None = None
     boundary: Sequence[BoundaryConstraint] = ()
+    maximize: bool = False
     objective_ref: float = 1.0
     scheme: str = "radau"
     degree: int = 3
@@ -565,9 +570,12 @@ class OCP:
         if self.duration_mode not in DURATION_MODES:
             raise OptionError(f"duration_mode must be one of {DURATION_MODES}, got {self.duration_mode!r}")
         ref = _finite(self.objective_ref, "objective_ref")
-        if ref == 0:
-            raise InputError("objective_ref must be non-zero")
+        if ref <= 0:
+            raise InputError(f"objective_ref must be > 0 (maximize=True maximises), got {ref}")
         object.__setattr__(self, "objective_ref", ref)
+        if not isinstance(self.maximize, (bool, np.bool_)):
+            raise InputError(f"maximize must be True or False, got {self.maximize!r}")
+        object.__setattr__(self, "maximize", bool(self.maximize))
         if self.objective is not None and not callable(self.objective):
             raise InputError("objective must be a callable receiving Symbols")
         if self.objective is None and all(p.lagrange is None for p in self.phases):
@@ -605,6 +613,11 @@ class OCP:
         if ph.runtime_initial is False:
             return ()
         return tuple(ph.runtime_initial)
+
+    @property
+    def objective_scale(self) -> float:
+        """The NLP objective times this is ``J``: ``objective_ref``, negated to maximise."""
+        return -self.objective_ref if self.maximize else self.objective_ref
 
     @property
     def static_parameters(self) -> tuple[Parameter, ...]:

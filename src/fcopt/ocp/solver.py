@@ -6,11 +6,14 @@ import hashlib
 import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import casadi as ca
@@ -103,6 +106,8 @@ class IterationCallback(ca.Callback):
     ``stats()`` holds the iteration record while it runs, so the hook reads it there.
     CasADi stops IPOPT when the callback returns a nonzero value: the hook's True, or any
     exception it raises (kept in ``error`` for the caller to re-raise after the solve).
+    A SIGINT that arrives while IPOPT runs raises KeyboardInterrupt at the next callback,
+    so it takes the same path instead of being swallowed by CasADi.
     """
 
     def __init__(self, nx: int, ng: int, npar: int) -> None:
@@ -138,9 +143,9 @@ class IterationCallback(ca.Callback):
         return ca.Sparsity.dense(n, 1) if n != 1 else ca.Sparsity.dense(1, 1)
 
     def eval(self, arg: list) -> list:
-        if self.hook is None or self.solver is None:
-            return [0]
         try:
+            if self.hook is None or self.solver is None:
+                return [0]
             rec = self.solver.stats().get("iterations", {})
             mu = rec.get("mu", [])
             k = len(mu) - 1
@@ -152,10 +157,49 @@ class IterationCallback(ca.Callback):
                 mu=float(mu[k]) if k >= 0 else float("nan"),
             )
             stop = self.hook(info)
-        except Exception as exc:  # the user's hook may raise anything; re-raised after the solve
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt too: re-raised after the solve
             self.error = exc
             return [1]
         return [1 if stop is True else 0]
+
+
+class InterruptGuard:
+    """Keeps Ctrl-C a KeyboardInterrupt while IPOPT runs.
+
+    CasADi checks for signals while it evaluates the NLP functions; a KeyboardInterrupt
+    raised there is caught in its C++ layer and IPOPT ends with ``NonIpopt_Exception_Thrown``,
+    a failed solve like any other. Inside the guard, SIGINT goes to the previous handler as
+    before (so IPOPT still stops at once), and the guard notes when that handler raised
+    KeyboardInterrupt, so that the caller can raise it again after the solve
+    (``interrupted``). Outside the main thread signals cannot be handled; the guard does
+    nothing there.
+    """
+
+    def __init__(self) -> None:
+        self.interrupted = False
+        self._previous: Any = None
+        self._installed = False
+
+    def __enter__(self) -> InterruptGuard:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        try:
+            if callable(self._previous):
+                self._previous(signum, frame)
+            elif self._previous != signal.SIG_IGN:  # SIG_DFL or not set from Python: interrupt
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            self.interrupted = True
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
 
 
 @dataclass(frozen=True)

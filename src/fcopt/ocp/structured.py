@@ -141,7 +141,7 @@ def _triplet(m: ca.SX) -> tuple[np.ndarray, np.ndarray]:
 
 def structured_derivatives(
     w: ca.MX, p: ca.MX, blocks: Sequence[IntervalBlock], rows: ConstraintRows, mayer: ca.MX,
-    objective_ref: float, map_mode: str,
+    objective_scale: float, map_mode: str,
 ) -> dict[str, ca.Function]:
     """``grad_f``, ``jac_g`` and ``hess_lag`` for nlpsol, built from per-interval blocks.
 
@@ -155,7 +155,7 @@ def structured_derivatives(
     rows
         All constraint rows.
     mayer
-        The Mayer term (unscaled); the NLP minimises ``(mayer + quadratures) / objective_ref``.
+        The Mayer term (unscaled); the NLP minimises ``(mayer + quadratures) / objective_scale``.
     map_mode
         ``Function.map`` parallelisation of the interval functions.
 
@@ -167,7 +167,7 @@ def structured_derivatives(
         asserts).
     """
     nw, ng = w.numel(), rows.n
-    ref = float(objective_ref)
+    ref = float(objective_scale)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", ng)
     offset = {src: off for src, off in zip(rows.sources, rows.offsets, strict=True) if src is not None}
@@ -223,7 +223,7 @@ def structured_derivatives(
         for o in range(len(outs)):
             mapped_rows[(li, o)] = ca.vec(res[o])
         jac.add_rows(ca.vec(res[-1]), grow[:, r_e].ravel(), zrow[:, c_e].ravel(), A)
-        # Hessian block of lam^T F (+ lam_f q / objective_ref), upper triangle.
+        # Hessian block of lam^T F (+ lam_f q / objective_scale), upper triangle.
         lam_y = ca.SX.sym("lam_y", m)
         lag = ca.dot(lam_y, y)
         extra: list[ca.SX] = [lam_y]

@@ -38,6 +38,7 @@ from fcopt.ocp.rows import (
 )
 from fcopt.ocp.solution import PhaseSolution, Solution
 from fcopt.ocp.solver import (
+    InterruptGuard,
     IterationCallback,
     IterationHook,
     casadi_message,
@@ -400,7 +401,7 @@ class Transcription:
             self._mayer = mayer
         for q in lagrange:
             J = J + q
-        self._J = ca.MX(J) / o.objective_ref
+        self._J = ca.MX(J) / o.objective_scale
         self._rows = rows
         self._g, self.constraints = rows.table()
         self.n_constraints = len(self.constraints)
@@ -422,7 +423,7 @@ class Transcription:
         opts["ipopt"] = dict(self._ipopt)
         if mode == "structured":
             opts.update(structured_derivatives(self._w, self._pnlp, self._blocks, self._rows, self._mayer,
-                                               self.ocp.objective_ref, self._map_mode))
+                                               self.ocp.objective_scale, self._map_mode))
         self._callback: IterationCallback | None = None
         if live:
             self._callback = IterationCallback(self.n_variables, self.n_constraints, self.n_runtime)
@@ -578,7 +579,9 @@ class Transcription:
         ``t -> (x, u)``, or None (initial/final values and declared guesses).
         ``callback`` receives an :class:`~fcopt.ocp.solver.IterationInfo` per IPOPT
         iteration; returning True stops IPOPT (status ``User_Requested_Stop``), an
-        exception stops it and is re-raised here.
+        exception stops it and is re-raised here. Ctrl-C (SIGINT) during the solve stops
+        IPOPT and raises KeyboardInterrupt here (see
+        :class:`~fcopt.ocp.solver.InterruptGuard`).
         """
         p = self.parameter_vector(params, x0)
         w0 = self.initial_guess(guess, p)
@@ -588,23 +591,26 @@ class Transcription:
             if not callable(callback):
                 raise OptionError("callback must be callable")
         if self._callback is not None:
-            self._callback.arm(callback, self.ocp.objective_ref)
+            self._callback.arm(callback, self.ocp.objective_scale)
         t = perf_counter()
-        try:
-            res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
-                               lbg=self.constraints.lower, ubg=self.constraints.upper)
-        except RuntimeError as exc:
-            raise SolverError(f"IPOPT failed: {casadi_message(exc)}") from exc
-        finally:
-            if self._callback is not None:
-                self._callback.hook = None
+        with InterruptGuard() as guard:
+            try:
+                res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
+                                   lbg=self.constraints.lower, ubg=self.constraints.upper)
+            except RuntimeError as exc:
+                raise SolverError(f"IPOPT failed: {casadi_message(exc)}") from exc
+            finally:
+                if self._callback is not None:
+                    self._callback.hook = None
         solve_time = perf_counter() - t
         if self._callback is not None and self._callback.error is not None:
             raise self._callback.error
+        if guard.interrupted:
+            raise KeyboardInterrupt("IPOPT solve interrupted")
         raw = self._solver.stats()
         if raw.get("return_status") == "Invalid_Option":
             raise OptionError("IPOPT rejected an option (see ipopt_options)")
-        obj = float(res["f"]) * self.ocp.objective_ref
+        obj = float(res["f"]) * self.ocp.objective_scale
         stats = stats_from(
             raw, objective=obj, build_time=self.build_time, solve_time=solve_time,
             n_variables=self.n_variables, n_constraints=self.n_constraints,
