@@ -1,6 +1,6 @@
 """Benchmark: build and IPOPT iteration cost of the derivative modes of ``fcopt.ocp``.
 
-Measured in one run, for every mode of ``Problem(derivatives=...)`` ("structured",
+Measured in one run, for every mode of ``Transcription(derivatives=...)`` ("structured",
 "expand", "mx"), on two problems:
 
 * ``chain``: the 20-state chain of masses of ``tests/test_ocp_perf.py`` (100 intervals of
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcopt.ocp.transcription import DERIVATIVES
+from fcopt.ocp import DERIVATIVES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,7 +53,7 @@ def _prototype(path: Path):
     problem = load_problem(path)
     settings = dict(colloc.DEFAULTS)
     t0 = time.perf_counter()
-    mt = colloc.MeasuringTimeOCP(problem, settings)  # builds with the design's settings (expand)
+    mt = colloc.MeasuringTimeOCP(problem, settings)  # builds with the design's own settings
     print(f"prototype: MeasuringTimeOCP with the design settings: {time.perf_counter() - t0:.2f} s "
           f"(NLP build {mt.build_time_s:.2f} s)")
 

@@ -20,7 +20,15 @@ from fcopt.ocp.model import (
     State,
     Symbols,
 )
-from fcopt.ocp.refine import MeshError, RefinementResult, RefinementStep, mesh_errors, refine
+from fcopt.ocp.refine import (
+    REFINEMENT_STATUSES,
+    MeshError,
+    RefinementResult,
+    RefinementStep,
+    mesh_errors,
+    refine,
+    split_intervals,
+)
 from fcopt.ocp.solution import (
     ConstraintLabel,
     ConstraintRow,
@@ -56,6 +64,7 @@ __all__ = [
     "PathConstraint",
     "Phase",
     "PhaseSolution",
+    "REFINEMENT_STATUSES",
     "RefinementResult",
     "RefinementStep",
     "RuntimeParameter",
@@ -69,4 +78,5 @@ __all__ = [
     "collocation_points",
     "mesh_errors",
     "refine",
+    "split_intervals",
 ]

@@ -43,7 +43,7 @@ class ConstraintTable:
     """Labels, bounds and scale of every NLP constraint row (row order of ``g``).
 
     ``scale`` converts a scaled row value into the constraint's own units. The same table
-    labels the NLP variables (``Problem.variables``): there ``name`` is the kind ("state",
+    labels the NLP variables (``Transcription.variables``): there ``name`` is the kind ("state",
     "control", "duration", "parameter") and ``component`` the variable's name.
     """
 
@@ -206,7 +206,7 @@ def _known(name: str, names: Sequence[str], what: str) -> str:
 
 @dataclass(frozen=True, eq=False)
 class Solution:
-    """Result of :meth:`Problem.solve`.
+    """Result of :meth:`Transcription.solve`.
 
     Attributes
     ----------
@@ -215,7 +215,8 @@ class Solution:
     parameters
         All parameter values by name (static: optimised; runtime: as given).
     objective
-        Unscaled objective (Mayer + Lagrange).
+        The objective ``J`` = Mayer + Lagrange terms, unscaled, with its own sign (also
+        when :attr:`OCP.maximize <fcopt.ocp.model.OCP.maximize>` is set).
     stats
         :class:`SolverStats` (status, success, iterations, times).
     x, lam_x, g, lam_g

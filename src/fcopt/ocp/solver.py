@@ -30,11 +30,12 @@ _REFUSED = {
     },
 }
 
-#: IPOPT defaults of this layer. MUMPS' default scaling (permuting_scaling 7, scaling 77) gave
-#: wrong inertia on collocation KKT systems here (a 20-state chain: ~18 refactorisations per
-#: iteration, 10-20x slower); with permuting_scaling 0 each iteration factorises once.
-#: SPRAL's default matching-based scaling was ~20x slower per iteration on the same chain
-#: (2.7 s vs 0.10 s with Ruiz scaling); SPRAL stays 2-5x slower than MUMPS there.
+#: IPOPT defaults of this layer. With MUMPS' default scaling (permuting_scaling 7, scaling 77)
+#: MUMPS reports the wrong inertia on collocation KKT systems (the 20-state chain of
+#: tests/test_ocp_perf.py: ~18 refactorisations per iteration, 10-20x slower); with
+#: permuting_scaling 0 each iteration factorises once. SPRAL's default matching-based
+#: scaling is ~20x slower per iteration on the same chain than Ruiz scaling; SPRAL stays
+#: 2-5x slower than MUMPS there.
 DEFAULT_IPOPT_OPTIONS: Mapping[str, Any] = {
     "print_level": 0,
     "sb": "yes",
