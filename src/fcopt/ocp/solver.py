@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import casadi as ca
@@ -26,11 +30,12 @@ _REFUSED = {
     },
 }
 
-#: IPOPT defaults of this layer. MUMPS' default scaling (permuting_scaling 7, scaling 77) gave
-#: wrong inertia on collocation KKT systems here (a 20-state chain: ~18 refactorisations per
-#: iteration, 10-20x slower); with permuting_scaling 0 each iteration factorises once.
-#: SPRAL's default matching-based scaling was ~20x slower per iteration on the same chain
-#: (2.7 s vs 0.10 s with Ruiz scaling); SPRAL stays 2-5x slower than MUMPS there.
+#: IPOPT defaults of this layer. With MUMPS' default scaling (permuting_scaling 7, scaling 77)
+#: MUMPS reports the wrong inertia on collocation KKT systems (the 20-state chain of
+#: tests/test_ocp_perf.py: ~18 refactorisations per iteration, 10-20x slower); with
+#: permuting_scaling 0 each iteration factorises once. SPRAL's default matching-based
+#: scaling is ~20x slower per iteration on the same chain than Ruiz scaling; SPRAL stays
+#: 2-5x slower than MUMPS there.
 DEFAULT_IPOPT_OPTIONS: Mapping[str, Any] = {
     "print_level": 0,
     "sb": "yes",
@@ -75,7 +80,13 @@ def ipopt_options(linear_solver: str, user: Mapping[str, Any] | None) -> dict[st
 
 @dataclass(frozen=True)
 class IterationInfo:
-    """One IPOPT iteration, as passed to a progress callback."""
+    """One IPOPT iteration, as passed to a progress callback.
+
+    ``objective`` is the objective in the problem's own units and sign (as
+    :attr:`Solution.objective <fcopt.ocp.solution.Solution.objective>`); ``inf_pr``,
+    ``inf_du`` and ``mu`` are IPOPT's primal and dual infeasibility and barrier parameter
+    on the scaled NLP.
+    """
 
     iteration: int
     objective: float
@@ -84,14 +95,20 @@ class IterationInfo:
     mu: float
 
 
+#: A progress hook: receives an :class:`IterationInfo` per IPOPT iteration; returning
+#: True stops IPOPT (status ``User_Requested_Stop``).
 IterationHook = Callable[[IterationInfo], Any]
 
 
-class _IterationCallback(ca.Callback):
+class IterationCallback(ca.Callback):
     """CasADi iteration callback that forwards IPOPT's live iteration record to a hook.
 
     The NLP outputs CasADi hands over carry no mu or dual infeasibility, but the solver's
     ``stats()`` holds the iteration record while it runs, so the hook reads it there.
+    CasADi stops IPOPT when the callback returns a nonzero value: the hook's True, or any
+    exception it raises (kept in ``error`` for the caller to re-raise after the solve).
+    A SIGINT that arrives while IPOPT runs raises KeyboardInterrupt at the next callback,
+    so it takes the same path instead of being swallowed by CasADi.
     """
 
     def __init__(self, nx: int, ng: int, npar: int) -> None:
@@ -100,7 +117,15 @@ class _IterationCallback(ca.Callback):
         self.hook: IterationHook | None = None
         self.solver: ca.Function | None = None
         self.error: BaseException | None = None
+        self.objective_scale = 1.0
         self.construct("ocp_iteration", {})
+
+    def arm(self, hook: IterationHook | None, objective_scale: float) -> None:
+        """Forward the next solve's iterations to ``hook``; the NLP objective times
+        ``objective_scale`` is the problem's objective."""
+        self.hook = hook
+        self.error = None
+        self.objective_scale = float(objective_scale)
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -119,24 +144,63 @@ class _IterationCallback(ca.Callback):
         return ca.Sparsity.dense(n, 1) if n != 1 else ca.Sparsity.dense(1, 1)
 
     def eval(self, arg: list) -> list:
-        if self.hook is None or self.solver is None:
-            return [0]
         try:
+            if self.hook is None or self.solver is None:
+                return [0]
             rec = self.solver.stats().get("iterations", {})
             mu = rec.get("mu", [])
             k = len(mu) - 1
             info = IterationInfo(
                 iteration=max(k, 0),
-                objective=float(rec["obj"][k]) if k >= 0 else float(arg[1]),
+                objective=self.objective_scale * (float(rec["obj"][k]) if k >= 0 else float(arg[1])),
                 inf_pr=float(rec["inf_pr"][k]) if k >= 0 else float("nan"),
                 inf_du=float(rec["inf_du"][k]) if k >= 0 else float("nan"),
                 mu=float(mu[k]) if k >= 0 else float("nan"),
             )
             stop = self.hook(info)
-        except Exception as exc:  # the user's hook may raise anything; re-raised after the solve
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt too: re-raised after the solve
             self.error = exc
             return [1]
         return [1 if stop is True else 0]
+
+
+class InterruptGuard:
+    """Keeps Ctrl-C a KeyboardInterrupt while IPOPT runs.
+
+    CasADi checks for signals while it evaluates the NLP functions; a KeyboardInterrupt
+    raised there is caught in its C++ layer and IPOPT ends with ``NonIpopt_Exception_Thrown``,
+    a failed solve like any other. Inside the guard, SIGINT goes to the previous handler as
+    before (so IPOPT still stops at once), and the guard notes when that handler raised
+    KeyboardInterrupt, so that the caller can raise it again after the solve
+    (``interrupted``). Outside the main thread signals cannot be handled; the guard does
+    nothing there.
+    """
+
+    def __init__(self) -> None:
+        self.interrupted = False
+        self._previous: Any = None
+        self._installed = False
+
+    def __enter__(self) -> InterruptGuard:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        try:
+            if callable(self._previous):
+                self._previous(signum, frame)
+            elif self._previous != signal.SIG_IGN:  # SIG_DFL or not set from Python: interrupt
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            self.interrupted = True
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
 
 
 @dataclass(frozen=True)
@@ -194,6 +258,15 @@ def stats_from(
     )
 
 
+def casadi_message(exc: BaseException) -> str:
+    """The informative line of a CasADi error, without its source-file prefix."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    pick = next((ln for ln in lines if "Unknown option" in ln or "No such" in ln), None)
+    if pick is None:
+        pick = lines[-1] if lines else repr(exc)
+    return re.sub(r"^\S*\.(cpp|hpp):\d+:\s*", "", pick)
+
+
 def default_jit_cache() -> Path:
     """Directory for compiled NLPs: ``$FCOPT_JIT_CACHE`` or ``~/.cache/fcopt/ocp``."""
     env = os.environ.get("FCOPT_JIT_CACHE")
@@ -206,8 +279,8 @@ def compile_nlp(
     """Shared library of the NLP functions, compiled with gcc and cached by ``key``.
 
     ``key`` identifies the NLP (its serialised graph); the C code of the derivatives comes
-    from ``make_solver()`` only on a cache miss, since generating it costs as much as a
-    build (1.4 s on the benchmark chain against 0.01 s for serialising the graph).
+    from ``make_solver()`` only on a cache miss, since generating it costs about as much as
+    a build while serialising the graph is cheap.
     """
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
