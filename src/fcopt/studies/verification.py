@@ -760,6 +760,43 @@ def flow_study(problem: Problem, plan: VerificationPlan | None = None, *, plant:
                  results=tuple(None if isinstance(r, str) else r for r in results))
 
 
+# ---- 3b. what the figures depend on: the empirical laws' coefficients ----------------------------
+
+def law_study(problem: Problem, plan: VerificationPlan | None = None, *, plant: Plant | None = None,
+              _runs: _Runs | None = None) -> Study:
+    """The baseline's measuring time and window when one empirical coefficient changes.
+
+    Informative (no checks): the coefficients of the motor, leakage, cable and meter laws are
+    empirical, and this shows how much the verified figures rest on each of them.
+    """
+    plan = plan or VerificationPlan.for_problem(problem)
+    runs = _default(_runs)
+    plant = plant or build_plant(problem)
+    sims: dict = {}
+    cases = [("nominal", problem)]
+    for label, key, factor in plan.law_changes:
+        keys = ("leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s") if key == "leakage" else (key,)
+        cases.append((label, problem.replace(**{k: problem.get(k) * factor for k in keys})))
+    results = []
+    for label, prob in cases:
+        try:
+            init = steady_initial_state(plant, plant.parameters(prob), s0_m=prob.cylinder.start_position_m)
+        except FcoptError as exc:
+            results.append(f"{type(exc).__name__}: {exc}")
+            runs.tick(label)
+            continue
+        results.append(runs.simulate(label, prob, plant, initial=init, simulators=sims))
+    ref = results[0]
+    figs = [_compared(_figures(label, float(i), r), r, ref) for i, ((label, _), r) in enumerate(zip(cases, results))]
+    notes = (f"constant {problem.baseline.voltage_v:g} V (the baseline); each run changes one coefficient by the "
+             "stated factor, everything else as in the problem file",
+             "ΔT / T against the nominal run; the window's start and end show where the change acts (start-up or "
+             "drift)")
+    return Study(key="laws", title="Law coefficients (what the figures depend on)", parameter="coefficient change",
+                 runs=tuple(figs), reference="nominal", checks=(), notes=notes,
+                 results=tuple(None if isinstance(r, str) else r for r in results))
+
+
 # ---- 4. initial-state independence ---------------------------------------------------------------
 
 def _perturbed(plant: Plant, p: np.ndarray, initial: InitialState, kind: str) -> InitialState:
@@ -982,7 +1019,8 @@ def solver_study(problem: Problem, plan: VerificationPlan | None = None, *, plan
 
 _STUDIES = (("tolerance", tolerance_study), ("grid", grid_study), ("pipe_grid", pipe_grid_study),
             ("settings", settings_study), ("voltage", voltage_study), ("rise_time", rise_time_study),
-            ("flow", flow_study), ("initial_state", initial_state_study), ("solver", solver_study))
+            ("flow", flow_study), ("laws", law_study), ("initial_state", initial_state_study),
+            ("solver", solver_study))
 
 
 def planned_runs(problem: Problem, plan: VerificationPlan, key: str) -> int:
@@ -997,6 +1035,7 @@ def planned_runs(problem: Problem, plan: VerificationPlan, key: str) -> int:
         "voltage": len(plan.voltages_v),
         "rise_time": len(plan.rise_times_s),
         "flow": len(plan.flows_m3_per_h),
+        "laws": 1 + len(plan.law_changes),
         "initial_state": 1 + len(PERTURBATIONS),
         "solver": 2,
     }
@@ -1090,7 +1129,7 @@ def run_verification(problem: Problem, *, quick: bool = False, plan: Verificatio
     done = []
     for k in keys:
         fn = known[k]
-        if k in ("tolerance", "voltage", "rise_time", "flow", "initial_state", "solver"):
+        if k in ("tolerance", "voltage", "rise_time", "flow", "laws", "initial_state", "solver"):
             done.append(fn(problem, plan, plant=plant, _runs=runs))
         else:
             done.append(fn(problem, plan, _runs=runs))
@@ -1130,6 +1169,8 @@ _COLUMNS = {
                   ("end of run / s", "stop_time_s", ".3f")),
     "flow": (("flow", "label", "s"), ("mean dp / Pa", "mean_dp_pa", ".1f"), ("valve opened", "valve_opened", "s"),
              ("end v / (m/s)", "end_velocity_m_per_s", ".4f"), ("T / s", "measuring_time_s", ".3f")),
+    "laws": (("change", "label", "s"), _T, _DT, ("window from / s", "window_start_s", ".3f"),
+             ("window to / s", "window_end_s", ".3f"), ("max Δdp / Pa", "max_ddp_pa", ".3g")),
     "initial_state": (("start", "label", "s"), _T, _DT, ("max Δv late / (m/s)", "max_dv_m_per_s", ".2e"),
                       ("max Δdp late / Pa", "max_ddp_pa", ".3g"), ("settled at / s", "settling_time_s", ".3f")),
     "solver": (("integrator", "label", "s"), _T, _DT, ("max Δdp / Pa", "max_ddp_pa", ".3g"),
@@ -1159,8 +1200,9 @@ def _markdown(report: VerificationReport) -> str:
                                             if report.plan.quick else ""),
              f"Verdict: **{'all checks pass' if report.passed else f'{len(report.failed)} check(s) FAIL'}** "
              f"({len(report.checks)} checks, {report.wall_time_s:.1f} s).", "",
-             "T is the measuring time (|Δp| ≤ "
-             f"{prob.limits.dp_max_pa:g} Pa, piston moving, before {prob.cylinder.end_of_measurement_m:g} m); Δ are "
+             "T is the measuring time: the valid window of the problem's `[limits]` (|Δp| ≤ "
+             f"{prob.limits.dp_max_pa:g} Pa, the check valve shut, the meter flow steady, the leak within its budget, "
+             f"the piston moving and before {prob.cylinder.end_of_measurement_m:g} m); Δ are "
              "differences to the study's reference run on its output samples.", "",
              "## Checks", "", "| check | value | limit | result |", "| --- | --- | --- | --- |"]
     for c in report.checks:
@@ -1186,6 +1228,6 @@ def _markdown(report: VerificationReport) -> str:
 
 __all__ = ["Check", "PERTURBATIONS", "Progress", "ReplayRun", "RunFigures", "STUDY_KEYS", "SeriesDifference", "Study",
            "VerificationPlan", "VerificationReport", "difference_series", "event_segments", "flow_study", "grid_study",
-           "initial_state_study", "pipe_grid_study", "planned_runs", "radau_functions", "radau_replay",
+           "initial_state_study", "law_study", "pipe_grid_study", "planned_runs", "radau_functions", "radau_replay",
            "rise_time_study", "run_verification", "series_difference", "settings_study", "solver_study",
            "tolerance_study", "voltage_study"]
