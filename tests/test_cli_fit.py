@@ -108,7 +108,7 @@ def test_fit_leakage_and_turbine(logs, tmp_path):
     summary = json.loads((tmp_path / "t" / "fit.json").read_text())
     assert set(summary["parameters"]) == {"upstream.meter_zeta", "turbine.a", "turbine.b", "turbine.coeff_a"}
     fitted = tomllib.loads((tmp_path / "t" / "fitted.toml").read_text())
-    assert set(fitted["turbine"]) == {"a", "b", "coeff_a"}
+    assert set(fitted["turbine"]) == {"a", "b", "coeff_a", "coeff_b"}      # coeff_b held, written as a key
     load_problem(PROBLEM, params_files=[tmp_path / "t" / "fitted.toml"])    # merges into the problem
     _ok(["fit", "leakage", str(logs / "leakage" / "leakage-dp.csv"), "--problem", PROBLEM, "--law", "annular-gap",
          "--out", str(tmp_path / "g"), "-q"])

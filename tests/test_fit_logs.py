@@ -143,3 +143,139 @@ def test_plausibility_hint_names_the_conversion(tmp_path):
     with pytest.raises(DataFileError) as info:
         read_log(_write(tmp_path, "t.csv", text), "turbine")
     assert "x 3600 gives 115.9 m3/h" in str(info.value)
+
+
+# --------------------------------------------------------------------------------------
+# Extra columns: ignored with a note unless they misspell a column the log lacks
+# --------------------------------------------------------------------------------------
+
+LEAK_SENSOR = "sensor_v_m_per_s,leak_m3_per_h{extra}\n0.1,0.5{vals}\n0.5,2.0{vals}\n1.0,4.1{vals}\n"
+LEAK_DP = "dp_pa,leak_m3_per_h{extra}\n10,0.5{vals}\n50,2.0{vals}\n100,4.1{vals}\n"
+PRESSURES = ",p1_pa,p2_pa,p_pa,dp_sd_pa"
+PRESSURE_VALUES = ",1.2e5,1.2e5,1.2e5,0.4"
+
+EXTRA_COLUMNS = [
+    # (id, kind, text, columns that must be ignored)
+    ("leakage sensor log with pressures", "leakage",
+     LEAK_SENSOR.format(extra=PRESSURES, vals=PRESSURE_VALUES), ("p1_pa", "p2_pa", "p_pa", "dp_sd_pa")),
+    ("leakage dp log with pressures", "leakage",
+     LEAK_DP.format(extra=PRESSURES, vals=PRESSURE_VALUES), ("p1_pa", "p2_pa", "p_pa", "dp_sd_pa")),
+    ("run log with p_pa", "run", "t_s,u_v,s_m,dp_pa,p_pa\n0,1.9,0.1,300,1.2e5\n0.01,1.9,0.1,299,1.2e5\n",
+     ("p_pa",)),
+    ("motor log with i_b_a", "motor", "u_v,v_m_per_s,force_n,i_b_a\n1.5,0.2,100.0,5.1\n2.0,0.3,130.0,5.3\n",
+     ("i_b_a",)),
+    ("motor log with the simulation's motor_force_n", "motor",
+     "u_v,v_m_per_s,force_n,motor_force_n\n1.5,0.2,100.0,100.0\n2.0,0.3,130.0,130.0\n", ("motor_force_n",)),
+]
+
+
+@pytest.mark.parametrize("name,kind,text,extra", EXTRA_COLUMNS, ids=[e[0] for e in EXTRA_COLUMNS])
+def test_extra_columns_of_other_quantities_are_ignored_with_a_note(tmp_path, name, kind, text, extra):
+    log = read_log(_write(tmp_path, "x.csv", text), kind)
+    assert log.ignored_columns == extra
+    assert not any(c in log.columns for c in extra)
+    assert any(all(c in note for c in extra) and "ignored" in note for note in log.notes), log.notes
+
+
+MISSPELT = [
+    # (id, kind, text, the column the message must suggest)
+    ("dp in kPa beside a sensor", "leakage", LEAK_SENSOR.format(extra=",dp_kpa", vals=",0.1"), "dp_pa"),
+    ("current in upper case", "motor", "u_v,v_m_per_s,force_n,I_A\n1.5,0.2,100.0,5.1\n", "i_a"),
+    ("current in mA", "motor", "u_v,v_m_per_s,force_n,i_ma\n1.5,0.2,100.0,5100\n", "i_a"),
+    ("garbled sensor quantity", "leakage", LEAK_DP.format(extra=",sensr_v_m_per_s", vals=",0.1"),
+     "sensor_v_m_per_s"),
+    ("pressure in bar", "run", "t_s,u_v,s_m,dp_pa,p2_bar\n0,1.9,0.1,300,1.2\n0.01,1.9,0.1,299,1.2\n", "p2_pa"),
+]
+
+
+@pytest.mark.parametrize("name,kind,text,meant", MISSPELT, ids=[m[0] for m in MISSPELT])
+def test_misspellings_of_absent_columns_are_errors(tmp_path, name, kind, text, meant):
+    with pytest.raises(DataFileError, match=f"did you mean '{meant}'"):
+        read_log(_write(tmp_path, "x.csv", text), kind)
+
+
+def test_fcopt_column_names_are_never_misspellings(tmp_path):
+    # p1_pa is as close to dp_pa (difflib 0.8) as forse_n to force_n, but it is fcopt's own
+    # column: the message is the missing column, not a misspelling
+    text = "leak_m3_per_h,p1_pa,p2_pa\n0.5,1.2e5,1.2e5\n"
+    with pytest.raises(DataFileError) as info:
+        read_log(_write(tmp_path, "x.csv", text), "leakage")
+    assert "'dp_pa' or 'sensor_v_m_per_s'" in str(info.value)
+    assert "did you mean" not in str(info.value)
+    # a missing required column is not blamed on fcopt's own p1_pa either
+    text = "t_s,u_v,s_m,p1_pa\n0,1.9,0.1,1.2e5\n0.01,1.9,0.1,1.2e5\n"
+    with pytest.raises(DataFileError) as info:
+        read_log(_write(tmp_path, "r.csv", text), "run")
+    assert "missing column 'dp_pa'" in str(info.value) and "p1_pa" not in str(info.value)
+
+
+# --------------------------------------------------------------------------------------
+# Spreadsheet exports and other dialects
+# --------------------------------------------------------------------------------------
+
+
+def test_trailing_commas_of_a_spreadsheet_export_are_accepted(tmp_path):
+    text = "u_v,v_m_per_s,force_n,,\n1.5,0.2,100.0,,\n1.5,0.3,80.0,,\n,,,,\n2.0,0.3,130.0,,\n"
+    log = read_log(_write(tmp_path, "m.csv", text), "motor")
+    np.testing.assert_array_equal(log["force_n"], [100.0, 80.0, 130.0])
+    assert log.rows.tolist() == [2, 3, 5]
+    # a header with one trailing comma, rows with none (some exports do that) read too
+    log = read_log(_write(tmp_path, "m2.csv", "u_v,v_m_per_s,force_n,\n1.5,0.2,100.0\n2.0,0.3,130.0\n"), "motor")
+    assert log.n_rows == 2
+    # an empty last field of a real column is still an error naming it
+    with pytest.raises(DataFileError, match="row 3, column force_n: empty field"):
+        read_log(_write(tmp_path, "m3.csv", "u_v,v_m_per_s,force_n,\n1.5,0.2,100.0,\n2.0,0.3,,\n"), "motor")
+
+
+@pytest.mark.parametrize("separator,name", [("\t", "tabs"), (";", "';'"), (" ", "spaces")])
+def test_other_separators_get_a_hint(tmp_path, separator, name):
+    path = _write(tmp_path, "m.csv", MOTOR_ROWS.replace(",", separator))
+    with pytest.raises(DataFileError) as info:
+        read_log(path, "motor")
+    message = str(info.value)
+    assert f"separated by {name}" in message and "row 1" in message and "','" in message
+
+
+def test_latin1_comment_lines_are_accepted(tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_bytes("# Prüfstand PTB, Meßreihe 3 (Größe: µm)\n".encode("latin-1") + MOTOR_ROWS.encode("ascii"))
+    log = read_log(path, "motor")
+    assert log.n_rows == 5
+    assert any("Latin-1" in note for note in log.notes)
+    # outside comments a byte that is not UTF-8 is still an error naming the row
+    path.write_bytes(MOTOR_ROWS.encode("ascii") + "2.5,0.5,1µ0\n".encode("latin-1"))
+    with pytest.raises(DataFileError, match="not a UTF-8 text file.*row 7"):
+        read_log(path, "motor")
+
+
+def test_fast_and_row_by_row_reading_agree(tmp_path):
+    # a quoted field sends the reader down the row-by-row path; the values must be the same
+    rng = np.random.default_rng(3)
+    table = np.column_stack([rng.uniform(1, 3, 50), rng.uniform(0, 1, 50), rng.uniform(10, 200, 50)])
+    rows = [",".join(repr(float(v)) for v in row) for row in table]
+    fast = read_log(_write(tmp_path, "a.csv", "u_v,v_m_per_s,force_n\n" + "\n".join(rows) + "\n"), "motor")
+    quoted = rows[:1] + [f'"{rows[1].split(",")[0]}",' + ",".join(rows[1].split(",")[1:])] + rows[2:]
+    slow = read_log(_write(tmp_path, "b.csv", "u_v,v_m_per_s,force_n\n" + "\n".join(quoted) + "\n"), "motor")
+    for name in fast.columns:
+        np.testing.assert_array_equal(fast[name], slow[name])
+    assert fast.rows.tolist() == slow.rows.tolist()
+
+
+# --------------------------------------------------------------------------------------
+# Event rows: a time repeated with equal values (fcopt's simulation.csv)
+# --------------------------------------------------------------------------------------
+
+RUN_EVENT = "t_s,u_v,s_m,dp_pa\n0,1.9,0.1,300\n0.01,1.9,0.1,299\n0.01,1.9,0.1,299\n0.02,1.9,0.1001,297\n"
+
+
+def test_a_time_repeated_with_equal_values_is_an_event(tmp_path):
+    log = read_log(_write(tmp_path, "r.csv", "# fcopt simulate\n" + RUN_EVENT), "run")
+    assert log.n_rows == 3
+    assert log.rows.tolist() == [3, 4, 6]          # the first row of the pair is kept
+    assert any("left and right limits" in note and "5" in note for note in log.notes), log.notes
+
+
+def test_a_time_on_three_rows_is_refused(tmp_path):
+    text = RUN_EVENT.replace("0.02,", "0.01,")
+    with pytest.raises(DataFileError, match="row 5, column t_s: time 0.01 s on three rows"):
+        read_log(_write(tmp_path, "r.csv", text), "run")

@@ -444,15 +444,10 @@ def _parse_toml(path: Path) -> dict[str, Any]:
 
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``section.key=value`` (value as a TOML literal, else a bare string)."""
-    if "=" not in text:
-        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. motor.current_a=8.5")
-    key, value = text.split("=", 1)
-    key, value = key.strip(), value.strip()
-    try:
-        parsed = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value
-    return key, parsed
+    from fcopt.keyvalue import parse_key_value
+
+    return parse_key_value(text, option="--set", expected="KEY=VALUE, e.g. motor.current_a=8.5",
+                           error=ProblemFileError)
 
 
 def _merge(raw: dict[str, Any], dotted: Mapping[str, Any], origin: str) -> dict[str, Any]:

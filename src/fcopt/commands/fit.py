@@ -9,9 +9,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, QuietOpt, SetOpt, console, figures_table, handle_errors,
-                                    load, out_dir, status)
-from fcopt.errors import InputError
+from fcopt.commands._common import (OutOpt, ParamsOpt, QuietOpt, SetOpt, console, err_console, figures_table,
+                                    handle_errors, load, out_dir, status)
+from fcopt.errors import InputError, VerificationError
+from fcopt.keyvalue import parse_key_values
 
 
 class FitKind(str, Enum):
@@ -37,17 +38,24 @@ class ValveMode(str, Enum):
     smooth = "smooth"
 
 
-def _pairs(items: list[str] | None, option: str) -> dict[str, float]:
-    out = {}
-    for item in items or ():
-        if "=" not in item:
-            raise InputError(f"{option} {item!r}: expected NAME=VALUE")
-        key, value = item.split("=", 1)
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            raise InputError(f"{option} {item!r}: {value!r} is not a number") from None
-    return out
+class Loss(str, Enum):
+    """Loss of the steady-state fits."""
+
+    linear = "linear"
+    soft_l1 = "soft_l1"
+    huber = "huber"
+    cauchy = "cauchy"
+
+
+def _f_scale(items: list[str] | None):
+    """``--f-scale 2.5`` for every law, ``--f-scale force_n=2.5`` for one output column."""
+    scales = parse_key_values(items, option="--f-scale", number=True, default_key="",
+                              expected="a residual scale in the unit of the law's output, or COLUMN=SCALE")
+    if not scales:
+        return None
+    if "" in scales and len(scales) > 1:
+        raise InputError("--f-scale: give one scale for every law or COLUMN=SCALE values, not both")
+    return scales[""] if "" in scales else scales
 
 
 @handle_errors
@@ -80,6 +88,15 @@ def fit(
                                              "or the optimiser's smooth valve (smooth)")] = ValveMode.logged,
     t_max: Annotated[Optional[float], typer.Option("--t-max-s", help="Dynamic: fit samples up to this time only")]
     = None,
+    loss: Annotated[Loss, typer.Option("--loss", help="Steady-state fits: least squares (linear) or a robust loss "
+                                       "that downweights outliers")] = Loss.linear,
+    f_scale: Annotated[Optional[list[str]], typer.Option("--f-scale", help="Residual scale of a robust loss in the "
+                                                         "unit of the law's output, or COLUMN=SCALE (repeatable); "
+                                                         "default: 95 %-efficiency multiple of the noise level "
+                                                         "estimated from the residuals")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Write fitted.toml even when a fitted value sits on a "
+                                        "bound the data push it against or is not determined (relative standard "
+                                        "error > 100 %)")] = False,
     quiet: QuietOpt = False,
 ):
     """Fit motor, leakage, turbine-meter or plant coefficients to rig logs.
@@ -88,7 +105,7 @@ def fit(
     fitted.toml fragment for --params, report.txt and plots.
     """
     from fcopt.fit.export import fitted_parameters, write_fit_folder
-    from fcopt.fit.laws import check_fit, fit_laws
+    from fcopt.fit.laws import check_fit, fit_laws, fragment_refusals
     from fcopt.fit.logs import read_logs
     from fcopt.plots_fit import save_fit_plots
 
@@ -100,7 +117,7 @@ def fit(
     log_kind = "run" if kind is FitKind.dynamic else kind_name
     runs = read_logs(logs, log_kind)
     folder = out_dir(out, prob.name if prob is not None else Path(logs[0]).stem, f"fit-{kind_name}")
-    starts = _pairs(start, "--start")
+    starts = parse_key_values(start, option="--start", number=True)
     with status(f"fitting {kind_name} ...", quiet):
         if kind is FitKind.dynamic:
             from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicOptions, fit_dynamic
@@ -113,7 +130,10 @@ def fit(
                     raise InputError(f"--fix {n!r}: not fitted by default; fitted by default: "
                                      f"{', '.join(DEFAULT_PARAMETERS)}")
             names += [n for n in free or () if n not in names]
-            options = DynamicOptions(sigma=_pairs(sigma, "--sigma") or None, valve=valve.value,
+            if loss is not Loss.linear or f_scale:
+                raise InputError("--loss, --f-scale: options of the steady-state fits (motor, leakage, turbine)")
+            options = DynamicOptions(sigma=parse_key_values(sigma, option="--sigma", number=True) or None,
+                                     valve=valve.value,
                                      estimate_start_position=estimate_start, t_max_s=t_max)
             fits = (fit_dynamic(prob, runs, names, options=options, start=starts or None),)
         else:
@@ -122,12 +142,13 @@ def fit(
             fits = fit_laws(kind_name, runs, prob, fix=fix or (), free=free or (),
                             leakage_law=law.value if law is not None else None,
                             options={} if max_flow is None else {"max_flow_m3_per_h": max_flow},
-                            start=starts or None)
+                            start=starts or None, loss=loss.value, f_scale=_f_scale(f_scale))
         for f in fits:
             check_fit(f)
     wall = time.perf_counter() - t0
+    refusals = [r for f in fits for r in fragment_refusals(f)]
     write_fit_folder(folder, fits, kind=kind_name, problem=prob, wall_time_s=wall,
-                     plots=lambda tmp: save_fit_plots(fits, tmp))
+                     plots=lambda tmp: save_fit_plots(fits, tmp), force=force)
     keys = fitted_parameters(fits)
     if not quiet:
         for f in fits:
@@ -135,6 +156,23 @@ def fit(
         rows = [(k, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit}") for k, p in keys.items()]
         rows += [(p.name, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit} (no problem key)") for f in fits for p in f.extra]
         console.print(figures_table(f"fcopt fit {kind_name}: {', '.join(f.name for f in fits)}", rows))
+    if not quiet:
+        for log in runs:
+            for note in log.notes:
+                err_console.print(f"note: {log.path}: {note}", highlight=False, markup=False, soft_wrap=True)
+    for f in fits:
+        for warning in getattr(f, "warnings", ()):
+            err_console.print(f"warning: {warning}", highlight=False, markup=False, soft_wrap=True)
+    if refusals and force:
+        for reason in refusals:
+            err_console.print(f"warning: fitted.toml written with --force despite: {reason}", highlight=False,
+                              markup=False, soft_wrap=True)
+    if refusals and not force:
+        more = f" (and {len(refusals) - 1} more, see fit.json)" if len(refusals) > 1 else ""
+        outliers = any(getattr(f, "warnings", ()) for f in fits)
+        hint = ("check the outlier rows named above or refit with --loss soft_l1; " if outliers else "")
+        raise VerificationError(f"fitted.toml not written: {refusals[0]}{more}; {hint}fit.json, report.txt and the "
+                                f"plots are in {folder}; --force writes it anyway")
     console.print(f"fitted={len(keys)} wall_s={wall:.2f} results={folder}")
 
 

@@ -11,6 +11,7 @@ import typer
 from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table,
                                     handle_errors, load, out_dir, status)
 from fcopt.errors import InputError
+from fcopt.keyvalue import parse_key_values
 
 
 class LogKind(str, Enum):
@@ -24,16 +25,11 @@ class LogKind(str, Enum):
 
 def _noise(items: list[str] | None):
     """``--noise 2`` scales the default noise, ``--noise force_n=1.5`` sets one column."""
-    out: dict[str, float] = {}
-    for item in items or ():
-        key, _, value = item.rpartition("=") if "=" in item else ("scale", "=", item)
-        try:
-            number = float(value)
-        except ValueError:
-            raise InputError(f"--noise {item!r}: expected a scale factor (e.g. 2, 0 for none) or COLUMN=SD") from None
+    out = parse_key_values(items, option="--noise", number=True, default_key="scale",
+                           expected="a scale factor (e.g. 2, 0 for none) or COLUMN=SD")
+    for key, number in out.items():
         if not number >= 0:
-            raise InputError(f"--noise {item!r}: expected a value >= 0")
-        out[key.strip()] = number
+            raise InputError(f"--noise {key}={number:g}: expected a value >= 0")
     return out or None
 
 

@@ -37,7 +37,14 @@ import numpy as np
 import scipy.optimize
 import scipy.stats
 
-from fcopt.errors import InputError, SolverError
+from fcopt.errors import InputError
+from fcopt.fit.result import (
+    FitResult,
+    Identifiability,
+    ResidualStatistics,
+    StudentizedResiduals,
+    frozen_array,
+)
 
 __all__ = [
     "HIGH_CORRELATION",
@@ -68,6 +75,17 @@ LOSSES = types.MappingProxyType(
     }
 )
 
+# Second derivatives rho''(z) of the losses (Huber's covariance needs psi' = rho' + 2 z rho'').
+_RHO2: Mapping[str, Callable[[np.ndarray], np.ndarray]] = types.MappingProxyType(
+    {
+        "linear": lambda z: np.zeros_like(z),
+        "soft_l1": lambda z: -0.5 * (1.0 + z) ** -1.5,
+        "huber": lambda z: np.where(z <= 1.0, 0.0, -0.5 * np.maximum(z, 1.0) ** -1.5),
+        "cauchy": lambda z: -1.0 / (1.0 + z) ** 2,
+        "arctan": lambda z: -2.0 * z / (1.0 + z * z) ** 2,
+    }
+)
+
 #: Termination reasons: FitResult.status -> message. Statuses starting "converged" succeed.
 TERMINATION_MESSAGES: Mapping[str, str] = types.MappingProxyType(
     {
@@ -95,338 +113,6 @@ _EPS = float(np.finfo(float).eps)
 # rise of 1e-8·chisqr moves parameters by ~1e-4·sqrt(nfree) standard errors at most.
 _POLISH_COST_RISE = 1e-8
 _POLISH_MAX_STEPS = 20
-
-
-# --------------------------------------------------------------------------------------
-# Result types
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class ResidualStatistics:
-    """Statistics of the (weighted) residual vector at the optimum.
-
-    Attributes
-    ----------
-    rms : float
-        Root mean square, ``sqrt(chisqr / ndata)``.
-    mean : float
-        Mean residual (near zero for a model with an offset).
-    sd : float
-        Residual standard deviation ``sqrt(chisqr / nfree)`` (NIST's "Residual Standard
-        Deviation"); nan when ``nfree == 0``.
-    max_abs : float
-        Largest absolute residual.
-    index_max_abs : int
-        Index of the largest absolute residual.
-    durbin_watson : float
-        ``sum(diff(r)²) / sum(r²)``: about 2 for independent residuals, well below 2 when
-        neighbouring residuals are correlated (a model missing dynamics); nan if r = 0.
-    """
-
-    rms: float
-    mean: float
-    sd: float
-    max_abs: float
-    index_max_abs: int
-    durbin_watson: float
-
-
-@dataclass(frozen=True, eq=False)
-class Identifiability:
-    """Identifiability diagnostics from the column-scaled Jacobian at the optimum.
-
-    Attributes
-    ----------
-    singular_values : numpy.ndarray
-        Singular values of the Jacobian of the free parameters with every column scaled
-        to unit norm (descending); scale-free, so comparable across parameters.
-    condition_number : float
-        Largest over smallest singular value (inf if the smallest is zero).
-    rank : int
-        Number of singular values above ``rcond`` times the largest.
-    null_directions : tuple of mappings
-        One mapping per lost rank: free-parameter name -> component (|component| >= 0.1)
-        of the column-scaled direction along which the residuals do not change.
-    correlated_pairs : tuple of (str, str, float)
-        Pairs of free parameters with |correlation| > HIGH_CORRELATION.
-    explanation : str
-        Readable summary of the above; empty when there is nothing to report.
-    """
-
-    singular_values: np.ndarray
-    condition_number: float
-    rank: int
-    null_directions: tuple[Mapping[str, float], ...]
-    correlated_pairs: tuple[tuple[str, str, float], ...]
-    explanation: str
-
-    @property
-    def rank_deficient(self) -> bool:
-        """True if the Jacobian has lost rank (some parameters are not determined)."""
-        return self.rank < self.singular_values.size
-
-
-@dataclass(frozen=True, eq=False)
-class FitResult:
-    """Outcome of a least-squares fit, in lmfit's vocabulary.
-
-    Mappings are read-only and keyed by parameter name; arrays are read-only.
-
-    Attributes
-    ----------
-    names : tuple of str
-        All parameters, in the order of ``p0``.
-    var_names : tuple of str
-        Free (varied) parameters; the order of the rows and columns of ``covar``.
-    fixed : tuple of str
-        Parameters held at their start value.
-    init_values, values : mapping of str to float
-        Start values and fitted values (fixed ones equal their start value).
-    stderr : mapping of str to float
-        Standard errors; nan for fixed parameters and when the covariance is unavailable.
-    ci95 : mapping of str to (float, float)
-        95 % intervals ``value ± q·stderr``, q from Student's t with ``nfree`` degrees of
-        freedom (the normal quantile when ``absolute_sigma``).
-    covar : numpy.ndarray or None
-        Covariance of the free parameters; None when the Jacobian is rank-deficient or
-        the residual variance is undefined (``nfree == 0`` without ``absolute_sigma``).
-    correl : mapping or None
-        ``correl[a][b]`` correlation of free parameters a and b; None with ``covar``.
-    chisqr : float
-        Sum of squared (weighted) residuals.
-    redchi : float
-        ``chisqr / nfree`` (nan when nfree == 0).
-    cost : float
-        Objective minimised: ``0.5 f_scale² Σ rho((r/f_scale)²)`` (``chisqr/2`` for the
-        linear loss), as scipy defines it.
-    ndata, nvarys, nfree : int
-        Number of residuals, of free parameters, and their difference.
-    aic, bic : float
-        Akaike and Bayesian information criteria as lmfit computes them,
-        ``ndata·ln(chisqr/ndata) + 2·nvarys`` and ``... + ln(ndata)·nvarys``.
-    residual : numpy.ndarray
-        Residual vector at the optimum (``(model - y)/sigma`` for :func:`curve_fit`).
-    best_fit : numpy.ndarray or None
-        Model values at the optimum (:func:`curve_fit` only).
-    residual_stats : ResidualStatistics
-        Statistics of ``residual``.
-    identifiability : Identifiability
-        Singular values, condition number, null-space directions, correlated pairs.
-    unidentifiable : str or None
-        Explanation naming the parameters that the data cannot determine, or None when
-        the Jacobian has full rank.
-    at_bounds : tuple of str
-        Free parameters that end on a bound (their stderr is that of the unconstrained
-        linearisation and should be read with care).
-    bounds : mapping of str to (float, float)
-        Bounds of every parameter (±inf when unbounded).
-    success : bool
-        True when the solver converged; False otherwise (see ``message``).
-    status : str
-        Key of TERMINATION_MESSAGES.
-    message : str
-        Readable termination reason.
-    nfev, njev : int
-        Residual and Jacobian evaluations (trust region plus polish).
-    nfev_nonfinite : int
-        Residual evaluations that failed (CasADi raised, e.g. an integrator) or were not
-        finite; trf rejected those trial points and shrank its trust region.
-    polish_steps : int
-        Gauss-Newton polish steps accepted after the trust-region solve.
-    relative_offset : float
-        Bates-Watts relative offset: projection of the residual on the tangent plane
-        relative to its orthogonal part (each per degree of freedom). Below ~1e-3 the
-        remaining error of the values is negligible against their standard errors; near
-        1 only for residuals at the rounding floor. nan when undefined.
-    loss : str
-        Robust loss name (``"linear"`` for ordinary least squares).
-    f_scale : float
-        Residual scale of the robust loss.
-    absolute_sigma : bool
-        Whether the covariance was left unscaled by the residual variance.
-    method : str
-        Description of the algorithm that produced the result.
-    """
-
-    names: tuple[str, ...]
-    var_names: tuple[str, ...]
-    fixed: tuple[str, ...]
-    init_values: Mapping[str, float]
-    values: Mapping[str, float]
-    stderr: Mapping[str, float]
-    ci95: Mapping[str, tuple[float, float]]
-    covar: np.ndarray | None
-    correl: Mapping[str, Mapping[str, float]] | None
-    chisqr: float
-    redchi: float
-    cost: float
-    ndata: int
-    nvarys: int
-    nfree: int
-    aic: float
-    bic: float
-    residual: np.ndarray
-    best_fit: np.ndarray | None
-    residual_stats: ResidualStatistics
-    identifiability: Identifiability
-    unidentifiable: str | None
-    at_bounds: tuple[str, ...]
-    bounds: Mapping[str, tuple[float, float]]
-    success: bool
-    status: str
-    message: str
-    nfev: int
-    njev: int
-    nfev_nonfinite: int
-    polish_steps: int
-    relative_offset: float
-    loss: str
-    f_scale: float
-    absolute_sigma: bool
-    method: str
-
-    def raise_if_failed(self, *, allow_unidentifiable: bool = False) -> FitResult:
-        """Raise SolverError if the fit failed (or is unidentifiable); else return self.
-
-        Parameters
-        ----------
-        allow_unidentifiable : bool
-            Accept a converged fit whose Jacobian is rank-deficient.
-        """
-        if not self.success:
-            raise SolverError(f"least-squares fit failed: {self.message}")
-        if self.unidentifiable is not None and not allow_unidentifiable:
-            raise SolverError(f"least-squares fit is not identifiable: {self.unidentifiable}")
-        return self
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-safe dictionary of the result (non-finite numbers become None)."""
-        params = {}
-        for name in self.names:
-            lo, hi = self.bounds[name]
-            params[name] = {
-                "value": _json_float(self.values[name]),
-                "stderr": _json_float(self.stderr[name]),
-                "ci95": [_json_float(v) for v in self.ci95[name]],
-                "init_value": _json_float(self.init_values[name]),
-                "fixed": name in self.fixed,
-                "at_bound": name in self.at_bounds,
-                "bounds": [_json_float(lo), _json_float(hi)],
-            }
-        ident = self.identifiability
-        return {
-            "success": self.success,
-            "status": self.status,
-            "message": self.message,
-            "method": self.method,
-            "nfev": self.nfev,
-            "njev": self.njev,
-            "nfev_nonfinite": self.nfev_nonfinite,
-            "polish_steps": self.polish_steps,
-            "ndata": self.ndata,
-            "nvarys": self.nvarys,
-            "nfree": self.nfree,
-            "chisqr": _json_float(self.chisqr),
-            "redchi": _json_float(self.redchi),
-            "cost": _json_float(self.cost),
-            "aic": _json_float(self.aic),
-            "bic": _json_float(self.bic),
-            "relative_offset": _json_float(self.relative_offset),
-            "loss": self.loss,
-            "f_scale": self.f_scale,
-            "absolute_sigma": self.absolute_sigma,
-            "parameters": params,
-            "var_names": list(self.var_names),
-            "covar": None if self.covar is None else [[_json_float(v) for v in row] for row in self.covar],
-            "correl": None
-            if self.correl is None
-            else {a: {b: _json_float(v) for b, v in row.items()} for a, row in self.correl.items()},
-            "residual_stats": {
-                k: (_json_float(v) if isinstance(v, float) else v)
-                for k, v in vars(self.residual_stats).items()
-            },
-            "identifiability": {
-                "singular_values": [_json_float(v) for v in ident.singular_values],
-                "condition_number": _json_float(ident.condition_number),
-                "rank": ident.rank,
-                "null_directions": [{k: _json_float(v) for k, v in d.items()} for d in ident.null_directions],
-                "correlated_pairs": [[a, b, _json_float(r)] for a, b, r in ident.correlated_pairs],
-                "explanation": ident.explanation,
-            },
-            "unidentifiable": self.unidentifiable,
-        }
-
-    def fit_report(self, *, min_correl: float = 0.1) -> str:
-        """Readable multi-line report in the layout of lmfit's ``fit_report``.
-
-        Parameters
-        ----------
-        min_correl : float
-            Correlations with smaller magnitude are left out.
-        """
-        lines = [
-            "[[Fit Statistics]]",
-            f"    # fitting method   = {self.method}",
-            f"    # loss             = {self.loss} (f_scale = {self.f_scale:g})",
-            f"    # function evals   = {self.nfev} (Jacobian evals = {self.njev})",
-            f"    # data points      = {self.ndata}",
-            f"    # variables        = {self.nvarys}",
-            f"    chi-square         = {self.chisqr:.10g}",
-            f"    reduced chi-square = {self.redchi:.10g}",
-            f"    Akaike info crit   = {self.aic:.10g}",
-            f"    Bayesian info crit = {self.bic:.10g}",
-            f"    success            = {self.success}: {self.message}",
-            "[[Variables]]",
-        ]
-        width = max(len(n) for n in self.names)
-        for name in self.names:
-            value = self.values[name]
-            head = f"    {name + ':':<{width + 1}} {value: .10g}"
-            if name in self.fixed:
-                lines.append(f"{head} (fixed)")
-                continue
-            err = self.stderr[name]
-            if math.isfinite(err):
-                # A percentage is only informative for values not close to zero.
-                rel = f" ({abs(err / value):.2%})" if abs(err) < 10.0 * abs(value) else ""
-                lo, hi = self.ci95[name]
-                text = f"{head} +/- {err:.6g}{rel} 95%: [{lo:.8g}, {hi:.8g}]"
-            else:
-                text = f"{head} +/- (not available)"
-            text += f" (init = {self.init_values[name]:.8g})"
-            if name in self.at_bounds:
-                text += " at bound"
-            lines.append(text)
-        if self.correl is not None and self.nvarys > 1:
-            pairs = []
-            for i, a in enumerate(self.var_names):
-                for b in self.var_names[i + 1 :]:
-                    r = self.correl[a][b]
-                    if abs(r) >= min_correl:
-                        pairs.append((abs(r), a, b, r))
-            lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
-            for _, a, b, r in sorted(pairs, reverse=True):
-                lines.append(f"    C({a}, {b}) = {r:+.4f}")
-        ident = self.identifiability
-        lines.append("[[Identifiability]]")
-        lines.append(
-            f"    scaled condition number = {ident.condition_number:.4g}, rank {ident.rank} of {self.nvarys}"
-        )
-        if ident.explanation:
-            lines.append(f"    {ident.explanation}")
-        return "\n".join(lines)
-
-
-def _json_float(value: float) -> float | None:
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def _frozen_array(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
 
 
 # --------------------------------------------------------------------------------------
@@ -573,9 +259,18 @@ def _positive_float(key: str, value: Any) -> float:
 
 @dataclass(frozen=True)
 class _Compiled:
-    residual: ca.Function  # p_free -> r (m x 1)
-    jacobian: ca.Function  # p_free -> dr/dp_free (m x n_free)
+    residual: Callable[[np.ndarray], np.ndarray]  # p_free -> r, shape (m,)
+    jacobian: Callable[[np.ndarray], np.ndarray]  # p_free -> dr/dp_free, shape (m, n_free)
     ndata: int
+
+
+def _numeric(f: ca.Function, shape: Callable[[np.ndarray], tuple[int, ...]]) -> Callable[[np.ndarray], np.ndarray]:
+    """A CasADi Function of one vector as a numpy callable (CasADi errors stay RuntimeError)."""
+
+    def call(p: np.ndarray) -> np.ndarray:
+        return f(p).full().reshape(shape(p), order="F")
+
+    return call
 
 
 def _sym_type(kind: str) -> type:
@@ -645,9 +340,11 @@ def _compile_residual(residual: Any, jac: Any, opts: _Options) -> _Compiled:
         J = J_all[:, np.flatnonzero(opts.free).tolist()]
     else:
         raise InputError(f"jac: expected a casadi.Function or None, got {type(jac).__name__}")
+    r_fun = ca.Function("fit_residual", [p_free], [ca.densify(r)])
+    j_fun = ca.Function("fit_jacobian", [p_free], [ca.densify(J)])
     return _Compiled(
-        residual=ca.Function("fit_residual", [p_free], [ca.densify(r)]),
-        jacobian=ca.Function("fit_jacobian", [p_free], [ca.densify(J)]),
+        residual=_numeric(r_fun, lambda p: (m,)),
+        jacobian=_numeric(j_fun, lambda p: (m, p.size)),
         ndata=m,
     )
 
@@ -685,7 +382,7 @@ class _Evaluator:
     def residual(self, p: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         self.nfev += 1
         try:
-            r = self._c.residual(p).full().ravel()
+            r = self._c.residual(p)
         except RuntimeError:
             # CasADi raises when an evaluation fails inside (e.g. an integrator on a
             # trial point far from the data); a non-finite residual makes trf shrink its
@@ -705,7 +402,7 @@ class _Evaluator:
     def jacobian(self, p: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         self.njev += 1
         try:
-            return self._c.jacobian(p).full()
+            return self._c.jacobian(p)
         except RuntimeError:
             if not guarded:
                 raise
@@ -829,8 +526,7 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
 
     values_all = opts.p0.copy()
     values_all[free] = p
-    stats = _statistics(r, J, opts, var_names, m)
-    stderr_free, covar, correl, ident, offset, rank_text = stats
+    stats = _statistics(r, J, opts, var_names, m, active)
 
     t_quantile = (
         float(scipy.stats.norm.ppf(0.975))
@@ -840,9 +536,18 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
     stderr = {}
     ci95 = {}
     for name, value in zip(names, map(float, values_all)):
-        err = float(stderr_free[var_names.index(name)]) if name in var_names else np.nan
+        err = float(stats.stderr[var_names.index(name)]) if name in var_names else np.nan
         stderr[name] = err
         ci95[name] = (value - t_quantile * err, value + t_quantile * err)
+    at_bounds = tuple(n for n, a in zip(var_names, active) if a != 0)
+    beyond = {}
+    for i, (name, a) in enumerate(zip(var_names, active)):
+        if a == 0:
+            continue
+        # active = -1: on the lower bound, +1: on the upper bound; positive z = beyond it
+        bound = lo[i] if a < 0 else hi[i]
+        unconstrained = p[i] + stats.gauss_newton_step[i]
+        beyond[name] = float(-a * (bound - unconstrained) / stats.stderr[i]) if stats.stderr[i] > 0 else np.nan
 
     chisqr = float(r @ r)
     nfree = m - n_free
@@ -865,8 +570,8 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         values=types.MappingProxyType(dict(zip(names, map(float, values_all)))),
         stderr=types.MappingProxyType(stderr),
         ci95=types.MappingProxyType(ci95),
-        covar=None if covar is None else _frozen_array(covar),
-        correl=correl,
+        covar=None if stats.covar is None else frozen_array(stats.covar),
+        correl=stats.correl,
         chisqr=chisqr,
         redchi=chisqr / nfree if nfree > 0 else np.nan,
         cost=ev.cost(r),
@@ -875,12 +580,14 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         nfree=nfree,
         aic=neg2_log_likelihood + 2.0 * n_free,
         bic=neg2_log_likelihood + math.log(m) * n_free,
-        residual=_frozen_array(r),
+        residual=frozen_array(r),
         best_fit=None,
         residual_stats=residual_stats,
-        identifiability=ident,
-        unidentifiable=rank_text,
-        at_bounds=tuple(n for n, a in zip(var_names, active) if a != 0),
+        studentized=stats.studentized,
+        identifiability=stats.identifiability,
+        unidentifiable=stats.unidentifiable,
+        at_bounds=at_bounds,
+        beyond_bounds=types.MappingProxyType(beyond),
         bounds=types.MappingProxyType(
             {n: (float(a), float(b)) for n, a, b in zip(names, opts.lower, opts.upper)}
         ),
@@ -891,7 +598,7 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         njev=ev.njev,
         nfev_nonfinite=ev.nonfinite,
         polish_steps=steps,
-        relative_offset=offset,
+        relative_offset=stats.relative_offset,
         loss=opts.loss,
         f_scale=opts.f_scale,
         absolute_sigma=opts.absolute_sigma,
@@ -900,29 +607,100 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
     )
 
 
-def _statistics(
-    r: np.ndarray, J: np.ndarray, opts: _Options, var_names: tuple[str, ...], m: int
-) -> tuple[
-    np.ndarray,
-    np.ndarray | None,
-    Mapping[str, Mapping[str, float]] | None,
-    Identifiability,
-    float,
-    str | None,
-]:
-    """Covariance, correlations and identifiability from the SVD of the scaled Jacobian."""
+#: Family-wise level of the outlier test on the externally studentised residuals.
+OUTLIER_ALPHA = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class _Statistics:
+    """What the SVD of the scaled Jacobian at the optimum gives (see :func:`_statistics`).
+
+    stderr : standard errors of the free parameters (nan without a covariance).
+    covar, correl : covariance and correlations of the free parameters, or None.
+    identifiability : singular values, rank, null directions, correlated pairs.
+    relative_offset : Bates-Watts relative offset (nan when undefined).
+    unidentifiable : the rank-deficiency sentence, or None at full rank.
+    gauss_newton_step : the unconstrained (IRLS-)Gauss-Newton step from the optimum
+        (zeros without full rank); it locates the unconstrained optimum at an active bound.
+    studentized : leverages and studentised residuals.
+    """
+
+    stderr: np.ndarray
+    covar: np.ndarray | None
+    correl: Mapping[str, Mapping[str, float]] | None
+    identifiability: Identifiability
+    relative_offset: float
+    unidentifiable: str | None
+    gauss_newton_step: np.ndarray
+    studentized: StudentizedResiduals
+
+
+def _studentized(r: np.ndarray, e: np.ndarray, leverage: np.ndarray, nfree: int, m: int) -> StudentizedResiduals:
+    """Internally and externally studentised residuals and the Bonferroni outlier test.
+
+    ``e`` carries the residual scale, ``s² = Σ e² / nfree``: the residuals themselves for
+    least squares (then ``s_(i)`` is the exact leave-one-out standard deviation of a model
+    linear in its parameters), the scaled ψ of a robust loss, whose outliers add at most
+    ~f_scale² each. The numerator is the plain residual r_i for every loss: a robust loss
+    shrinks an outlier's share of the fit, not its distance from it.
+    """
+    nan = np.full(m, np.nan)
+    if nfree <= 0:
+        return StudentizedResiduals(frozen_array(leverage), frozen_array(nan), frozen_array(nan), np.nan, (),
+                                    OUTLIER_ALPHA)
+    e2 = e * e
+    s2 = float(np.sum(e2) / nfree)
+    one_minus_h = 1.0 - leverage
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # h = 1 (an observation that alone determines a parameter) has no studentised residual
+        ok = one_minus_h > 1e-10
+        safe = np.where(ok, one_minus_h, 1.0)
+        internal = np.where(ok, r / np.sqrt(s2 * safe), np.nan)
+        if nfree > 1:
+            s2_del = (nfree * s2 - e2 / safe) / (nfree - 1)
+            # s2_del <= 0: the observation holds (nearly) all of the residual sum of squares,
+            # an outlier beyond any finite limit
+            external = np.where(s2_del > 0.0, r / np.sqrt(np.where(s2_del > 0.0, s2_del, 1.0) * safe),
+                                np.sign(r) * np.inf)
+            external = np.where(ok & (r != 0.0), external, np.where(ok, 0.0, np.nan))
+        else:
+            external = nan
+    if s2 == 0.0:
+        internal = external = nan
+    if nfree > 1:
+        threshold = float(scipy.stats.t.isf(OUTLIER_ALPHA / (2.0 * m), nfree - 1))
+        mag = np.abs(np.nan_to_num(external, nan=0.0, posinf=np.inf, neginf=np.inf))
+        flagged = np.flatnonzero(mag > threshold)
+        outliers = tuple(int(i) for i in flagged[np.argsort(-mag[flagged], kind="stable")])
+    else:
+        threshold, outliers = np.nan, ()
+    return StudentizedResiduals(frozen_array(leverage), frozen_array(internal), frozen_array(external), threshold,
+                                outliers, OUTLIER_ALPHA)
+
+
+def _statistics(r: np.ndarray, J: np.ndarray, opts: _Options, var_names: tuple[str, ...], m: int,
+                active: np.ndarray | None = None) -> _Statistics:
+    """Covariance, correlations, identifiability and leverages from the SVD of the scaled Jacobian.
+
+    ``active`` marks free parameters on a bound (trf's active mask): they do not move
+    with the data to first order, so the leverages come from the other columns.
+    """
     n_free = len(var_names)
     nan_err = np.full(n_free, np.nan)
+    nfree = m - n_free
     if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
         ident = Identifiability(
-            singular_values=_frozen_array(np.full(n_free, np.nan)),
+            singular_values=frozen_array(np.full(n_free, np.nan)),
             condition_number=np.nan,
             rank=0,
             null_directions=(),
             correlated_pairs=(),
             explanation="the Jacobian or residual is not finite at the final point",
         )
-        return nan_err, None, None, ident, np.nan, None
+        nan_m = np.full(m, np.nan)
+        studentized = StudentizedResiduals(frozen_array(nan_m), frozen_array(nan_m), frozen_array(nan_m), np.nan, (),
+                                           OUTLIER_ALPHA)
+        return _Statistics(nan_err, None, None, ident, np.nan, None, np.zeros(n_free), studentized)
 
     w = _irls_weights(r, opts.loss, opts.f_scale)
     Jw = np.sqrt(w)[:, None] * J
@@ -950,15 +728,36 @@ def _statistics(
             f"direction(s) {dirs}. Fix or reparameterise one of them."
         )
 
+    # The residual scale and the design of the covariance and the leverages. Least squares:
+    # e = r and J. A robust loss: Huber's covariance of an M-estimator, K² Σψ²/nfree /
+    # (mean ψ')² (JᵀJ)⁻¹ with ψ = ρ'(z) r, its scale carried by e = ψ / mean ψ'; the IRLS
+    # form s²(JᵀWJ)⁻¹, s² = Σ w r²/nfree, lets one gross outlier inflate s² by f_scale |r|
+    # (soft_l1, huber) and is the fallback only where mean ψ' <= 0 (redescending losses
+    # with most points beyond f_scale) or with absolute_sigma.
+    huber = False
+    e, design, design_scale, k2 = np.sqrt(w) * r, Jw, scale, 1.0
+    if opts.loss != "linear" and not opts.absolute_sigma:
+        z = (r / opts.f_scale) ** 2
+        dpsi = w + 2.0 * z * _RHO2[opts.loss](z)
+        dpsi_mean = float(np.mean(dpsi))
+        if dpsi_mean > 0.0:
+            huber = True
+            k2 = (1.0 + (n_free / m) * float(np.var(dpsi)) / dpsi_mean**2) ** 2
+            e, design, design_scale = w * r / dpsi_mean, J, _column_scale(J)
+    if huber:
+        Uh, Sh, Vth = np.linalg.svd(design / design_scale, full_matrices=False)
+        rank_h = int(np.sum(Sh > opts.rcond * Sh[0])) if Sh[0] > 0.0 else 0
+    else:
+        Uh, Sh, Vth, rank_h = U, S, Vt, rank
+
     covar = None
     correl = None
     stderr = nan_err
     correlated: list[tuple[str, str, float]] = []
-    nfree = m - n_free
-    if rank == n_free and (opts.absolute_sigma or nfree > 0):
-        s2 = 1.0 if opts.absolute_sigma else float(np.sum(w * r * r) / nfree)
-        Vs = Vt.T / S
-        covar = s2 * (Vs @ Vs.T) / np.outer(scale, scale)
+    if rank == n_free and rank_h == n_free and (opts.absolute_sigma or nfree > 0):
+        s2 = 1.0 if opts.absolute_sigma else k2 * float(e @ e) / nfree
+        Vs = Vth.T / Sh
+        covar = s2 * (Vs @ Vs.T) / np.outer(design_scale, design_scale)
         stderr = np.sqrt(np.diag(covar))
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = np.clip(covar / np.outer(stderr, stderr), -1.0, 1.0)
@@ -993,15 +792,29 @@ def _statistics(
         if nfree > 0 and normal2 > 0.0
         else np.nan
     )
+    # Unconstrained (IRLS-)Gauss-Newton step: J dp = -r in the weighted, column-scaled metric.
+    step = -(Vt[:rank].T @ (tangent / S[:rank])) / scale if rank == n_free else np.zeros(n_free)
+    # Leverage: diagonal of the hat matrix U Uᵀ of the design (scale-free), from the columns
+    # of the parameters that are not held by a bound.
+    moving = np.ones(n_free, dtype=bool) if active is None else np.asarray(active) == 0
+    if moving.all():
+        leverage, n_moving = np.einsum("ij,ij->i", Uh[:, :rank_h], Uh[:, :rank_h]), rank_h
+    elif moving.any():
+        Um, Sm, _ = np.linalg.svd(design[:, moving] / design_scale[moving], full_matrices=False)
+        n_moving = int(np.sum(Sm > opts.rcond * Sm[0])) if Sm[0] > 0.0 else 0
+        leverage = np.einsum("ij,ij->i", Um[:, :n_moving], Um[:, :n_moving])
+    else:
+        leverage, n_moving = np.zeros(m), 0
     ident = Identifiability(
-        singular_values=_frozen_array(S),
+        singular_values=frozen_array(S),
         condition_number=condition,
         rank=rank,
         null_directions=tuple(null_directions),
         correlated_pairs=tuple(correlated),
         explanation=" ".join(parts),
     )
-    return stderr, covar, correl, ident, offset, (parts[0] if rank < n_free else None)
+    return _Statistics(stderr, covar, correl, ident, offset, parts[0] if rank < n_free else None, step,
+                       _studentized(r, e, leverage, m - n_moving, m))
 
 
 # --------------------------------------------------------------------------------------
@@ -1148,25 +961,107 @@ def curve_fit(
     n_free = int(opts.free.sum())
     if n < n_free:
         raise InputError(f"y: {n} observations are fewer than the {n_free} free parameters")
-    sym = _sym_type(opts.symbolic)
-    x_sym = sym.sym("x", n, 1 if x_arr.ndim == 1 else x_arr.shape[1])
-    p_sym = [sym.sym(name) for name in opts.names]
-    expr = _as_casadi(law(x_sym, types.MappingProxyType(dict(zip(opts.names, p_sym)))), sym, "law")
-    if expr.numel() == 1:
-        expr = ca.repmat(expr, n, 1)
-    elif expr.numel() != n:
-        raise InputError(f"law: returned shape {expr.shape}, expected {n} values (one per observation)")
-    model = ca.Function("model", [x_sym, ca.vertcat(*p_sym)], [ca.vec(expr)])
-
-    p_vec = sym.sym("p", len(opts.names))
-    x_num = ca.DM(x_arr.reshape(n, -1))
-    weighted = (model(x_num, p_vec) - ca.DM(y_arr)) / ca.DM(sigma_arr)
-    residual = ca.Function("curve_fit_residual", [p_vec], [weighted])
-    result = _solve(_compile_residual(residual, None, opts), opts)
+    compiled, model = _compile_law(law, x_arr, y_arr, sigma_arr, opts)
+    result = _solve(compiled, opts)
 
     p_best = np.array([result.values[name] for name in opts.names])
-    best_fit = model(x_num, ca.DM(p_best)).full().ravel()
-    return replace(result, best_fit=_frozen_array(best_fit))
+    best_fit = model(p_best)
+    return replace(result, best_fit=frozen_array(best_fit))
+
+
+def _compile_law(law: Callable, x_arr: np.ndarray, y_arr: np.ndarray, sigma_arr: np.ndarray,
+                 opts: _Options) -> tuple[_Compiled, Callable[[np.ndarray], np.ndarray]]:
+    """Residual and Jacobian of ``(law(x, p) - y) / sigma`` from a law traced on one row.
+
+    The law is traced once on a single observation; the row and its gradient (exact AD) are
+    evaluated over the data by :class:`_RowMap`. Neither the expression graph nor the time
+    to build and differentiate it grows with n; evaluations cost time and memory in
+    proportion to n. Returns the compiled residual and ``p_all -> model values``.
+    """
+    n = y_arr.size
+    k = 1 if x_arr.ndim == 1 else x_arr.shape[1]
+    sym = _sym_type(opts.symbolic)
+    x_row = sym.sym("x", k)
+    p_sym = [sym.sym(name) for name in opts.names]
+    p_row = ca.vertcat(*p_sym)
+    expr = _as_casadi(law(x_row.T, types.MappingProxyType(dict(zip(opts.names, p_sym)))), sym, "law")
+    if expr.numel() != 1:
+        raise InputError(f"law: returned shape {expr.shape} for one observation (x of shape (1, {k})), expected "
+                         f"one value per observation: the law is traced on a single row")
+    free = opts.free
+    n_free = int(free.sum())
+    # dense outputs: the buffer interface writes nonzeros only
+    value_row = ca.Function("law_row", [x_row, p_row], [ca.densify(expr)])
+    grad_row = ca.Function("law_gradient_row", [x_row, p_row],
+                           [ca.densify(ca.jacobian(expr, p_row)[:, np.flatnonzero(free).tolist()].T)])
+    data = np.ravel(x_arr.reshape(n, k), order="C")   # row after row = (k x n) column-major
+    values = _RowMap(value_row, data, k, n, 1)
+    grads = _RowMap(grad_row, data, k, n, n_free)
+    inv_sigma = 1.0 / sigma_arr
+    fixed_values = np.where(free, 0.0, opts.p0)
+
+    def p_all(p_free: np.ndarray) -> np.ndarray:
+        out = fixed_values.copy()
+        out[free] = p_free
+        return out
+
+    compiled = _Compiled(
+        residual=lambda p: (values(p_all(p)) - y_arr) * inv_sigma,
+        jacobian=lambda p: grads(p_all(p)).reshape(n, n_free) * inv_sigma[:, None],
+        ndata=n,
+    )
+    return compiled, values
+
+
+class _RowMap:
+    """Evaluate a Function of (one observation, parameters) over every observation.
+
+    The row Function is mapped over chunks of ``chunk`` rows; for SX laws a chunk is one
+    SX Function (the row inlined ``chunk`` times), which amortises the per-call cost of a
+    map (~100 ns per call against ~25 ns per row of a small law). Data and results are
+    bound to CasADi through its buffer interface (no conversion to and from DM).
+    """
+
+    #: SX nodes of one chunk: large enough to amortise the map's call overhead, small
+    #: enough that building it stays a few milliseconds.
+    CHUNK_NODES = 50_000
+    MAX_CHUNK = 1024
+
+    def __init__(self, row: ca.Function, data: np.ndarray, k: int, n: int, n_out: int) -> None:
+        self._n, self._k, self._n_out = n, k, n_out
+        self._data = np.ascontiguousarray(data, dtype=float)
+        chunk = 1
+        if row.is_a("SXFunction"):
+            chunk = int(np.clip(self.CHUNK_NODES // max(row.n_nodes(), 1), 1, self.MAX_CHUNK))
+        chunk = min(chunk, n)
+        self._pieces = []              # (first row, rows, mapped Function)
+        full, rest = divmod(n, chunk)
+        block = self._block(row, chunk) if chunk > 1 else row
+        if full:
+            self._pieces.append((0, full * chunk, block.map("law_map", "serial", full, [1], [])))
+        if rest:
+            tail = self._block(row, rest) if rest > 1 else row
+            self._pieces.append((full * chunk, rest, tail.map("law_map_tail", "serial", 1, [1], [])))
+
+    @staticmethod
+    def _block(row: ca.Function, rows: int) -> ca.Function:
+        x = ca.SX.sym("x", row.size1_in(0), rows)
+        p = ca.SX.sym("p", row.size1_in(1))
+        return ca.Function("law_block", [x, p], [ca.densify(row.map(rows)(x, p))])
+
+    def __call__(self, p_all: np.ndarray) -> np.ndarray:
+        """Row results for parameters ``p_all``: shape (n * n_out,), row after row."""
+        p = np.ascontiguousarray(p_all, dtype=float)
+        out = np.empty(self._n * self._n_out)
+        for first, rows, fn in self._pieces:
+            buf, trigger = fn.buffer()
+            buf.set_arg(0, memoryview(self._data[first * self._k:(first + rows) * self._k]))
+            buf.set_arg(1, memoryview(p))
+            buf.set_res(0, memoryview(out[first * self._n_out:(first + rows) * self._n_out]))
+            trigger()
+            if buf.ret() != 0:
+                raise RuntimeError("evaluating the law failed")
+        return out
 
 
 def _validate_data(x: Any, y: Any, sigma: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

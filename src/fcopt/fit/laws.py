@@ -71,6 +71,24 @@ def schema_unit(key: str) -> str:
     return schema_field(key).metadata["unit"]
 
 
+def is_problem_key(name: str) -> bool:
+    """True if ``name`` (``section.key``) is a key of the problem schema."""
+    try:
+        schema_field(name)
+    except (KeyError, ValueError):
+        return False
+    return True
+
+
+def excludes_zero(key: str) -> bool:
+    """True if the schema's range of ``key`` excludes zero (a strictly positive quantity)."""
+    meta = schema_field(key).metadata
+    lo, hi = meta["minimum"], meta["maximum"]
+    if lo is not None and (lo > 0.0 or (lo == 0.0 and meta["exclusive_minimum"])):
+        return True
+    return hi is not None and hi < 0.0
+
+
 @dataclass(frozen=True)
 class FittedParameter:
     """A fitted (or derived) quantity with its uncertainty.
@@ -394,6 +412,9 @@ class LawFit:
     extra : fitted or derived quantities without a problem key.
     held : problem keys (or law parameters) held, with their values.
     notes : what the user must know (identifiability, held parameters, bounds).
+    rows : file row number of each data point (the order of ``data``).
+    row_log : index into ``logs`` of each data point.
+    warnings : findings that make the numbers doubtful (outlier rows), one line each.
     """
 
     law: Law
@@ -406,6 +427,9 @@ class LawFit:
     held: Mapping[str, float]
     notes: tuple[str, ...]
     _model: ca.Function = field(repr=False)
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
+    row_log: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
+    warnings: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -432,25 +456,63 @@ class LawFit:
                 out.append(np.full(n, float(value)))
         return np.column_stack(out)
 
+    def outlier_rows(self) -> list[dict]:
+        """The data points the outlier test flags, largest studentised residual first.
+
+        Each entry: ``log`` (path), ``row`` (file row number), ``value`` (logged output),
+        ``fit`` (the law there), ``residual`` (fit - value), ``studentized`` (external).
+        """
+        st = self.result.studentized
+        out = []
+        for i in st.outliers:
+            value = float(self.data[self.law.output][i])
+            fit = float(self.result.best_fit[i])
+            log = self.logs[int(self.row_log[i])] if self.row_log.size else None
+            out.append({"log": str(log.path) if log is not None else None,
+                        "row": int(self.rows[i]) if self.rows.size else None, "value": value, "fit": fit,
+                        "residual": fit - value, "studentized": float(st.external[i])})
+        return out
+
     def summary(self) -> dict:
         """JSON-safe summary of this law's fit."""
         return {"law": self.law.name, "title": self.law.title, "logs": [str(log.path) for log in self.logs],
                 "parameters": {p.name: p.to_dict() for p in self.parameters},
                 "extra": {p.name: p.to_dict() for p in self.extra}, "held": dict(self.held),
-                "notes": list(self.notes), "result": self.result.summary()}
+                "notes": list(self.notes), "warnings": list(self.warnings), "outlier_rows": self.outlier_rows(),
+                "result": self.result.summary()}
 
-    def report(self) -> str:
-        """Readable report: the law, what was held, the fit report and the notes."""
+    def report(self, *, truth: Mapping[str, float] | None = None) -> str:
+        """Readable report: the law, what was held, the fit report, outliers and the notes.
+
+        ``truth`` (problem key -> true value, e.g. a synthetic log's ``truth``) prints the
+        true values beside the fitted ones.
+        """
+        truth = dict(truth or {})
         lines = [f"== {self.law.title} [{self.law.name}] ==",
                  f"logs: {', '.join(str(log.path) for log in self.logs)} ({self.result.ndata} points)"]
         for key, value in self.held.items():
             lines.append(f"held: {key} = {value:.6g}")
-        lines.append(self.result.fit_report())
+        lines.append(self.result.fit_report(truth=truth))
         if self.parameters or self.extra:
             lines.append("[[Problem keys]]" if self.parameters else "[[Results]]")
             for p in self.parameters + self.extra:
                 tag = "" if p.in_problem else " (no problem key)"
-                lines.append(f"    {p.name} = {p.value:.8g} +/- {p.stderr:.3g} {p.unit}{tag}")
+                line = f"    {p.name} = {p.value:.8g} +/- {p.stderr:.3g} {p.unit}{tag}"
+                if p.name in truth:
+                    true = float(truth[p.name])
+                    z = (p.value - true) / p.stderr if p.stderr > 0 else float("nan")
+                    line += f"  truth {true:.8g} (z = {z:+.2f})"
+                lines.append(line)
+        rows = self.outlier_rows()
+        if rows:
+            lines.append(f"[[Outlier rows]] (|studentised residual| > {self.result.studentized.threshold:.3g})")
+            for r in rows[:10]:
+                lines.append(f"    {r['log']}: row {r['row']}: {self.law.output} = {r['value']:.6g}, fit "
+                             f"{r['fit']:.6g}, studentised {r['studentized']:+.3g}")
+            if len(rows) > 10:
+                lines.append(f"    ... and {len(rows) - 10} more")
+        for warning in self.warnings:
+            lines.append(f"warning: {warning}")
         for note in self.notes:
             lines.append(f"note: {note}")
         return "\n".join(lines)
@@ -520,9 +582,33 @@ def _motor_hold(problem: Problem | None, fixed: set[str], free: set[str]) -> tup
     return held, [note]
 
 
+#: Robust losses offered for the steady-state laws (as in scipy.optimize.least_squares).
+ROBUST_LOSSES: tuple[str, ...] = ("soft_l1", "huber", "cauchy")
+
+#: Standard deviation of a normal distribution over its median absolute deviation.
+_MAD_TO_SD = 1.4826
+
+#: f_scale over the noise level for 95 % asymptotic efficiency at normal errors (Huber's
+#: 1.345 and the Cauchy 2.385 are the textbook constants; soft_l1's is computed the same
+#: way, (E ψ')² / E ψ² = 0.95 under N(0, 1)).
+ROBUST_TUNING: Mapping[str, float] = types.MappingProxyType({"soft_l1": 1.287, "huber": 1.345, "cauchy": 2.385})
+
+#: The estimated f_scale is iterated until it changes by less than this (relative) ...
+_SCALE_RTOL = 0.01
+#: ... or this many robust fits were made.
+_SCALE_MAX_FITS = 12
+
+
+def robust_scale(residual: np.ndarray) -> float:
+    """1.4826 x the median absolute residual: the noise level, unmoved by a few outliers."""
+    r = np.abs(np.asarray(residual, dtype=float))
+    return float(_MAD_TO_SD * np.median(r)) if r.size else float("nan")
+
+
 def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None, *, fix: Sequence[str] = (),
             free: Sequence[str] = (), start: Mapping[str, float] | None = None,
-            options: Mapping[str, float] | None = None) -> LawFit:
+            options: Mapping[str, float] | None = None, loss: str = "linear",
+            f_scale: float | None = None) -> LawFit:
     """Fit a built-in law to logs.
 
     Parameters
@@ -530,11 +616,16 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
     law : a :class:`Law` or its name (see :data:`LAWS`).
     logs : logs of the law's kind (concatenated).
     problem : gives start values, held values and constants (gas state, geometry); without
-        it the law's defaults (DESIGN.md §6) start the fit.
+        it the law's defaults start the fit.
     fix : parameters held at their problem (or start) value in addition to the law's default.
     free : parameters of ``default_fixed`` to fit after all.
     start : start values overriding the problem's.
     options : law constants, e.g. ``{"max_flow_m3_per_h": 400.0}`` for the turbine meter.
+    loss : ``"linear"`` (least squares) or a robust loss of :data:`ROBUST_LOSSES`, which
+        downweights residuals beyond ``f_scale``.
+    f_scale : residual scale of a robust loss in the unit of the law's output. By default
+        :data:`ROBUST_TUNING` times the noise level (:func:`robust_scale` of the residuals),
+        iterated from a least-squares fit to a fixed point of the robust fit.
 
     Raises
     ------
@@ -546,6 +637,10 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
     law = get_law(law)
     logs = tuple(logs)
     options = dict(options or {})
+    if loss != "linear" and loss not in ROBUST_LOSSES:
+        raise InputError(f"--loss {loss!r}: expected linear or one of {', '.join(ROBUST_LOSSES)}")
+    if f_scale is not None and not (isinstance(f_scale, (int, float)) and math.isfinite(f_scale) and f_scale > 0):
+        raise InputError(f"--f-scale {f_scale!r}: expected a positive residual scale in {law.output_unit}")
     if law.name == "turbine-indication":
         options.setdefault("max_flow_m3_per_h", problem.turbine.max_flow_m3_per_h if problem is not None
                            else DEFAULT_METER_MAX_FLOW_M3_PER_H)
@@ -563,8 +658,11 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
     # data and per-row constants
     cols: dict[str, list] = {c: [] for c in law.inputs + tuple(law.optional_inputs) + (law.output,)}
     consts: dict[str, list] = {c: [] for c in law.constants}
-    for log in used:
+    row_numbers, row_logs = [], []
+    for k, log in enumerate(used):
         n = log.n_rows
+        row_numbers.append(np.asarray(log.rows, dtype=int))
+        row_logs.append(np.full(n, k, dtype=int))
         for c in law.inputs + (law.output,):
             cols[c].append(log[c])
         for c, default in law.optional_inputs.items():
@@ -620,7 +718,32 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
         k = {name: xs[:, j] for j, name in enumerate(xnames) if name in law.constants}
         return law.model(c, p, k)
 
-    result = curve_fit(model, x, data[law.output], p0, bounds=bounds, fixed=sorted(fixed_all, key=names.index))
+    fixed_sorted = sorted(fixed_all, key=names.index)
+
+    def solve(loss_name: str, scale: float, p_start: Mapping[str, float]):
+        return curve_fit(model, x, data[law.output], dict(p_start), bounds=bounds, fixed=fixed_sorted,
+                         loss=loss_name, f_scale=scale)
+
+    if loss == "linear":
+        result = solve("linear", 1.0, p0)
+    elif f_scale is not None:
+        result = solve(loss, float(f_scale), p0)
+        notes.append(f"{loss} loss with f_scale = {f_scale:.4g} {law.output_unit} (given)")
+    else:
+        tuning = ROBUST_TUNING[loss]
+        floor = 1e-12 * max(float(np.max(np.abs(data[law.output]))), 1.0)   # exact (noise-free) data
+        scale = max(tuning * robust_scale(solve("linear", 1.0, p0).residual), floor)
+        p_start: Mapping[str, float] = p0
+        for count in range(1, _SCALE_MAX_FITS + 1):
+            result = solve(loss, scale, p_start)
+            new = max(tuning * robust_scale(result.residual), floor)
+            if abs(new / scale - 1.0) < _SCALE_RTOL:
+                break
+            scale, p_start = new, result.values
+        converged = "" if count < _SCALE_MAX_FITS else f" (not settled after {count} fits)"
+        notes.append(f"{loss} loss with f_scale = {scale:.4g} {law.output_unit} = {tuning:g} x the noise level "
+                     f"{scale / tuning:.4g} {law.output_unit} (1.4826 x the median absolute residual of the robust "
+                     f"fit{converged}; {tuning:g} gives 95 % efficiency at normal errors)")
     xcol = ca.SX.sym("x", len(xnames))
     ps = ca.SX.sym("p", len(names))
     single = ca.Function("law_model", [xcol, ps], [model(xcol.T, {n: ps[i] for i, n in enumerate(names)})])
@@ -661,29 +784,64 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
                      "B rho v v_max >> 1 - b, as for any real meter)")
         notes.append(f"maximum flow of the meter: {options['max_flow_m3_per_h']:g} m3/h")
     if result.at_bounds:
-        notes.append(f"at a bound of the problem schema: {', '.join(result.at_bounds)} (its standard error is "
-                     f"that of the unconstrained linearisation)")
+        where = ", ".join(f"{n} (unconstrained optimum {result.beyond_bounds.get(n, float('nan')):+.2g} standard "
+                          f"errors beyond it)" for n in result.at_bounds)
+        notes.append(f"at a bound of the problem schema: {where}; its standard error is that of the unconstrained "
+                     f"linearisation")
     if result.unidentifiable:
         notes.append(result.unidentifiable)
     elif result.identifiability.correlated_pairs:
         notes.append(result.identifiability.explanation)
+    rows = np.concatenate(row_numbers)
+    row_log = np.concatenate(row_logs)
+    warnings = _outlier_warnings(law, result, used, data, rows, row_log)
     return LawFit(law=law, result=result, logs=tuple(used), data=types.MappingProxyType(data),
                   constants=types.MappingProxyType(constants), parameters=parameters, extra=extra,
-                  held=types.MappingProxyType(held), notes=tuple(notes), _model=single)
+                  held=types.MappingProxyType(held), notes=tuple(notes), _model=single, rows=rows,
+                  row_log=row_log, warnings=warnings)
+
+
+def _outlier_warnings(law: Law, result: FitResult, logs: Sequence[Log], data: Mapping[str, np.ndarray],
+                      rows: np.ndarray, row_log: np.ndarray) -> tuple[str, ...]:
+    """One line naming the file rows the outlier test flags (none: no warning)."""
+    st = result.studentized
+    if not st.outliers:
+        return ()
+    shown = []
+    for i in st.outliers[:5]:
+        shown.append(f"{logs[int(row_log[i])].path}: row {int(rows[i])} ({law.output} {data[law.output][i]:.6g}, "
+                     f"fit {result.best_fit[i]:.6g}, studentised {st.external[i]:+.3g})")
+    more = f" and {len(st.outliers) - 5} more" if len(st.outliers) > 5 else ""
+    advice = (f"the {result.loss} loss downweights them" if result.loss != "linear"
+              else "check these rows, or refit with --loss soft_l1 to downweight them")
+    n = len(st.outliers)
+    return (f"{law.name}: {n} outlier{'s' if n > 1 else ''} (|studentised residual| > {st.threshold:.3g}, the "
+            f"Bonferroni {st.alpha:.0%} limit for {result.ndata} points): {'; '.join(shown)}{more}; {advice}",)
 
 
 def fit_laws(kind: str, logs: Sequence[Log], problem: Problem | None = None, *, fix: Sequence[str] = (),
              free: Sequence[str] = (), leakage_law: str | None = None,
              options: Mapping[str, float] | None = None,
-             start: Mapping[str, float] | None = None) -> tuple[LawFit, ...]:
+             start: Mapping[str, float] | None = None, loss: str = "linear",
+             f_scale: float | Mapping[str, float] | None = None) -> tuple[LawFit, ...]:
     """Fit every law a log kind calls for (see :func:`laws_for`).
 
     ``fix``, ``free`` and ``start`` names that belong to none of the laws are an error; each
-    law takes the names that are its own.
+    law takes the names that are its own. ``loss`` applies to every law; ``f_scale`` is a
+    number for every law (in the unit of each law's output), or a mapping from output
+    columns (``force_n``, ``i_a``, ...) to scales, the others estimated (:func:`fit_law`).
     """
     laws = laws_for(kind, logs, problem, leakage_law)
     if not laws:
         raise DataFileError(f"{logs[0].path}: the logs have no columns any {kind} law fits")
+    if isinstance(f_scale, Mapping):
+        outputs = {law.output for law in laws}
+        for column in f_scale:
+            if column not in outputs:
+                raise InputError(f"--f-scale {column}=...: not the output of a law fitted here; outputs: "
+                                 f"{', '.join(sorted(outputs))}")
+    if f_scale is not None and loss == "linear":
+        raise InputError("--f-scale: a setting of a robust loss; give --loss soft_l1, huber or cauchy")
     owned = set()
     for law in laws:
         owned |= set(law.parameter_names)
@@ -696,9 +854,11 @@ def fit_laws(kind: str, logs: Sequence[Log], problem: Problem | None = None, *, 
     fits = []
     for law in laws:
         own = set(law.parameter_names) | ({_ALPHA, _C, _IS} if law.name == "motor-force-products" else set())
+        scale = f_scale.get(law.output) if isinstance(f_scale, Mapping) else f_scale
         fits.append(fit_law(law, logs, problem, fix=[n for n in fix if n in own],
                             free=[n for n in free if n in own], options=options,
-                            start={k: v for k, v in (start or {}).items() if k in law.parameter_names}))
+                            start={k: v for k, v in (start or {}).items() if k in law.parameter_names},
+                            loss=loss, f_scale=scale))
     return tuple(fits)
 
 
@@ -721,3 +881,50 @@ def check_fit(fit) -> None:
                          f"that tell them apart (e.g. runs at other voltages)")
     if not res.success:
         raise SolverError(f"{fit.name}: the least-squares fit did not converge: {res.message}")
+
+
+#: A fitted value on a bound of its schema range is refused when the unconstrained optimum
+#: lies more than this many standard errors beyond the bound: a true value at a physical
+#: limit (a linear flow sensor's c = 0) ends on it in half of all noise draws, but beyond
+#: 3 standard errors in only 0.13 % of them.
+BOUND_Z_LIMIT = 3.0
+
+#: A strictly positive quantity (its schema range excludes zero) whose standard error
+#: exceeds this fraction of its value is not determined by the logs: the value is not told
+#: apart from zero by one standard error.
+MAX_RELATIVE_STDERR = 1.0
+
+
+def fragment_refusals(fit) -> tuple[str, ...]:
+    """Reasons not to write ``fit`` into ``fitted.toml`` (empty: nothing against it).
+
+    A parameter on a bound of its range that the data push against it (the unconstrained
+    optimum more than :data:`BOUND_Z_LIMIT` standard errors beyond), and a fitted problem
+    key whose range excludes zero with a relative standard error above
+    :data:`MAX_RELATIVE_STDERR`. Works for law and dynamic fits.
+    """
+    res = fit.result
+    out = []
+    # law fits: every parameter shapes the written keys (products map to c and I_S);
+    # dynamic fits: the problem keys (valve switching times are nuisance parameters)
+    relevant = set(res.var_names) if hasattr(fit, "law") else {p.name for p in fit.parameters}
+    for name in res.at_bounds:
+        if name not in relevant:
+            continue
+        z = res.beyond_bounds.get(name, float("nan"))
+        if z <= BOUND_Z_LIMIT:
+            continue
+        lo, hi = res.bounds[name]
+        value = res.values[name]
+        bound = lo if abs(value - lo) <= abs(value - hi) else hi
+        why = (f"the data push it there (the unconstrained optimum lies {z:.3g} standard errors beyond)"
+               if math.isfinite(z) else "without a standard error to tell whether the data push it there")
+        out.append(f"{fit.name}: {name} = {value:.6g} sits on its bound {bound:g}, {why}")
+    for p in fit.parameters:
+        if not (p.in_problem and excludes_zero(p.name)):
+            continue
+        if not p.stderr <= MAX_RELATIVE_STDERR * abs(p.value):
+            rel = f"{100.0 * p.stderr / abs(p.value):.3g} %" if p.value != 0 else "infinite"
+            out.append(f"{fit.name}: {p.name} = {p.value:.6g} +- {p.stderr:.3g} {p.unit}: relative standard error "
+                       f"{rel} (> {100.0 * MAX_RELATIVE_STDERR:g} %), the logs do not determine it")
+    return tuple(out)

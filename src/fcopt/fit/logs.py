@@ -22,6 +22,7 @@ import difflib
 import hashlib
 import math
 import types
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -127,6 +128,8 @@ class Log:
     overrides : ``section.key=value`` operating conditions from ``# set:`` comments.
     ignored_columns : header entries that are not columns of this kind (kept out).
     sha256 : hash of the file's bytes (provenance).
+    notes : what the reader did that the user should know (ignored columns, merged event
+        rows, a Latin-1 comment).
     """
 
     path: Path
@@ -136,6 +139,7 @@ class Log:
     overrides: tuple[str, ...] = ()
     ignored_columns: tuple[str, ...] = ()
     sha256: str = field(default="", repr=False)
+    notes: tuple[str, ...] = ()
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -153,7 +157,7 @@ class Log:
         """JSON-safe description (provenance of a fit)."""
         return {"path": str(self.path), "kind": self.kind, "rows": self.n_rows, "columns": list(self.columns),
                 "overrides": list(self.overrides), "ignored_columns": list(self.ignored_columns),
-                "sha256": self.sha256}
+                "notes": list(self.notes), "sha256": self.sha256}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -168,6 +172,117 @@ def _parse_set(path: Path, line_no: int, text: str) -> str:
         raise DataFileError(f"{path}: row {line_no}: expected '# set: section.key = value', got {text.strip()!r}")
     key, value = body.split("=", 1)
     return f"{key.strip()}={value.strip()}"
+
+
+#: Unit suffix of a column name per declared unit (``force_n``: quantity ``force``, unit N).
+UNIT_SUFFIXES: Mapping[str, str] = types.MappingProxyType({
+    "V": "v", "m/s": "m_per_s", "N": "n", "A": "a", "Pa": "pa", "m3/h": "m3_per_h", "kg/m3": "kg_per_m3",
+    "s": "s", "m": "m",
+})
+
+#: A header entry this close (difflib ratio) to a missing required column is taken for a
+#: misspelling of it; so is a quantity this close to a known one with the same unit suffix.
+MISSPELLING_CUTOFF = 0.75
+
+#: Two rows with the same time are an event's left and right limits when every logged
+#: channel but the voltage agrees to this fraction of the channel's largest magnitude (the
+#: channels of a run log are states of the plant, continuous across a valve event; a
+#: sensor's noise is 1e-3 of the peak or more, so a second sample at the same time is not
+#: taken for a limit).
+EVENT_AGREEMENT = 1e-6
+
+
+def fcopt_column_names() -> frozenset[str]:
+    """Every column name fcopt documents: all log kinds and the simulation output."""
+    from fcopt.simulate.run import CSV_COLUMNS
+
+    names = {spec.name for kind in _KINDS.values() for group in ("required", "optional") for spec in kind[group]}
+    return frozenset(names | set(CSV_COLUMNS))
+
+
+def _split_name(spec: ColumnSpec) -> tuple[str, str]:
+    """(quantity, unit suffix) of a column name: ``v_m_per_s`` -> (``v``, ``m_per_s``)."""
+    suffix = UNIT_SUFFIXES.get(spec.unit, "")
+    if suffix and spec.name.endswith("_" + suffix):
+        return spec.name[: -len(suffix) - 1], suffix
+    return spec.name, ""
+
+
+#: Unit spellings a column name may end with instead of fcopt's (``dp_kpa``, ``v_mm_per_s``).
+OTHER_UNITS: frozenset[str] = frozenset({
+    "pa", "kpa", "mpa", "hpa", "mbar", "bar", "psi", "m", "mm", "cm", "um", "km", "s", "ms", "min", "h",
+    "m_per_s", "mm_per_s", "cm_per_s", "m_per_min", "n", "kn", "a", "ma", "v", "mv", "m3_per_h", "m3_per_s",
+    "l_per_s", "l_per_min", "l_per_h", "kg_per_m3", "g_per_m3",
+})
+
+
+def _is_unit(text: str, suffix: str) -> bool:
+    """Whether ``text`` (what follows a quantity and '_') spells a unit, not a second word."""
+    if text in OTHER_UNITS:
+        return True
+    single_token = "_" not in text.replace("_per_", "/")
+    return single_token and difflib.SequenceMatcher(None, text, suffix).ratio() >= 0.6
+
+
+def _misspelling_of(name: str, absent: Sequence[ColumnSpec], missing_required: Sequence[ColumnSpec]) -> str | None:
+    """The known column ``name`` misspells, or None for a legitimate extra column.
+
+    A misspelling is a name close to a *missing required* column (``forse_n``), the
+    quantity of an absent column in another or a garbled unit (``v_m_per_sec``,
+    ``dp_kpa``), a garbled quantity with an absent column's unit (``sensr_v_m_per_s``), or
+    an absent column's name in another case (``I_A``). Names that add a word to a quantity
+    or name another one (``i_b_a`` beside ``i_a``, ``p_pa`` beside ``p2_pa``,
+    ``dp_sd_pa`` beside ``dp_pa``) are extra columns.
+    """
+    close = difflib.get_close_matches(name, [s.name for s in missing_required], n=1, cutoff=MISSPELLING_CUTOFF)
+    if close:
+        return close[0]
+    lower = name.lower()
+    for spec in absent:
+        if lower == spec.name.lower():
+            return spec.name
+        quantity, suffix = _split_name(spec)
+        if not suffix:
+            continue
+        if lower.startswith(quantity + "_") and _is_unit(lower[len(quantity) + 1:], suffix):
+            return spec.name
+        if lower.endswith("_" + suffix):
+            other = lower[: -len(suffix) - 1]
+            if difflib.SequenceMatcher(None, other, quantity).ratio() >= MISSPELLING_CUTOFF:
+                return spec.name
+    return None
+
+
+def _decode(path: Path, raw: bytes) -> tuple[str, list[str]]:
+    """The file's text and notes; UTF-8, or Latin-1 where only comment lines are not UTF-8."""
+    try:
+        return raw.decode("utf-8-sig"), []
+    except UnicodeDecodeError as exc:
+        first_bad = exc
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise DataFileError(f"{path}: not a UTF-8 text file (it starts with a UTF-16 byte-order mark; save it as "
+                            f"'CSV UTF-8' or plain CSV)") from None
+    text = raw.decode("latin-1")
+    for no, line in enumerate(text.splitlines(), start=1):
+        if not line.isascii() and not line.lstrip().startswith("#"):
+            raise DataFileError(f"{path}: not a UTF-8 text file ({first_bad.reason} at byte {first_bad.start}; row "
+                                f"{no} is not a comment)") from None
+    return text, ["comment lines are not UTF-8: read as Latin-1 (ISO 8859-1)"]
+
+
+def _header_problem(path: Path, header_no: int, header_line: str, header: list[str]) -> None:
+    """Refuse a header in another CSV dialect with a hint how to export it."""
+    if len(header) != 1:
+        return
+    line = header_line
+    for sep, name in (("\t", "tabs"), (";", "';'"), ("|", "'|'")):
+        if sep in line:
+            extra = " and '.' as the decimal point" if sep == ";" else ""
+            raise DataFileError(f"{path}: row {header_no}: columns are separated by {name}; fcopt logs use ','"
+                                f"{extra} (export as 'CSV, comma-separated')")
+    if len(line.split()) > 1:
+        raise DataFileError(f"{path}: row {header_no}: columns are separated by spaces; fcopt logs use ',' "
+                            f"(export as 'CSV, comma-separated')")
 
 
 def read_log(path: str | Path, kind: str) -> Log:
@@ -191,30 +306,29 @@ def read_log(path: str | Path, kind: str) -> Log:
         raise DataFileError(f"{path}: log file not found") from None
     except OSError as exc:
         raise DataFileError(f"{path}: cannot read log file ({exc.strerror or exc})") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise DataFileError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    text, notes = _decode(path, raw)
     required, optional = column_specs(kind)
     expected = ",".join(c.name for c in required)
-    lines = text.splitlines()
     overrides: list[str] = []
-    content: list[tuple[int, str]] = []
-    for no, line in enumerate(lines, start=1):
+    numbers: list[int] = []
+    lines: list[str] = []
+    for no, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
-        if not stripped:
-            continue
+        if not stripped or not stripped.strip(","):
+            continue    # blank, or an empty spreadsheet row (",,,")
         if stripped.startswith("#"):
             if stripped[1:].strip().lower().startswith("set:"):
                 overrides.append(_parse_set(path, no, stripped[1:]))
             continue
-        content.append((no, line))
-    if not content:
+        numbers.append(no)
+        lines.append(line)
+    if not lines:
         raise DataFileError(f"{path}: empty log; expected a header line with the columns {expected}")
-    header_no, header_line = content[0]
+    header_no, header_line = numbers[0], lines[0]
     header = [h.strip() for h in next(csv.reader([header_line]))]
-    if len(header) == 1 and ";" in header_line:
-        raise DataFileError(f"{path}: row {header_no}: columns are separated by ';'; fcopt logs use ','")
+    _header_problem(path, header_no, header_line, header)
+    while len(header) > 1 and not header[-1]:
+        header.pop()    # trailing commas of a spreadsheet export
     seen: dict[str, int] = {}
     for i, name in enumerate(header):
         if not name:
@@ -223,19 +337,26 @@ def read_log(path: str | Path, kind: str) -> Log:
             raise DataFileError(f"{path}: row {header_no}: column {name!r} appears twice in the header")
         seen[name] = i
     known = {c.name: c for c in required + optional}
-    # A header entry close to a known name is a misspelling, not an extra column: say so
-    # rather than ignore it (a silently ignored column is a nasty bug).
+    missing_required = [c for c in required if c.name not in seen]
+    for group in _KINDS[kind]["one_of"]:
+        if not any(g in seen for g in group):
+            missing_required += [known[g] for g in group]
+    absent = [c for c in required + optional if c.name not in seen]
+    own = fcopt_column_names()
+    # A header entry that misspells a column the log lacks is an error, not an extra column:
+    # a silently ignored column is a nasty bug. fcopt's own column names never are.
     for name in header:
-        if name in known:
+        if name in known or name in own:
             continue
-        close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.75)
-        if close and close[0] not in seen:
-            spec = known[close[0]]
-            raise DataFileError(f"{path}: row {header_no}: unknown column {name!r}; did you mean {close[0]!r} "
+        meant = _misspelling_of(name, absent, missing_required)
+        if meant is not None:
+            spec = known[meant]
+            raise DataFileError(f"{path}: row {header_no}: unknown column {name!r}; did you mean {meant!r} "
                                 f"({spec.description}, {spec.unit})?")
     for spec in required:
         if spec.name not in seen:
-            close = difflib.get_close_matches(spec.name, header, n=1, cutoff=0.5)
+            candidates = [h for h in header if h not in own]
+            close = difflib.get_close_matches(spec.name, candidates, n=1, cutoff=0.5)
             hint = f"; found {close[0]!r}: misspelt or in another unit?" if close else ""
             raise DataFileError(f"{path}: missing column {spec.name!r} ({spec.description}, {spec.unit}); "
                                 f"expected columns {expected}{hint}")
@@ -244,16 +365,74 @@ def read_log(path: str | Path, kind: str) -> Log:
             raise DataFileError(f"{path}: missing column: a {kind} log needs {' or '.join(map(repr, group))} "
                                 f"besides {expected}")
     ignored = tuple(n for n in header if n not in known)
+    if ignored:
+        notes.append(f"columns a {kind} log does not use, ignored: {', '.join(ignored)}")
     use = [n for n in header if n in known]
-    values = {n: [] for n in use}
-    row_numbers = []
-    for no, line in content[1:]:
+    data = _parse_rows(path, header, use, numbers[1:], lines[1:])
+    if data is None:
+        raise DataFileError(f"{path}: no data rows after the header")
+    rows, columns = data
+    for name in use:
+        _check_plausible(path, known[name], columns[name], rows)
+    if kind == "run":
+        keep = _check_time(path, columns, rows)
+        if keep is not None:
+            notes.append(f"{int(keep.size - keep.sum())} time stamp(s) repeated on two rows with equal values, the "
+                         f"left and right limits at an event (as in fcopt's simulation.csv): the first row of each "
+                         f"pair is used (rows {', '.join(str(r) for r in rows[1:][~keep[1:]][:5])}"
+                         f"{', ...' if (~keep).sum() > 5 else ''} dropped)")
+            rows = rows[keep]
+            columns = {n: v[keep] for n, v in columns.items()}
+    if kind in ("motor", "run"):
+        bad = np.flatnonzero(columns["u_v"] <= 0.0)
+        if kind == "run":
+            bad = bad[columns["t_s"][bad] >= 0.0]
+        if bad.size:
+            i = int(bad[0])
+            raise DataFileError(f"{path}: row {rows[i]}, column u_v: {columns['u_v'][i]:g} V; the motor law "
+                                f"(eq. 16) scales with 1/U and needs U > 0")
+    rows = np.array(rows, dtype=int)
+    rows.flags.writeable = False
+    frozen = types.MappingProxyType({n: _frozen(v) for n, v in columns.items()})
+    return Log(path=path, kind=kind, columns=frozen, rows=rows, overrides=tuple(overrides),
+               ignored_columns=ignored, sha256=hashlib.sha256(raw).hexdigest(), notes=tuple(notes))
+
+
+def _parse_rows(path: Path, header: list[str], use: list[str], numbers: list[int],
+                lines: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+    """Row numbers and the used columns as arrays; None without data rows.
+
+    A fast path hands the lines to numpy; on anything it does not accept (or a value that
+    is not finite) the rows are read one by one, which finds the first problem and names
+    its row and column. Fields after the header's last column must be empty (trailing
+    commas of a spreadsheet export).
+    """
+    if not lines:
+        return None
+    rows = np.asarray(numbers, dtype=int)
+    n_fields = len(header)
+    index = [header.index(n) for n in use]
+    if not any('"' in line for line in lines):
+        trimmed = [line.rstrip().rstrip(",") for line in lines]
+        if all(t.count(",") == n_fields - 1 for t in trimmed):
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    table = np.loadtxt(trimmed, delimiter=",", usecols=index, ndmin=2, dtype=float, comments=None)
+            except ValueError:
+                table = None
+            if table is not None and table.shape == (len(lines), len(index)) and np.isfinite(table).all():
+                return rows, {n: np.ascontiguousarray(table[:, j]) for j, n in enumerate(use)}
+    values: dict[str, list[float]] = {n: [] for n in use}
+    for no, line in zip(numbers, lines):
         fields = next(csv.reader([line]))
-        if len(fields) != len(header):
-            raise DataFileError(f"{path}: row {no}: expected {len(header)} fields ({','.join(header)}), "
+        while len(fields) > n_fields and not fields[-1].strip():
+            fields.pop()
+        if len(fields) != n_fields:
+            raise DataFileError(f"{path}: row {no}: expected {n_fields} fields ({','.join(header)}), "
                                 f"got {len(fields)}")
-        for name in use:
-            cell = fields[seen[name]].strip()
+        for name, i in zip(use, index):
+            cell = fields[i].strip()
             if not cell:
                 raise DataFileError(f"{path}: row {no}, column {name}: empty field")
             try:
@@ -263,27 +442,7 @@ def read_log(path: str | Path, kind: str) -> Log:
             if not math.isfinite(value):
                 raise DataFileError(f"{path}: row {no}, column {name}: expected a finite number, got {cell!r}")
             values[name].append(value)
-        row_numbers.append(no)
-    if not row_numbers:
-        raise DataFileError(f"{path}: no data rows after the header")
-    rows = np.asarray(row_numbers, dtype=int)
-    columns = {n: np.asarray(values[n], dtype=float) for n in use}
-    for name in use:
-        _check_plausible(path, known[name], columns[name], rows)
-    if kind == "run":
-        _check_time(path, columns["t_s"], rows)
-    if kind in ("motor", "run"):
-        bad = np.flatnonzero(columns["u_v"] <= 0.0)
-        if kind == "run":
-            bad = bad[columns["t_s"][bad] >= 0.0]
-        if bad.size:
-            i = int(bad[0])
-            raise DataFileError(f"{path}: row {rows[i]}, column u_v: {columns['u_v'][i]:g} V; the motor law "
-                                f"(eq. 16) scales with 1/U and needs U > 0")
-    rows.flags.writeable = False
-    frozen = types.MappingProxyType({n: _frozen(v) for n, v in columns.items()})
-    return Log(path=path, kind=kind, columns=frozen, rows=rows, overrides=tuple(overrides),
-               ignored_columns=ignored, sha256=hashlib.sha256(raw).hexdigest())
+    return rows, {n: np.asarray(v, dtype=float) for n, v in values.items()}
 
 
 def _likely_unit(spec: ColumnSpec, peak: float) -> str:
@@ -316,18 +475,44 @@ def _check_plausible(path: Path, spec: ColumnSpec, values: np.ndarray, rows: np.
                                 f"convert the values or fix the header")
 
 
-def _check_time(path: Path, t: np.ndarray, rows: np.ndarray) -> None:
-    dt = np.diff(t)
-    bad = np.flatnonzero(dt <= 0.0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        if dt[i - 1] == 0.0:
-            raise DataFileError(f"{path}: row {rows[i]}, column t_s: duplicated time {t[i]:g} s (also at row "
-                                f"{rows[i - 1]}); times must increase strictly")
-        raise DataFileError(f"{path}: row {rows[i]}, column t_s: time goes backwards ({t[i]:g} s after "
-                            f"{t[i - 1]:g} s); times must increase strictly")
+def _check_time(path: Path, columns: Mapping[str, np.ndarray], rows: np.ndarray) -> np.ndarray | None:
+    """Check that time increases; return a mask dropping the right limits of event pairs.
+
+    A time repeated on two consecutive rows is accepted as the left and right limits at an
+    event when every channel but t_s and u_v agrees (:data:`EVENT_AGREEMENT`); the mask
+    keeps the first row of each pair. None when no time repeats.
+    """
+    t = columns["t_s"]
     if t.size < 2:
         raise DataFileError(f"{path}: row {rows[0]}: a run log needs at least two rows")
+    dt = np.diff(t)
+    back = np.flatnonzero(dt < 0.0)
+    same = np.flatnonzero(dt == 0.0)
+    first_back = int(back[0]) if back.size else None
+    for j in same:
+        i = int(j) + 1
+        if first_back is not None and first_back < j:
+            break
+        if j > 0 and dt[j - 1] == 0.0:
+            raise DataFileError(f"{path}: row {rows[i]}, column t_s: time {t[i]:g} s on three rows (from row "
+                                f"{rows[i - 2]}); times must increase (an event repeats a time once)")
+        differ = [n for n, v in columns.items() if n not in ("t_s", "u_v")
+                  and abs(v[i] - v[i - 1]) > EVENT_AGREEMENT * max(float(np.max(np.abs(v))), 1e-300)]
+        if differ:
+            n = differ[0]
+            raise DataFileError(f"{path}: row {rows[i]}, column t_s: duplicated time {t[i]:g} s (also at row "
+                                f"{rows[i - 1]}) with different values ({n} {columns[n][i - 1]:g} and "
+                                f"{columns[n][i]:g}); times must increase strictly (a time repeated with equal "
+                                f"values is taken as an event's left and right limits)")
+    if first_back is not None:
+        i = first_back + 1
+        raise DataFileError(f"{path}: row {rows[i]}, column t_s: time goes backwards ({t[i]:g} s after "
+                            f"{t[i - 1]:g} s); times must increase strictly")
+    if not same.size:
+        return None
+    keep = np.ones(t.size, dtype=bool)
+    keep[same + 1] = False
+    return keep
 
 
 def read_logs(paths: Sequence[str | Path], kind: str) -> tuple[Log, ...]:
