@@ -133,6 +133,23 @@ def test_fit_dynamic_one_run(logs, tmp_path):
     assert {"run-1.png", "run-1-residuals.png"} <= {p.name for p in out.iterdir()}
 
 
+def test_fit_dynamic_reads_fcopts_own_simulation_csv(tmp_path):
+    # simulation.csv repeats the valve event's time (left and right limits); fit dynamic
+    # takes it as a run log (up to 0.8 s: the valve closes at ~0.66 s)
+    _ok(["simulate", PROBLEM, "--set", COARSE, "--out", str(tmp_path / "sim"), "-q"])
+    out = tmp_path / "dyn"
+    _ok(["fit", "dynamic", str(tmp_path / "sim" / "simulation.csv"), "--problem", PROBLEM, "--set", COARSE,
+         "--fix", "motor.current_per_volt_a_per_v", "--fix", "motor.magnetizing_current_a", "--fix", "cable.mass_kg",
+         "--sigma", "s_m=1e-4", "--sigma", "dp_pa=1.0", "--sigma", "v_m_per_s=2e-3", "--t-max-s", "0.8",
+         "--out", str(out), "-q"])
+    summary = json.loads((out / "fit.json").read_text())
+    assert any("left and right limits" in note for note in summary["logs"][0]["notes"])
+    assert summary["fits"][0]["runs"][0]["valve_switches"]       # the event is inside the fitted window
+    fragment = tomllib.loads((out / "fitted.toml").read_text())
+    # the held coefficients are written as keys (the fitted ones hold together with them)
+    assert fragment["cable"]["mass_kg"] == 2.5 and "sync_velocity_m_per_s_v" in fragment["motor"]
+
+
 # --------------------------------------------------------------------------------------
 # Bad logs through the CLI: exit code 2, one line naming file, column, row; no folder
 # --------------------------------------------------------------------------------------
@@ -205,4 +222,39 @@ def test_option_errors(logs, tmp_path):
                                                 "--out", str(tmp_path / "o")])
     assert "inverter range" in _fails(["make-log", PROBLEM, "--kind", "run", "--constant-voltage", "9",
                                        "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()
+
+
+def test_one_key_value_parser_for_every_option():
+    from fcopt.errors import InputError, ProblemFileError
+    from fcopt.keyvalue import parse_key_value, parse_key_values
+    from fcopt.problem import parse_override
+
+    assert parse_key_value(" a.b = 4 ", option="--set") == ("a.b", 4)                 # TOML literal
+    assert parse_key_value("gas.medium=methane", option="--set") == ("gas.medium", "methane")   # bare string
+    assert parse_key_value("x=1e-3", option="--start", number=True) == ("x", 0.001)
+    assert parse_key_value("2", option="--noise", number=True, default_key="scale") == ("scale", 2.0)
+    with pytest.raises(InputError, match=r"^--start 'x': expected NAME=VALUE$"):
+        parse_key_value("x", option="--start", expected="NAME=VALUE")
+    with pytest.raises(InputError, match=r"^--sigma 'dp_pa=lots': 'lots' is not a number"):
+        parse_key_value("dp_pa=lots", option="--sigma", number=True)
+    with pytest.raises(InputError, match="finite"):
+        parse_key_value("dp_pa=nan", option="--sigma", number=True)
+    with pytest.raises(InputError, match="key before '=' is empty"):
+        parse_key_value("=3", option="--start")
+    with pytest.raises(InputError, match="given twice"):
+        parse_key_values(["a=1", "a=2"], option="--start", number=True)
+    # the problem's --set parser is the same function, with the problem's error class
+    assert parse_override("grid.cells_per_volume=4") == ("grid.cells_per_volume", 4)
+    with pytest.raises(ProblemFileError, match="expected KEY=VALUE"):
+        parse_override("piston.mass_kg")
+
+
+def test_cli_key_value_options_name_the_option(logs, tmp_path):
+    motor = str(logs / "motor" / "motor.csv")
+    out = str(tmp_path / "o")
+    assert "--start 'alpha'" in _fails(["fit", "motor", motor, "--start", "alpha", "--out", out])
+    assert "is not a number" in _fails(["fit", "motor", motor, "--start", "motor.friction_force_n=x", "--out", out])
+    assert "expected a value >= 0" in _fails(["make-log", PROBLEM, "--kind", "motor", "--noise", "force_n=-1",
+                                              "--out", out])
     assert not (tmp_path / "o").exists()

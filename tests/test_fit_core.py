@@ -410,3 +410,116 @@ def test_unknown_options_are_rejected():
         curve_fit(_line, _X, _Y, _P0, sigmas=1.0)
     with pytest.raises(TypeError):
         least_squares(lambda p: p["a"] - _Y, {"a": 0.0}, methd="lm")
+
+
+# --------------------------------------------------------------------------------------
+# One row traced, mapped over the data
+# --------------------------------------------------------------------------------------
+
+
+def test_the_law_is_traced_once_on_a_single_row():
+    shapes = []
+
+    def law(x, p):
+        shapes.append(x.shape)
+        return p["a"] * x[:, 0] + p["b"] * ca.sin(x[:, 1])
+
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0.0, 2.0, (5000, 2))
+    y = 1.5 * x[:, 0] + 0.3 * np.sin(x[:, 1]) + rng.normal(0.0, 0.01, 5000)
+    result = curve_fit(law, x, y, {"a": 1.0, "b": 1.0})
+    assert shapes == [(1, 2)]                   # one trace, on one observation
+    assert result.success
+    # the mapped model is the law row by row: the same numbers as numpy's
+    np.testing.assert_allclose(result.best_fit, result.values["a"] * x[:, 0] + result.values["b"] * np.sin(x[:, 1]),
+                               rtol=1e-14, atol=1e-14)
+
+
+# --------------------------------------------------------------------------------------
+# Studentised residuals, leverages and the outlier test
+# --------------------------------------------------------------------------------------
+
+
+def test_studentised_residuals_match_leave_one_out_refits():
+    # For a model linear in its parameters the externally studentised residual is exactly
+    # the leave-one-out prediction error over its standard deviation; refit without each
+    # point and compare (tolerance: rounding of two least-squares solutions, 1e-9).
+    rng = np.random.default_rng(11)
+    x = np.linspace(0.0, 4.0, 15)
+    y = 0.5 + 1.2 * x - 0.1 * x**2 + rng.normal(0.0, 0.05, x.size)
+
+    def law(x, p):
+        return p["a"] + p["b"] * x + p["c"] * x**2
+
+    p0 = {"a": 0.0, "b": 1.0, "c": 0.0}
+    result = curve_fit(law, x, y, p0)
+    st = result.studentized
+    X = np.column_stack([np.ones_like(x), x, x**2])
+    np.testing.assert_allclose(st.leverage, np.diag(X @ np.linalg.solve(X.T @ X, X.T)), rtol=1e-10, atol=1e-12)
+    s = result.residual_stats.sd
+    np.testing.assert_allclose(st.internal, result.residual / (s * np.sqrt(1.0 - st.leverage)), rtol=1e-12)
+    for i in range(x.size):
+        keep = np.arange(x.size) != i
+        loo = curve_fit(law, x[keep], y[keep], p0)
+        prediction = law(x[i], loo.values)
+        e_i = y[i] - prediction
+        # Var(prediction error) = s_(i)² (1 + x_iᵀ (X_(i)ᵀX_(i))⁻¹ x_i) = s_(i)² / (1 - h_i)
+        t_ref = -e_i / (loo.residual_stats.sd * np.sqrt(1.0 / (1.0 - st.leverage[i])))
+        assert st.external[i] == pytest.approx(t_ref, rel=1e-9)
+    # the Bonferroni limit of the outlier test
+    assert st.threshold == pytest.approx(scipy.stats.t.ppf(1.0 - 0.05 / (2 * x.size), x.size - 3 - 1), rel=1e-12)
+
+
+def test_an_outlier_is_flagged_and_clean_data_are_not():
+    rng = np.random.default_rng(5)
+    x = np.linspace(0.0, 10.0, 40)
+    y = 1.0 + 2.0 * x + rng.normal(0.0, 0.1, x.size)
+    clean = curve_fit(_line, x, y, {"a": 0.0, "b": 1.0})
+    assert clean.studentized.outliers == ()
+    y[13] += 1.0                                  # 10 standard deviations
+    dirty = curve_fit(_line, x, y, {"a": 0.0, "b": 1.0})
+    assert dirty.studentized.outliers == (13,)
+    assert dirty.summary()["outliers"]["indices"] == [13]
+    assert "[[Outliers]]" in dirty.fit_report() and "observation 13" in dirty.fit_report()
+
+
+def test_robust_standard_errors_match_the_scatter_of_the_estimates():
+    # Huber's covariance of an M-estimator against 300 noise draws, each with one outlier
+    # of 100 standard deviations: the mean standard error must match the standard
+    # deviation of the estimates within the sampling error of 300 draws (SD of an SD
+    # ~ 4 %, so [0.8, 1.25]). The IRLS form s²(JᵀWJ)⁻¹ lets the outlier add f_scale·|r| to
+    # s² and overstated the errors 2.2-2.4x here (soft_l1, huber; cauchy bounds it).
+    rng = np.random.default_rng(2024)
+    x = np.linspace(0.0, 10.0, 30)
+    for loss, f_scale in (("soft_l1", 0.13), ("huber", 0.13), ("cauchy", 0.24)):
+        est, err = [], []
+        for _ in range(300):
+            y = 1.0 + 2.0 * x + rng.normal(0.0, 0.1, x.size)
+            y[rng.integers(x.size)] += 10.0
+            fit = curve_fit(_line, x, y, {"a": 1.0, "b": 2.0}, loss=loss, f_scale=f_scale)
+            est.append(fit.values["b"])
+            err.append(fit.stderr["b"])
+        ratio = float(np.mean(err) / np.std(est, ddof=1))
+        assert 0.8 <= ratio <= 1.25, (loss, ratio)
+
+
+def test_how_far_beyond_a_bound_the_data_push():
+    rng = np.random.default_rng(8)
+    x = np.linspace(0.0, 1.0, 30)
+    noise = rng.normal(0.0, 0.05, x.size)
+    bounds = {"b": (0.0, np.inf)}
+    # the truth on the bound, and noise that tilts the line to a slope of -0.03 (about one
+    # standard error): the bound clips noise only
+    tilt = curve_fit(_line, x, 1.0 + noise, {"a": 1.0, "b": 0.5}).values["b"] + 0.03
+    at_limit = curve_fit(_line, x, 1.0 + noise - tilt * x, {"a": 1.0, "b": 0.5}, bounds=bounds)
+    # the data want b = -1, far below the bound
+    pushed = curve_fit(_line, x, 1.0 - 1.0 * x + noise, {"a": 1.0, "b": 0.5}, bounds=bounds)
+    assert pushed.at_bounds == ("b",)
+    z = pushed.beyond_bounds["b"]
+    # the unconstrained line's slope over its standard error (a linear model: exact)
+    free = curve_fit(_line, x, 1.0 - 1.0 * x + noise, {"a": 1.0, "b": 0.5})
+    assert z == pytest.approx(-free.values["b"] / pushed.stderr["b"], rel=1e-6)
+    assert z > 3.0      # (the residual SD at the clipped fit inflates the stderr: ~5 here)
+    assert at_limit.at_bounds == ("b",)
+    assert at_limit.beyond_bounds["b"] == pytest.approx(0.03 / at_limit.stderr["b"], rel=1e-6)
+    assert at_limit.beyond_bounds["b"] < 3.0

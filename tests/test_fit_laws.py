@@ -293,6 +293,31 @@ def test_fitted_toml_merges_into_the_problem(tmp_path, problem):
     assert sorted(x.name for x in folder.iterdir()) == ["fit.json", "fitted.toml", "report.txt"]
 
 
+def test_the_fragment_holds_the_held_keys_so_another_problem_keeps_the_curve(tmp_path, problem):
+    # the turbine fit holds coeff_b (it normalises eq. 18): merged into a problem with
+    # another B, the fragment must bring its B along, or the meter curve changes
+    log = _log(tmp_path, synthetic.turbine_log(problem, rng=3), "turbine")
+    fits = fit_laws("turbine", [log], problem)
+    folder = write_fit_folder(tmp_path / "t", fits, kind="turbine", problem=problem)
+    text = (folder / "fitted.toml").read_text()
+    assert "coeff_b = 0.02  # held by turbine-indication, not fitted" in text
+    other = tmp_path / "other-b.toml"
+    other.write_text(PROBLEM.read_text() + "\n[turbine]\ncoeff_b = 0.05\n")
+    assert load_problem(other).turbine.coeff_b == 0.05
+    merged = load_problem(other, params_files=[folder / "fitted.toml"]).turbine
+    indication = next(f for f in fits if f.name == "turbine-indication")
+    q = np.linspace(20.0, 400.0, 7)
+    rho = np.full(q.size, 6.0)
+    curve = turbine.turbine_indicated_flow_m3_per_h(q, rho, merged.a, merged.b, merged.coeff_a, merged.coeff_b,
+                                                    merged.max_flow_m3_per_h)
+    np.testing.assert_allclose(curve, indication.predict({"flow_true_m3_per_h": q, "density_kg_per_m3": rho}),
+                               rtol=1e-12)
+    # the held alpha of a motor fit without a current log is written the same way
+    log = _log(tmp_path, synthetic.motor_log(problem, rng=5), "motor")
+    frag = tomllib.loads(fitted_toml(fit_laws("motor", [log], problem), kind="motor", problem=problem))
+    assert frag["motor"]["alpha_n_s_v_per_m_a"] == problem.motor.alpha_n_s_v_per_m_a
+
+
 def test_a_fitted_value_outside_the_schema_is_not_written(tmp_path, problem):
     # leak data that want a negative b: the bound holds b at 0; a fragment with b < 0 must
     # never be written, so check_fragment is tested directly on such a text

@@ -279,3 +279,27 @@ def test_a_time_on_three_rows_is_refused(tmp_path):
     text = RUN_EVENT.replace("0.02,", "0.01,")
     with pytest.raises(DataFileError, match="row 5, column t_s: time 0.01 s on three rows"):
         read_log(_write(tmp_path, "r.csv", text), "run")
+
+
+def test_fcopts_own_simulation_csv_reads_as_a_run_log(tmp_path):
+    # simulation.csv repeats the time of each valve event (left and right limits) and may
+    # start with '#' lines; read as a run log, one row per time is kept
+    from fcopt.problem import load_problem
+    from fcopt.simulate import simulate_problem
+
+    problem = load_problem(Path(__file__).resolve().parents[1] / "problems" / "prototype-116.toml",
+                           overrides=["grid.cells_per_volume=2"])
+    sim = simulate_problem(problem)
+    sim.write(tmp_path)
+    path = tmp_path / "simulation.csv"
+    path.write_text("# fcopt simulate prototype-116\n# set: flow.flow_m3_per_h = 116.0\n" + path.read_text())
+    t = sim.trajectory.t_s
+    repeated = int(np.sum(np.diff(t) == 0.0))
+    assert repeated >= 1                        # the valve closes during the run
+    log = read_log(path, "run")
+    assert log.n_rows == t.size - repeated
+    assert np.all(np.diff(log["t_s"]) > 0.0)
+    assert log.overrides == ("flow.flow_m3_per_h=116.0",)
+    np.testing.assert_array_equal(log["dp_pa"], sim.trajectory["dp_pa"][np.r_[True, np.diff(t) > 0.0]])
+    assert "p1_pa" in log.columns and "motor_force_n" in log.ignored_columns
+    assert any("left and right limits" in note for note in log.notes)

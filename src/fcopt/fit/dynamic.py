@@ -177,6 +177,7 @@ class RunFit:
     switches : valve switchings, at their fitted times.
     switches_start : the same, as simulated with the start values (exact hysteresis).
     start_position_m : start position used (fitted if estimated).
+    rows : file row number of each fitted sample.
     """
 
     log: Log
@@ -190,6 +191,7 @@ class RunFit:
     switches: tuple[ValveSwitch, ...]
     switches_start: tuple[ValveSwitch, ...]
     start_position_m: float
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,6 +233,39 @@ class DynamicFit:
         """The run logs."""
         return tuple(r.log for r in self.runs)
 
+    def outlier_rows(self) -> list[dict]:
+        """Samples the outlier test flags: ``log``, ``row`` (file row), ``channel``, ``t_s``,
+        ``residual`` (model - log, in the channel's unit) and ``studentized``."""
+        index = []
+        for run in self.runs:
+            for ch in run.channels:
+                index += [(run, ch, k) for k in range(run.t_s.size)]
+        st = self.result.studentized
+        out = []
+        for i in st.outliers:
+            run, ch, k = index[i]
+            out.append({"log": str(run.log.path), "row": int(run.rows[k]) if run.rows.size else None, "channel": ch,
+                        "t_s": float(run.t_s[k]), "residual": float(run.fitted[ch][k] - run.data[ch][k]),
+                        "studentized": float(st.external[i])})
+        return out
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """One line naming the samples the outlier test flags (none: no warning)."""
+        rows = self.outlier_rows()
+        if not rows:
+            return ()
+        st = self.result.studentized
+        shown = "; ".join(f"{r['log']}: row {r['row']} ({r['channel']} at {r['t_s']:.4g} s, model - log "
+                          f"{r['residual']:.3g}, studentised {r['studentized']:+.3g})" for r in rows[:5])
+        more = f" and {len(rows) - 5} more" if len(rows) > 5 else ""
+        dw = self.result.residual_stats.durbin_watson
+        why = (f"; the residuals are serially correlated (Durbin-Watson {dw:.2f}), so model error shows here too"
+               if math.isfinite(dw) and dw < 1.0 else "")
+        return (f"dynamic: {len(rows)} outlier sample{'s' if len(rows) > 1 else ''} (|studentised residual| > "
+                f"{st.threshold:.3g}, the Bonferroni {st.alpha:.0%} limit for {self.result.ndata} values): "
+                f"{shown}{more}; check these rows{why}",)
+
     def identification(self) -> list[dict]:
         """Per fitted parameter: value, stderr, relative stderr and its strongest correlation."""
         rows = []
@@ -261,6 +296,8 @@ class DynamicFit:
                                          for s, g in zip(r.switches, r.switches_start)],
                       "start_position_m": r.start_position_m} for r in self.runs],
             "notes": list(self.notes),
+            "warnings": list(self.warnings),
+            "outlier_rows": self.outlier_rows(),
             "timings": dict(self.timings),
             "options": {"rtol": self.options.rtol, "atol": self.options.atol, "max_order": self.options.max_order,
                         "sensitivity_seed": self.options.sensitivity_seed, "valve": self.options.valve,
@@ -290,6 +327,8 @@ class DynamicFit:
             lines.append(f"held: {key} = {value:.6g}")
         lines.append(f"time: {self.timings.get('total_s', float('nan')):.1f} s "
                      f"({self.timings.get('nfev', 0)} residual and {self.timings.get('njev', 0)} Jacobian evaluations)")
+        for warning in self.warnings:
+            lines.append(f"warning: {warning}")
         for note in self.notes:
             lines.append(f"note: {note}")
         return "\n".join(lines)
@@ -336,6 +375,7 @@ class _Run:
     switches: tuple
     schedule: object
     x_guess: np.ndarray
+    rows: np.ndarray
 
 
 def _model_switches(plant, problem: Problem, schedule, p: np.ndarray, init, t_end: float) -> tuple[ValveSwitch, ...]:
@@ -410,7 +450,8 @@ class _Estimator:
             schedule = _voltage_schedule(t, log["u_v"][mask])
             switches = _model_switches(pl, prob, schedule, p_start, init, float(t[-1])) \
                 if options.valve == "logged" else ()
-            self.runs.append(_Run(log, prob, p, s0, t, data, channels, init.valve_open, switches, schedule, init.x))
+            self.runs.append(_Run(log, prob, p, s0, t, data, channels, init.valve_open, switches, schedule, init.x,
+                                  np.asarray(log.rows)[mask]))
         self._rootfinders: dict = {}
         self._build()
         self.build_time_s = time.perf_counter() - t0
@@ -725,7 +766,8 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
         runs.append(RunFit(log=run.log, t_s=run.t, data=types.MappingProxyType(run.data),
                            fitted=types.MappingProxyType(y_fit[i]), start=types.MappingProxyType(y_start[i]),
                            channels=run.channels, rms=types.MappingProxyType(rms), valve_open0=run.valve0,
-                           switches=fitted_sw, switches_start=run.switches, start_position_m=float(s0)))
+                           switches=fitted_sw, switches_start=run.switches, start_position_m=float(s0),
+                           rows=run.rows))
     exprs = {n: (lambda k: (lambda p: p[k]))(n) for n in p0}
     meta = {}
     for n in p0:
