@@ -153,3 +153,22 @@ def test_cli_loss_options_are_checked(logs, tmp_path):
                          "--f-scale", "-1"])
     assert code == 2 and "positive residual scale" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_plots_ring_the_outlier_and_thin_large_logs(logs, problem, tmp_path):
+    from fcopt.plots_fit import MAX_PLOT_POINTS, plot_law_fit, plot_law_residuals
+
+    _, bad, _ = logs
+    force = fit_laws("motor", [read_log(bad, "motor")], problem, loss="soft_l1")[0]
+    ax = plot_law_residuals(force)
+    assert any(t.get_text().startswith(f"row {BAD_ROW}: ") for t in ax.texts)     # labelled with its value
+    lo, hi = ax.get_ylim()
+    assert hi < 100.0 < abs(force.data["force_n"][BAD_INDEX] - force.result.best_fit[BAD_INDEX])   # not squashed
+    assert any(t.get_text() == f"row {BAD_ROW}" for t in plot_law_fit(force).texts)
+    # a leakage log of 3 x MAX_PLOT_POINTS rows: every row fitted, a third drawn
+    big = synthetic.leakage_log(problem, dp_pa=np.linspace(2.0, 200.0, 3 * MAX_PLOT_POINTS), rng=2)
+    fit = fit_laws("leakage", [read_log(big.write(tmp_path), "leakage")], problem)[0]
+    assert fit.result.ndata == 3 * MAX_PLOT_POINTS
+    ax = plot_law_fit(fit)
+    assert max(len(line.get_xdata()) for line in ax.lines) <= MAX_PLOT_POINTS
+    assert f"(1 in 3 of {3 * MAX_PLOT_POINTS} points drawn)" in ax.get_title()

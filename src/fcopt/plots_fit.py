@@ -29,17 +29,72 @@ _LABELS = {
 }
 
 
+#: Points drawn per figure at most: larger logs are thinned evenly (every k-th point), the
+#: flagged outliers always drawn; the fit is computed on every point.
+MAX_PLOT_POINTS = 20_000
+#: Outliers labelled with their file row.
+MAX_LABELLED_OUTLIERS = 10
+
+
 def _groups(values: np.ndarray) -> list[float]:
     return sorted(set(np.round(np.asarray(values, dtype=float), 9)))
+
+
+def _shown(n: int) -> tuple[np.ndarray, int]:
+    """Indices of the points to draw and the thinning stride."""
+    stride = max(1, -(-n // MAX_PLOT_POINTS))
+    return np.arange(0, n, stride), stride
+
+
+def _thinned_note(fit) -> str:
+    n = fit.result.ndata
+    _, stride = _shown(n)
+    return f" (1 in {stride} of {n} points drawn)" if stride > 1 else ""
+
+
+def _mark_outliers(ax, fit, x: np.ndarray, y: np.ndarray, *, where: str = "", clip: bool = False) -> None:
+    """Ring the flagged points and label the first ones with their file row.
+
+    With ``clip``, outliers far beyond the other points are drawn at the edge of an axis
+    scaled to the others (a triangle pointing towards them, labelled with their value).
+    """
+    idx = np.asarray(fit.result.studentized.outliers, dtype=int)
+    if not idx.size:
+        return
+    y_shown = np.array(y[idx], dtype=float)
+    if clip:
+        others = np.delete(np.asarray(y, dtype=float), idx)
+        span = float(np.max(np.abs(others))) * 1.3 if others.size else 0.0
+        if span > 0.0 and np.max(np.abs(y_shown)) > 3.0 * span:
+            ax.set_ylim(-span, span)
+            y_shown = np.clip(y_shown, -0.95 * span, 0.95 * span)
+            for i, yc in zip(idx, y_shown):
+                if abs(y[i]) > span:
+                    ax.plot(x[i], yc, "^" if y[i] > 0 else "v", color="tab:red", ms=7)
+    ax.plot(x[idx], y_shown, "o", ms=10, mfc="none", mec="tab:red", mew=1.5,
+            label=f"outlier{where} ({idx.size}, |t| > {fit.result.studentized.threshold:.2g})")
+    rows = getattr(fit, "rows", np.zeros(0, dtype=int))
+    for i, yc in zip(idx[:MAX_LABELLED_OUTLIERS], y_shown):
+        label = f"row {int(rows[i])}" if rows.size else f"point {int(i)}"
+        if yc != y[i]:
+            label += f": {y[i]:.4g}"
+        ax.annotate(label, (x[i], yc), textcoords="offset points", xytext=(6, -10 if yc > 0 else 6),
+                    fontsize="x-small", color="tab:red")
 
 
 def plot_motor_fit(fit, *, ax=None):
     """Force over velocity, one line per control voltage, data and fit (paper Fig. 5)."""
     ax = _axes(ax)
     d = fit.data
+    shown = np.zeros(fit.result.ndata, dtype=bool)
+    shown[_shown(fit.result.ndata)[0]] = True
+    outliers = np.zeros(fit.result.ndata, dtype=bool)
+    outliers[list(fit.result.studentized.outliers)] = True
     for u in _groups(d["u_v"]):
         sel = np.isclose(d["u_v"], u)
-        pts = ax.plot(d["v_m_per_s"][sel], d[fit.law.output][sel], "o", ms=4, label=f"{u:g} V")[0]
+        # an outlier far off the others would squash the curves: drawn, but not scaling the axes
+        pts = ax.plot(d["v_m_per_s"][sel & shown & ~outliers], d[fit.law.output][sel & shown & ~outliers], "o",
+                      ms=4, label=f"{u:g} V")[0]
         v = np.linspace(0.0, max(float(d["v_m_per_s"][sel].max()) * 1.1, 1e-3), 60)
         cols = {"u_v": np.full(v.size, u), "v_m_per_s": v}
         if "i_a" in fit.law.inputs:
@@ -47,7 +102,8 @@ def plot_motor_fit(fit, *, ax=None):
         ax.plot(v, fit.predict(cols), "-", color=pts.get_color(), lw=1.2)
     ax.set_xlabel(_LABELS["v_m_per_s"])
     ax.set_ylabel(_LABELS["force_n"])
-    ax.set_title(f"{fit.law.title}: data (points) and fit (lines)", fontsize="medium")
+    _mark_outliers(ax, fit, d["v_m_per_s"], np.asarray(fit.result.best_fit), where=" (ringed on the fit)")
+    ax.set_title(f"{fit.law.title}: data (points) and fit (lines){_thinned_note(fit)}", fontsize="medium")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small", title="voltage")
     return ax
@@ -79,13 +135,15 @@ def plot_law_fit(fit, *, ax=None):
         ax.legend(loc="best", fontsize="small")
     else:
         x = d[x_name]
-        ax.plot(x, d[out], "o", ms=4, label="log")
+        idx, _ = _shown(x.size)
+        ax.plot(x[idx], d[out][idx], "o", ms=4, label="log")
+        _mark_outliers(ax, fit, x, d[out])
         grid = np.linspace(float(x.min()), float(x.max()), 120)
         ax.plot(grid, fit.predict({x_name: grid}), "-", lw=1.2, label="fit")
         ax.set_xlabel(_LABELS.get(x_name, x_name))
         ax.set_ylabel(_LABELS.get(out, out))
         ax.legend(loc="best", fontsize="small")
-    ax.set_title(fit.law.title, fontsize="medium")
+    ax.set_title(fit.law.title + _thinned_note(fit), fontsize="medium")
     ax.grid(True, alpha=0.3)
     return ax
 
@@ -97,11 +155,18 @@ def plot_law_residuals(fit, *, ax=None):
     x_name = fit.law.inputs[1] if fit.law.name.startswith("motor-force") else fit.law.inputs[0]
     resid = d[fit.law.output] - np.asarray(fit.result.best_fit)
     ax.axhline(0.0, color="0.4", lw=1)
-    ax.plot(d[x_name], resid, "o", ms=4)
+    idx, _ = _shown(resid.size)
+    ax.plot(d[x_name][idx], resid[idx], "o", ms=4)
+    _mark_outliers(ax, fit, d[x_name], resid, clip=True)
+    if fit.result.studentized.outliers:
+        ax.legend(loc="best", fontsize="small")
     ax.set_xlabel(_LABELS.get(x_name, x_name))
     ax.set_ylabel(f"residual / {fit.law.output_unit}")
-    ax.set_title(f"{fit.law.name}: residuals, rms {np.sqrt(np.mean(resid ** 2)):.3g} {fit.law.output_unit}",
-                 fontsize="medium")
+    rms = f"rms {np.sqrt(np.mean(resid ** 2)):.3g} {fit.law.output_unit}"
+    if fit.result.studentized.outliers:
+        inliers = np.delete(resid, list(fit.result.studentized.outliers))
+        rms += f", {np.sqrt(np.mean(inliers ** 2)):.3g} without the outliers" if inliers.size else ""
+    ax.set_title(f"{fit.law.name}: residuals, {rms}" + _thinned_note(fit), fontsize="medium")
     ax.grid(True, alpha=0.3)
     return ax
 
