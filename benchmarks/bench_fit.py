@@ -3,13 +3,14 @@
 A law is traced on one observation and mapped over the rows (CasADi ``Function.map``), so
 the time and the memory of a fit should grow in proportion to the number of rows. This
 script measures that in one run: for each log kind it fits a small log (the baseline,
-``--baseline-rows``, default 1e4) and a large one (``--rows``, default 1e6), each in a fresh
+``--baseline-rows``, default 1e5) and a large one (``--rows``, default 1e6), each in a fresh
 subprocess so that its peak memory is its own, and prints per size
 
     bench_fit: kind=motor rows=1000000 read_s=... fit_s=... seconds=... peak_mb=... data_mb=...
 
-(``seconds`` = read + fit; ``peak_mb`` = the child's peak resident memory; ``data_mb`` = the
-part above the child's memory after the imports, i.e. what the log and the fit cost), then
+(``seconds`` = read + fit; ``peak_mb`` = the child's peak resident memory while it reads and
+fits; ``data_mb`` = the part above its memory after the imports, i.e. what the log and the
+fit cost), then
 per kind the ratios against the baseline of the same run
 
     bench_fit: kind=motor time_per_row_ratio=... memory_per_row_ratio=...
@@ -40,8 +41,23 @@ PROBLEM = ROOT / "problems" / "prototype-116.toml"
 
 
 def _peak_mb() -> float:
-    # ru_maxrss is in kB on Linux
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """Peak resident memory of this process (VmHWM, resettable on Linux; else ru_maxrss)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0      # kB on Linux
+
+
+def _reset_peak() -> None:
+    """Start the peak over from the current memory (Linux >= 4.0), so that a transient peak
+    of the imports does not hide the memory of a small fit."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
 
 
 def write_log(kind: str, rows: int, path: Path) -> Path:
@@ -68,6 +84,7 @@ def child(kind: str, path: str) -> None:
     from fcopt.problem import load_problem
 
     problem = load_problem(PROBLEM)
+    _reset_peak()
     base = _peak_mb()
     t0 = time.perf_counter()
     log = read_log(path, kind)
@@ -97,7 +114,9 @@ def measure(kind: str, rows: int, folder: Path) -> dict:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
-    ap.add_argument("--baseline-rows", type=int, default=10_000)
+    # 1e5, not 1e4: below ~1e5 rows a fit raises the peak memory by less than the
+    # resolution of ru_maxrss after the imports, and fixed costs dominate the time
+    ap.add_argument("--baseline-rows", type=int, default=100_000)
     ap.add_argument("--kinds", default="motor,leakage")
     ap.add_argument("--child", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -109,11 +128,12 @@ def main(argv=None) -> None:
             small = measure(kind, args.baseline_rows, Path(tmp))
             large = measure(kind, args.rows, Path(tmp))
             time_ratio = (large["seconds"] / large["rows"]) / (small["seconds"] / small["rows"])
-            # memory above the imports; floor the baseline at 1 MB (a small log may not raise the peak)
+            # memory above the imports (floored at 1 MB: a small log may not raise the peak)
             mem_ratio = (max(large["data_mb"], 1.0) / large["rows"]) / (max(small["data_mb"], 1.0) / small["rows"])
             print(f"bench_fit: kind={kind} rows={large['rows']} baseline_rows={small['rows']} "
                   f"time_per_row_ratio={time_ratio:.3f} memory_per_row_ratio={mem_ratio:.3f} "
-                  f"seconds={large['seconds']:.2f} peak_mb={large['peak_mb']:.0f}", flush=True)
+                  f"seconds={large['seconds']:.2f} peak_mb={large['peak_mb']:.0f} "
+                  f"bytes_per_row={large['data_mb'] * 2**20 / large['rows']:.0f}", flush=True)
 
 
 if __name__ == "__main__":

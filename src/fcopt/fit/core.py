@@ -1042,6 +1042,15 @@ class _RowMap:
         if rest:
             tail = self._block(row, rest) if rest > 1 else row
             self._pieces.append((full * chunk, rest, tail.map("law_map_tail", "serial", 1, [1], [])))
+        # buffers bound to the data once; the memoryviews must live as long as the buffers
+        self._p = np.zeros(row.size1_in(1))
+        self._buffers = []
+        for first, rows, fn in self._pieces:
+            buf, trigger = fn.buffer()
+            views = (memoryview(self._data[first * k:(first + rows) * k]), memoryview(self._p))
+            buf.set_arg(0, views[0])
+            buf.set_arg(1, views[1])
+            self._buffers.append((first, rows, buf, trigger, views))
 
     @staticmethod
     def _block(row: ca.Function, rows: int) -> ca.Function:
@@ -1051,13 +1060,11 @@ class _RowMap:
 
     def __call__(self, p_all: np.ndarray) -> np.ndarray:
         """Row results for parameters ``p_all``: shape (n * n_out,), row after row."""
-        p = np.ascontiguousarray(p_all, dtype=float)
+        self._p[:] = p_all
         out = np.empty(self._n * self._n_out)
-        for first, rows, fn in self._pieces:
-            buf, trigger = fn.buffer()
-            buf.set_arg(0, memoryview(self._data[first * self._k:(first + rows) * self._k]))
-            buf.set_arg(1, memoryview(p))
-            buf.set_res(0, memoryview(out[first * self._n_out:(first + rows) * self._n_out]))
+        for first, rows, buf, trigger, _ in self._buffers:
+            view = memoryview(out[first * self._n_out:(first + rows) * self._n_out])
+            buf.set_res(0, view)
             trigger()
             if buf.ret() != 0:
                 raise RuntimeError("evaluating the law failed")

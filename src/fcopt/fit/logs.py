@@ -307,12 +307,16 @@ def read_log(path: str | Path, kind: str) -> Log:
     except OSError as exc:
         raise DataFileError(f"{path}: cannot read log file ({exc.strerror or exc})") from None
     text, notes = _decode(path, raw)
+    sha256 = hashlib.sha256(raw).hexdigest()
+    del raw                     # a large log: keep one copy of its text at a time
     required, optional = column_specs(kind)
     expected = ",".join(c.name for c in required)
     overrides: list[str] = []
     numbers: list[int] = []
     lines: list[str] = []
-    for no, line in enumerate(text.splitlines(), start=1):
+    all_lines = text.splitlines()
+    del text
+    for no, line in enumerate(all_lines, start=1):
         stripped = line.strip()
         if not stripped or not stripped.strip(","):
             continue    # blank, or an empty spreadsheet row (",,,")
@@ -322,6 +326,7 @@ def read_log(path: str | Path, kind: str) -> Log:
             continue
         numbers.append(no)
         lines.append(line)
+    del all_lines
     if not lines:
         raise DataFileError(f"{path}: empty log; expected a header line with the columns {expected}")
     header_no, header_line = numbers[0], lines[0]
@@ -395,7 +400,7 @@ def read_log(path: str | Path, kind: str) -> Log:
     rows.flags.writeable = False
     frozen = types.MappingProxyType({n: _frozen(v) for n, v in columns.items()})
     return Log(path=path, kind=kind, columns=frozen, rows=rows, overrides=tuple(overrides),
-               ignored_columns=ignored, sha256=hashlib.sha256(raw).hexdigest(), notes=tuple(notes))
+               ignored_columns=ignored, sha256=sha256, notes=tuple(notes))
 
 
 def _parse_rows(path: Path, header: list[str], use: list[str], numbers: list[int],
@@ -413,6 +418,7 @@ def _parse_rows(path: Path, header: list[str], use: list[str], numbers: list[int
     n_fields = len(header)
     index = [header.index(n) for n in use]
     if not any('"' in line for line in lines):
+        # (rstrip returns the line itself when there is nothing to strip: no copies)
         trimmed = [line.rstrip().rstrip(",") for line in lines]
         if all(t.count(",") == n_fields - 1 for t in trimmed):
             try:
@@ -421,6 +427,7 @@ def _parse_rows(path: Path, header: list[str], use: list[str], numbers: list[int
                     table = np.loadtxt(trimmed, delimiter=",", usecols=index, ndmin=2, dtype=float, comments=None)
             except ValueError:
                 table = None
+            del trimmed
             if table is not None and table.shape == (len(lines), len(index)) and np.isfinite(table).all():
                 return rows, {n: np.ascontiguousarray(table[:, j]) for j, n in enumerate(use)}
     values: dict[str, list[float]] = {n: [] for n in use}
