@@ -48,7 +48,7 @@ def test_nist_strd_certified_values_and_stderr(name, start):
     digits_stderr = min(matching_digits(result.stderr[k], v) for k, v in data.certified_stderr.items())
     digits_rss = matching_digits(result.chisqr, data.residual_sum_of_squares)
     digits_sd = matching_digits(result.residual_stats.sd, data.residual_sd)
-    # Requirement of the issue: 6 digits for values, 4 for standard errors. Lanczos1's
+    # Required: 6 digits for values, 4 for standard errors. Lanczos1's
     # residuals (RSS 1.4e-25, |r| ~ 1e-13 against y ~ 1) sit at the rounding floor of
     # doubles, so its residual variance, and with it stderr and RSS, are known to ~3
     # digits only: 2 digits required there. Its values are well determined (certified

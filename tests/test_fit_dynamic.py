@@ -3,9 +3,9 @@
 Twin experiments: run logs simulated by fcopt.simulate (events, exact valve hysteresis, tight
 tolerances) with the problem's coefficients plus noise are fitted back from perturbed start
 values. The default tests use the plant with 2 cells per volume for both the logs and the
-fit (the structure is a problem setting; DESIGN.md §7 measured 2 cells within 0.01 s of 8 on
-the baseline band), which keeps a two-run fit near 15-25 s; the 8-cell figures are in the
-report of the issue.
+fit (the structure is a problem setting; measured: 2 cells within 0.01 s of 8 on
+the baseline band), which keeps a two-run fit near 15-25 s; the 8-cell figures are in
+docs/fit.md.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBLEM = ROOT / "problems" / "prototype-116.toml"
 NOISE = {"s_m": 1e-4, "dp_pa": 1.0, "v_m_per_s": 2e-3}
 
-# start values 3-20 % off the truth (DESIGN.md §6 values are the truth)
+# start values 3-20 % off the truth (the problem file's values are the truth)
 START = {"motor.current_per_volt_a_per_v": 4.835 * 1.03, "motor.magnetizing_current_a": 3.88 * 1.05,
          "motor.sync_velocity_m_per_s_v": 0.3725 * 1.03, "piston.rolling_coefficient": 0.024,
          "cable.mass_kg": 2.2}

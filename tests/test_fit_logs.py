@@ -59,7 +59,7 @@ def test_every_kind_declares_units_in_its_column_names():
     for kind in LOG_KINDS:
         required, optional = column_specs(kind)
         for spec in required + optional:
-            # the unit suffix of the name matches the declared unit (DESIGN.md §5)
+            # the unit suffix of the name matches the declared unit
             suffix = {"V": "_v", "m/s": "_m_per_s", "N": "_n", "A": "_a", "Pa": "_pa", "m3/h": "_m3_per_h",
                       "kg/m3": "_kg_per_m3", "s": "_s", "m": "_m"}[spec.unit]
             assert spec.name.endswith(suffix), spec

@@ -7,8 +7,9 @@ curve_fit(law, x, y, p0, ...)
 least_squares(residual, p0, ...)
     The same solver for a residual vector the caller builds (e.g. from a simulation).
 
-Both return a :class:`FitResult`. The NIST StRD reader and models live in
-:mod:`fcopt.fit.nist`.
+Both return a :class:`FitResult` (:mod:`fcopt.fit.result`; the text report is
+:func:`fcopt.fit.report.fit_report`, covariance, leverages and the outlier test are computed
+in :mod:`fcopt.fit.statistics`). The NIST StRD reader and models live in :mod:`fcopt.fit.nist`.
 
 On top of the core (docs/fit.md, "Calibrating the rig"):
 
@@ -32,9 +33,11 @@ from fcopt.fit.core import (
     curve_fit,
     least_squares,
 )
+from fcopt.fit.report import fit_report
+from fcopt.fit.result import StudentizedResiduals
 from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicFit, DynamicOptions, RunFit, fit_dynamic
 from fcopt.fit.export import fit_summary, fitted_toml, write_fit_folder
-from fcopt.fit.laws import LAWS, FittedParameter, Law, LawFit, check_fit, fit_law, fit_laws
+from fcopt.fit.laws import LAWS, FittedParameter, Law, LawFit, check_fit, fit_law, fit_laws, fragment_refusals
 from fcopt.fit.logs import LOG_KINDS, Log, read_log, read_logs, write_log
 
 __all__ = [
@@ -44,7 +47,9 @@ __all__ = [
     "FitResult",
     "Identifiability",
     "ResidualStatistics",
+    "StudentizedResiduals",
     "curve_fit",
+    "fit_report",
     "least_squares",
     "DEFAULT_PARAMETERS",
     "DynamicFit",
@@ -61,6 +66,7 @@ __all__ = [
     "check_fit",
     "fit_law",
     "fit_laws",
+    "fragment_refusals",
     "LOG_KINDS",
     "Log",
     "read_log",

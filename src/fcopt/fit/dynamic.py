@@ -12,8 +12,8 @@ Method (docs/fit.md, "Dynamic estimation"):
   model). The piston is strongly damped by the steep force-velocity law of the motor
   (time constant m_P U / (alpha (I - I_S)) ~ 0.12 s) and the gas modes decay, so the runs
   are stable and single shooting is well conditioned; multiple shooting would add 63 states
-  per node as unknowns, and collocation of this model was the slow part of the design study
-  (DESIGN.md §7).
+  per node as unknowns, and collocation of this model is the slow part of the design
+  (``fcopt optimize``).
 * **The check valve switches at fitted times.** The simulator switches it with exact
   hysteresis by events, which is not differentiable; ``plant.f_smooth`` replaces the
   hysteresis by its closing branch, which reopens the valve whenever dp climbs back above

@@ -179,7 +179,7 @@ class LawParameter:
     ----------
     name : problem-file key where the value belongs, or a dotted name without one.
     unit, description : for reports.
-    start : start value when no problem file gives one (DESIGN.md §6).
+    start : start value when no problem file gives one (the bundled problems' values).
     in_problem : whether ``name`` is a problem-file key.
     """
 
@@ -734,13 +734,15 @@ def fit_law(law: str | Law, logs: Sequence[Log], problem: Problem | None = None,
         floor = 1e-12 * max(float(np.max(np.abs(data[law.output]))), 1.0)   # exact (noise-free) data
         scale = max(tuning * robust_scale(solve("linear", 1.0, p0).residual), floor)
         p_start: Mapping[str, float] = p0
-        for count in range(1, _SCALE_MAX_FITS + 1):
+        settled = False
+        for _ in range(_SCALE_MAX_FITS):
             result = solve(loss, scale, p_start)
             new = max(tuning * robust_scale(result.residual), floor)
-            if abs(new / scale - 1.0) < _SCALE_RTOL:
+            settled = abs(new / scale - 1.0) < _SCALE_RTOL
+            if settled:
                 break
             scale, p_start = new, result.values
-        converged = "" if count < _SCALE_MAX_FITS else f" (not settled after {count} fits)"
+        converged = "" if settled else f" (not settled after {_SCALE_MAX_FITS} fits)"
         notes.append(f"{loss} loss with f_scale = {scale:.4g} {law.output_unit} = {tuning:g} x the noise level "
                      f"{scale / tuning:.4g} {law.output_unit} (1.4826 x the median absolute residual of the robust "
                      f"fit{converged}; {tuning:g} gives 95 % efficiency at normal errors)")

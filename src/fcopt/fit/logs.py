@@ -5,10 +5,16 @@ points against dp or against the piston's flow sensor, ``turbine`` meter calibra
 and ``run`` time series of a measuring run. Every problem found is a one-line
 :class:`fcopt.errors.DataFileError` that names the file, the column and the row (rows are
 numbered as the lines of the file, the header being row 1 when there are no comments):
-missing or misspelt columns (with the closest known name), fields that are not finite
-numbers, time that does not increase, and values whose magnitude does not fit the unit in
-the header (a leak given in m3/s under ``leak_m3_per_h``, velocities in mm/s under
-``v_m_per_s``), detected by plausibility ranges.
+missing columns, misspellings of a column the log lacks (with the closest known name),
+fields that are not finite numbers, time that does not increase, and values whose
+magnitude does not fit the unit in the header (a leak given in m3/s under
+``leak_m3_per_h``, velocities in mm/s under ``v_m_per_s``), detected by plausibility ranges.
+
+Other columns are ignored with a note; fcopt's own column names (every kind's and those of
+``simulation.csv``) never count as misspellings. Spreadsheet exports read as they are
+(trailing commas, empty rows, Latin-1 comment lines); other separators get a hint. In a run
+log a time repeated on two rows with equal values is an event's left and right limits, as
+``simulation.csv`` writes them; the first row is kept.
 
 Comment lines start with ``#``. A comment ``# set: section.key = value`` states an operating
 condition of the log (e.g. the nozzle flow of a run) that overrides the problem file for this
