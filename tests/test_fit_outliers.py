@@ -50,36 +50,44 @@ def logs(problem, tmp_path_factory):
 
 def _within_3_sigma(fit, truth):
     for p in fit.parameters:
-        assert abs(p.value - truth[p.name]) <= 3.0 * p.stderr, (fit.result.loss, p.name, p.value, p.stderr)
+        if p.name in truth:
+            assert abs(p.value - truth[p.name]) <= 3.0 * p.stderr, (fit.result.loss, p.name, p.value, p.stderr)
+
+
+def _force_and_others(fits):
+    """The force law (the one the bad row enters) and the other motor laws."""
+    force = next(f for f in fits if f.name == "motor-force")
+    return force, [f for f in fits if f is not force]
 
 
 def test_least_squares_names_the_row_and_refuses_the_fragment(logs, problem):
     _, bad, _ = logs
-    force, current = fit_laws("motor", [read_log(bad, "motor")], problem)
+    force, others = _force_and_others(fit_laws("motor", [read_log(bad, "motor")], problem))
     assert force.law is LAWS["motor-force"]
     refusals = fragment_refusals(force)
     assert any("motor.alpha_n_s_v_per_m_a" in r and "relative standard error" in r for r in refusals), refusals
     assert len(force.warnings) == 1
     assert f"{bad}: row {BAD_ROW} (force_n" in force.warnings[0] and "--loss soft_l1" in force.warnings[0]
     assert [r["row"] for r in force.outlier_rows()] == [BAD_ROW]
-    # the current law does not use the force: nothing against it
-    assert fragment_refusals(current) == () and current.warnings == ()
+    # a law of the current does not use the force: nothing against it
+    for other in others:
+        assert fragment_refusals(other) == () and other.warnings == ()
 
 
 @pytest.mark.parametrize("loss", ["soft_l1", "huber", "cauchy"])
 def test_a_robust_loss_recovers_the_truth_and_still_names_the_row(logs, problem, loss):
     clean, bad, truth = logs
-    force, current = fit_laws("motor", [read_log(bad, "motor")], problem, loss=loss)
-    _within_3_sigma(force, truth)
-    _within_3_sigma(current, truth)
+    force, others = _force_and_others(fit_laws("motor", [read_log(bad, "motor")], problem, loss=loss))
+    for fit in [force, *others]:
+        _within_3_sigma(fit, truth)
     assert fragment_refusals(force) == ()
     assert f"row {BAD_ROW}" in force.warnings[0] and f"the {loss} loss downweights" in force.warnings[0]
     # f_scale is estimated from the residuals: the noise level (2 N) times the tuning factor,
     # not moved by the outlier (a factor 100 on ~100 N)
     assert 1.0 < force.result.f_scale < 3.0 * 2.0 * 2.385
     # on the clean log the robust fit agrees with least squares within its standard errors
-    plain = fit_laws("motor", [read_log(clean, "motor")], problem)[0]
-    robust = fit_laws("motor", [read_log(clean, "motor")], problem, loss=loss)[0]
+    plain = _force_and_others(fit_laws("motor", [read_log(clean, "motor")], problem))[0]
+    robust = _force_and_others(fit_laws("motor", [read_log(clean, "motor")], problem, loss=loss))[0]
     assert robust.warnings == ()
     for p, q in zip(plain.parameters, robust.parameters):
         assert abs(p.value - q.value) <= q.stderr, (p.name, p.value, q.value, q.stderr)
@@ -87,7 +95,8 @@ def test_a_robust_loss_recovers_the_truth_and_still_names_the_row(logs, problem,
 
 def test_a_given_f_scale_is_used(logs, problem):
     _, bad, truth = logs
-    force = fit_laws("motor", [read_log(bad, "motor")], problem, loss="huber", f_scale={"force_n": 3.0})[0]
+    force = _force_and_others(fit_laws("motor", [read_log(bad, "motor")], problem, loss="huber",
+                                       f_scale={"force_n": 3.0}))[0]
     assert force.result.f_scale == 3.0
     _within_3_sigma(force, truth)
 
@@ -137,7 +146,8 @@ def test_cli_robust_loss_writes_a_fragment_near_the_truth(logs, tmp_path):
     fragment = tomllib.loads((out / "fitted.toml").read_text())["motor"]
     for key, entry in summary["parameters"].items():
         assert fragment[key.split(".")[1]] == entry["value"]
-        assert abs(entry["value"] - truth[key]) <= 3.0 * entry["stderr"], key
+        if key in truth:
+            assert abs(entry["value"] - truth[key]) <= 3.0 * entry["stderr"], key
     assert summary["provenance"]["solver"]["loss"] == ["soft_l1"]
 
 
@@ -159,7 +169,7 @@ def test_plots_ring_the_outlier_and_thin_large_logs(logs, problem, tmp_path):
     from fcopt.plots_fit import MAX_PLOT_POINTS, plot_law_fit, plot_law_residuals
 
     _, bad, _ = logs
-    force = fit_laws("motor", [read_log(bad, "motor")], problem, loss="soft_l1")[0]
+    force = _force_and_others(fit_laws("motor", [read_log(bad, "motor")], problem, loss="soft_l1"))[0]
     ax = plot_law_residuals(force)
     assert any(t.get_text().startswith(f"row {BAD_ROW}: ") for t in ax.texts)     # labelled with its value
     lo, hi = ax.get_ylim()

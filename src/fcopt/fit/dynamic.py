@@ -55,6 +55,7 @@ import numpy as np
 
 from fcopt.errors import DataFileError, InputError
 from fcopt.fit.core import FitResult, least_squares
+from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
 from fcopt.fit.laws import FittedParameter, propagate, schema_bounds, schema_field, schema_unit
 from fcopt.fit.logs import Log
 from fcopt.problem import Problem, parse_override, with_values
@@ -233,16 +234,17 @@ class DynamicFit:
         """The run logs."""
         return tuple(r.log for r in self.runs)
 
-    def outlier_rows(self) -> list[dict]:
+    def outlier_rows(self, limit: int | None = None) -> list[dict]:
         """Samples the outlier test flags: ``log``, ``row`` (file row), ``channel``, ``t_s``,
-        ``residual`` (model - log, in the channel's unit) and ``studentized``."""
+        ``residual`` (model - log, in the channel's unit) and ``studentized``; the first
+        ``limit`` only if given."""
         index = []
         for run in self.runs:
             for ch in run.channels:
                 index += [(run, ch, k) for k in range(run.t_s.size)]
         st = self.result.studentized
         out = []
-        for i in st.outliers:
+        for i in st.outliers[:limit]:
             run, ch, k = index[i]
             out.append({"log": str(run.log.path), "row": int(run.rows[k]) if run.rows.size else None, "channel": ch,
                         "t_s": float(run.t_s[k]), "residual": float(run.fitted[ch][k] - run.data[ch][k]),
@@ -252,17 +254,18 @@ class DynamicFit:
     @property
     def warnings(self) -> tuple[str, ...]:
         """One line naming the samples the outlier test flags (none: no warning)."""
-        rows = self.outlier_rows()
+        rows = self.outlier_rows(5)
         if not rows:
             return ()
         st = self.result.studentized
         shown = "; ".join(f"{r['log']}: row {r['row']} ({r['channel']} at {r['t_s']:.4g} s, model - log "
-                          f"{r['residual']:.3g}, studentised {r['studentized']:+.3g})" for r in rows[:5])
-        more = f" and {len(rows) - 5} more" if len(rows) > 5 else ""
+                          f"{r['residual']:.3g}, studentised {r['studentized']:+.3g})" for r in rows)
+        n = len(st.outliers)
+        more = f" and {n - 5} more" if n > 5 else ""
         dw = self.result.residual_stats.durbin_watson
         why = (f"; the residuals are serially correlated (Durbin-Watson {dw:.2f}), so model error shows here too"
                if math.isfinite(dw) and dw < 1.0 else "")
-        return (f"dynamic: {len(rows)} outlier sample{'s' if len(rows) > 1 else ''} (|studentised residual| > "
+        return (f"dynamic: {n} outlier sample{'s' if n > 1 else ''} (|studentised residual| > "
                 f"{st.threshold:.3g}, the Bonferroni {st.alpha:.0%} limit for {self.result.ndata} values): "
                 f"{shown}{more}; check these rows{why}",)
 
@@ -297,7 +300,7 @@ class DynamicFit:
                       "start_position_m": r.start_position_m} for r in self.runs],
             "notes": list(self.notes),
             "warnings": list(self.warnings),
-            "outlier_rows": self.outlier_rows(),
+            "outlier_rows": self.outlier_rows(MAX_SUMMARY_OUTLIERS),
             "timings": dict(self.timings),
             "options": {"rtol": self.options.rtol, "atol": self.options.atol, "max_order": self.options.max_order,
                         "sensitivity_seed": self.options.sensitivity_seed, "valve": self.options.valve,

@@ -40,6 +40,7 @@ import scipy.stats
 from fcopt.components import leakage, motor, turbine
 from fcopt.errors import DataFileError, InputError, SolverError
 from fcopt.fit.core import FitResult, curve_fit
+from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
 from fcopt.fit.logs import Log
 from fcopt.problem import Problem, parse_override, with_values
 
@@ -456,15 +457,16 @@ class LawFit:
                 out.append(np.full(n, float(value)))
         return np.column_stack(out)
 
-    def outlier_rows(self) -> list[dict]:
+    def outlier_rows(self, limit: int | None = None) -> list[dict]:
         """The data points the outlier test flags, largest studentised residual first.
 
         Each entry: ``log`` (path), ``row`` (file row number), ``value`` (logged output),
         ``fit`` (the law there), ``residual`` (fit - value), ``studentized`` (external).
+        ``limit`` keeps the first ones only.
         """
         st = self.result.studentized
         out = []
-        for i in st.outliers:
+        for i in st.outliers[:limit]:
             value = float(self.data[self.law.output][i])
             fit = float(self.result.best_fit[i])
             log = self.logs[int(self.row_log[i])] if self.row_log.size else None
@@ -478,8 +480,8 @@ class LawFit:
         return {"law": self.law.name, "title": self.law.title, "logs": [str(log.path) for log in self.logs],
                 "parameters": {p.name: p.to_dict() for p in self.parameters},
                 "extra": {p.name: p.to_dict() for p in self.extra}, "held": dict(self.held),
-                "notes": list(self.notes), "warnings": list(self.warnings), "outlier_rows": self.outlier_rows(),
-                "result": self.result.summary()}
+                "notes": list(self.notes), "warnings": list(self.warnings),
+                "outlier_rows": self.outlier_rows(MAX_SUMMARY_OUTLIERS), "result": self.result.summary()}
 
     def report(self, *, truth: Mapping[str, float] | None = None) -> str:
         """Readable report: the law, what was held, the fit report, outliers and the notes.
@@ -503,14 +505,14 @@ class LawFit:
                     z = (p.value - true) / p.stderr if p.stderr > 0 else float("nan")
                     line += f"  truth {true:.8g} (z = {z:+.2f})"
                 lines.append(line)
-        rows = self.outlier_rows()
+        rows = self.outlier_rows(11)
         if rows:
             lines.append(f"[[Outlier rows]] (|studentised residual| > {self.result.studentized.threshold:.3g})")
             for r in rows[:10]:
                 lines.append(f"    {r['log']}: row {r['row']}: {self.law.output} = {r['value']:.6g}, fit "
                              f"{r['fit']:.6g}, studentised {r['studentized']:+.3g}")
-            if len(rows) > 10:
-                lines.append(f"    ... and {len(rows) - 10} more")
+            if len(self.result.studentized.outliers) > 10:
+                lines.append(f"    ... and {len(self.result.studentized.outliers) - 10} more")
         for warning in self.warnings:
             lines.append(f"warning: {warning}")
         for note in self.notes:

@@ -16,7 +16,10 @@ import numpy as np
 
 from fcopt.errors import SolverError
 
-__all__ = ["FitResult", "Identifiability", "ResidualStatistics", "StudentizedResiduals"]
+__all__ = ["FitResult", "Identifiability", "ResidualStatistics", "StudentizedResiduals", "MAX_SUMMARY_OUTLIERS"]
+
+#: Outliers listed in a JSON summary (a large log with model error may flag thousands).
+MAX_SUMMARY_OUTLIERS = 1000
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,9 +327,13 @@ class FitResult:
             "outliers": {
                 "alpha": self.studentized.alpha,
                 "threshold": _json_float(self.studentized.threshold),
-                "indices": list(self.studentized.outliers),
-                "external": [_json_float(self.studentized.external[i]) for i in self.studentized.outliers],
-                "leverage": [_json_float(self.studentized.leverage[i]) for i in self.studentized.outliers],
+                "count": len(self.studentized.outliers),
+                # the largest first, at most MAX_SUMMARY_OUTLIERS of them
+                "indices": list(self.studentized.outliers[:MAX_SUMMARY_OUTLIERS]),
+                "external": [_json_float(self.studentized.external[i])
+                             for i in self.studentized.outliers[:MAX_SUMMARY_OUTLIERS]],
+                "leverage": [_json_float(self.studentized.leverage[i])
+                             for i in self.studentized.outliers[:MAX_SUMMARY_OUTLIERS]],
             },
         }
 
