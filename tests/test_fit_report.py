@@ -67,6 +67,8 @@ def test_layout_bounds_and_outliers():
     assert "observation 0:" in text and f"observation {MAX_LISTED_OUTLIERS - 1}:" in text
     assert f"observation {MAX_LISTED_OUTLIERS}:" not in text and "... and 2 more" in text
     assert "C(a, b) = +0.5000" in text
+    # observations named by the caller (a law names the file and row)
+    assert "    m.csv: row 2: residual" in fit_report(result, labels=lambda i: f"m.csv: row {i + 2}")
     # min_correl hides weaker correlations
     assert "C(a, b)" not in fit_report(result, min_correl=0.6)
     # no outliers, no block

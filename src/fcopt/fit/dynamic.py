@@ -55,6 +55,7 @@ import numpy as np
 
 from fcopt.errors import DataFileError, InputError
 from fcopt.fit.core import FitResult, least_squares
+from fcopt.fit.report import studentized_text
 from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
 from fcopt.fit.laws import FittedParameter, propagate, schema_bounds, schema_field, schema_unit
 from fcopt.fit.logs import Log
@@ -234,18 +235,28 @@ class DynamicFit:
         """The run logs."""
         return tuple(r.log for r in self.runs)
 
+    def _sample(self, i: int):
+        """(run, channel, sample) of residual i (runs, then channels, then samples)."""
+        for run in self.runs:
+            n = run.t_s.size * len(run.channels)
+            if i < n:
+                return run, run.channels[i // run.t_s.size], i % run.t_s.size
+            i -= n
+        raise IndexError(i)
+
+    def _label(self, i: int) -> str:
+        run, ch, k = self._sample(i)
+        row = f"row {int(run.rows[k])}" if run.rows.size else f"sample {k}"
+        return f"{run.log.path}: {row} ({ch} at {run.t_s[k]:.4g} s)"
+
     def outlier_rows(self, limit: int | None = None) -> list[dict]:
         """Samples the outlier test flags: ``log``, ``row`` (file row), ``channel``, ``t_s``,
         ``residual`` (model - log, in the channel's unit) and ``studentized``; the first
         ``limit`` only if given."""
-        index = []
-        for run in self.runs:
-            for ch in run.channels:
-                index += [(run, ch, k) for k in range(run.t_s.size)]
         st = self.result.studentized
         out = []
         for i in st.outliers[:limit]:
-            run, ch, k = index[i]
+            run, ch, k = self._sample(i)
             out.append({"log": str(run.log.path), "row": int(run.rows[k]) if run.rows.size else None, "channel": ch,
                         "t_s": float(run.t_s[k]), "residual": float(run.fitted[ch][k] - run.data[ch][k]),
                         "studentized": float(st.external[i])})
@@ -259,7 +270,7 @@ class DynamicFit:
             return ()
         st = self.result.studentized
         shown = "; ".join(f"{r['log']}: row {r['row']} ({r['channel']} at {r['t_s']:.4g} s, model - log "
-                          f"{r['residual']:.3g}, studentised {r['studentized']:+.3g})" for r in rows)
+                          f"{r['residual']:.3g}, studentised {studentized_text(r['studentized'])})" for r in rows)
         n = len(st.outliers)
         more = f" and {n - 5} more" if n > 5 else ""
         dw = self.result.residual_stats.durbin_watson
@@ -319,7 +330,7 @@ class DynamicFit:
             lines.append(f"run {r.log.path}: {r.t_s.size} samples, rms " + ", ".join(
                 f"{k} {v:.3g}" for k, v in r.rms.items()) + f"; valve {'open' if r.valve_open0 else 'closed'} at "
                 f"rest, switches: {sw}")
-        lines.append(self.result.fit_report())
+        lines.append(self.result.fit_report(labels=self._label))
         lines.append("[[Identification]]")
         for row in self.identification():
             partner = (f", strongest correlation {row['max_correlation']:+.3f} with {row['max_correlation_with']}"

@@ -40,6 +40,7 @@ import scipy.stats
 from fcopt.components import leakage, motor, turbine
 from fcopt.errors import DataFileError, InputError, SolverError
 from fcopt.fit.core import FitResult, curve_fit
+from fcopt.fit.report import studentized_text
 from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
 from fcopt.fit.logs import Log
 from fcopt.problem import Problem, parse_override, with_values
@@ -475,6 +476,12 @@ class LawFit:
                         "residual": fit - value, "studentized": float(st.external[i])})
         return out
 
+    def _label(self, i: int) -> str:
+        """Data point i as the file and row it came from, with the logged value."""
+        where = (f"{self.logs[int(self.row_log[i])].path}: row {int(self.rows[i])}" if self.rows.size
+                 else f"point {i}")
+        return f"{where} ({self.law.output} {self.data[self.law.output][i]:.6g})"
+
     def summary(self) -> dict:
         """JSON-safe summary of this law's fit."""
         return {"law": self.law.name, "title": self.law.title, "logs": [str(log.path) for log in self.logs],
@@ -494,7 +501,7 @@ class LawFit:
                  f"logs: {', '.join(str(log.path) for log in self.logs)} ({self.result.ndata} points)"]
         for key, value in self.held.items():
             lines.append(f"held: {key} = {value:.6g}")
-        lines.append(self.result.fit_report(truth=truth))
+        lines.append(self.result.fit_report(truth=truth, labels=self._label))
         if self.parameters or self.extra:
             lines.append("[[Problem keys]]" if self.parameters else "[[Results]]")
             for p in self.parameters + self.extra:
@@ -505,14 +512,6 @@ class LawFit:
                     z = (p.value - true) / p.stderr if p.stderr > 0 else float("nan")
                     line += f"  truth {true:.8g} (z = {z:+.2f})"
                 lines.append(line)
-        rows = self.outlier_rows(11)
-        if rows:
-            lines.append(f"[[Outlier rows]] (|studentised residual| > {self.result.studentized.threshold:.3g})")
-            for r in rows[:10]:
-                lines.append(f"    {r['log']}: row {r['row']}: {self.law.output} = {r['value']:.6g}, fit "
-                             f"{r['fit']:.6g}, studentised {r['studentized']:+.3g}")
-            if len(self.result.studentized.outliers) > 10:
-                lines.append(f"    ... and {len(self.result.studentized.outliers) - 10} more")
         for warning in self.warnings:
             lines.append(f"warning: {warning}")
         for note in self.notes:
@@ -814,7 +813,7 @@ def _outlier_warnings(law: Law, result: FitResult, logs: Sequence[Log], data: Ma
     shown = []
     for i in st.outliers[:5]:
         shown.append(f"{logs[int(row_log[i])].path}: row {int(rows[i])} ({law.output} {data[law.output][i]:.6g}, "
-                     f"fit {result.best_fit[i]:.6g}, studentised {st.external[i]:+.3g})")
+                     f"fit {result.best_fit[i]:.6g}, studentised {studentized_text(st.external[i])})")
     more = f" and {len(st.outliers) - 5} more" if len(st.outliers) > 5 else ""
     advice = (f"the {result.loss} loss downweights them" if result.loss != "linear"
               else "check these rows, or refit with --loss soft_l1 to downweight them")

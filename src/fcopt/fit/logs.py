@@ -502,6 +502,8 @@ def _check_time(path: Path, columns: Mapping[str, np.ndarray], rows: np.ndarray)
     back = np.flatnonzero(dt < 0.0)
     same = np.flatnonzero(dt == 0.0)
     first_back = int(back[0]) if back.size else None
+    tolerance = {n: EVENT_AGREEMENT * max(float(np.max(np.abs(v))), 1e-300) for n, v in columns.items()
+                 if n not in ("t_s", "u_v")} if same.size else {}
     for j in same:
         i = int(j) + 1
         if first_back is not None and first_back < j:
@@ -509,8 +511,7 @@ def _check_time(path: Path, columns: Mapping[str, np.ndarray], rows: np.ndarray)
         if j > 0 and dt[j - 1] == 0.0:
             raise DataFileError(f"{path}: row {rows[i]}, column t_s: time {t[i]:g} s on three rows (from row "
                                 f"{rows[i - 2]}); times must increase (an event repeats a time once)")
-        differ = [n for n, v in columns.items() if n not in ("t_s", "u_v")
-                  and abs(v[i] - v[i - 1]) > EVENT_AGREEMENT * max(float(np.max(np.abs(v))), 1e-300)]
+        differ = [n for n, tol in tolerance.items() if abs(columns[n][i] - columns[n][i - 1]) > tol]
         if differ:
             n = differ[0]
             raise DataFileError(f"{path}: row {rows[i]}, column t_s: duplicated time {t[i]:g} s (also at row "

@@ -9,15 +9,24 @@ experiment is judged by.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
-__all__ = ["fit_report", "MAX_LISTED_OUTLIERS"]
+__all__ = ["fit_report", "studentized_text", "MAX_LISTED_OUTLIERS"]
 
 #: Outliers listed one by one in a report; the rest are counted.
 MAX_LISTED_OUTLIERS = 10
 
 
-def fit_report(result, *, min_correl: float = 0.1, truth: Mapping[str, float] | None = None) -> str:
+def studentized_text(t: float) -> str:
+    """A studentised residual for a message: ``+4.21``, or ``-∞`` for an observation that
+    holds nearly the whole residual sum of squares."""
+    if math.isinf(t):
+        return "+∞" if t > 0 else "-∞"
+    return f"{t:+.3g}"
+
+
+def fit_report(result, *, min_correl: float = 0.1, truth: Mapping[str, float] | None = None,
+               labels: Callable[[int], str] | None = None) -> str:
     """Readable multi-line report of a fit.
 
     Parameters
@@ -30,6 +39,9 @@ def fit_report(result, *, min_correl: float = 0.1, truth: Mapping[str, float] | 
         True values of some parameters (by name); printed beside the fitted ones with
         ``z = (fitted - truth) / stderr`` and the relative error. Names that are not
         parameters of the fit are ignored.
+    labels : callable, optional
+        Name of observation i in the outlier list (e.g. the file and row of a log);
+        default ``observation i``.
     """
     truth = dict(truth or {})
     lines = [
@@ -86,8 +98,9 @@ def fit_report(result, *, min_correl: float = 0.1, truth: Mapping[str, float] | 
         lines.append(f"[[Outliers]] (|externally studentised residual| > {st.threshold:.3g}, the Bonferroni "
                      f"{st.alpha:.0%} limit for {result.ndata} observations)")
         for i in st.outliers[:MAX_LISTED_OUTLIERS]:
-            lines.append(f"    observation {i}: residual {result.residual[i]:.6g}, studentised {st.external[i]:+.3g}"
-                         f", leverage {st.leverage[i]:.3g}")
+            name = labels(i) if labels is not None else f"observation {i}"
+            lines.append(f"    {name}: residual {result.residual[i]:.6g}, studentised "
+                         f"{studentized_text(st.external[i])}, leverage {st.leverage[i]:.3g}")
         if len(st.outliers) > MAX_LISTED_OUTLIERS:
             lines.append(f"    ... and {len(st.outliers) - MAX_LISTED_OUTLIERS} more")
     return "\n".join(lines)

@@ -337,15 +337,16 @@ class FitResult:
             },
         }
 
-    def fit_report(self, *, min_correl: float = 0.1, truth: Mapping[str, float] | None = None) -> str:
+    def fit_report(self, *, min_correl: float = 0.1, truth: Mapping[str, float] | None = None,
+                   labels=None) -> str:
         """Readable multi-line report in the layout of lmfit's ``fit_report``.
 
         See :func:`fcopt.fit.report.fit_report` (``truth`` prints true values beside the
-        fitted ones, for twin experiments).
+        fitted ones, for twin experiments; ``labels`` names the observations).
         """
         from fcopt.fit.report import fit_report
 
-        return fit_report(self, min_correl=min_correl, truth=truth)
+        return fit_report(self, min_correl=min_correl, truth=truth, labels=labels)
 
 
 
