@@ -19,9 +19,16 @@ Algorithm (see docs/fit.md, "Least-squares core"):
    steps keep contracting beyond that and bring them to ~10 digits. A step is accepted
    only while the steps contract and the cost does not rise beyond rounding noise.
 3. Covariance ``s² (JᵀJ)⁻¹`` from the singular value decomposition of the
-   column-scaled Jacobian at the optimum; a numerically rank-deficient Jacobian gives
-   ``covar=None``, ``stderr=nan`` and a readable explanation naming the parameters of the
-   null-space direction instead of meaningless numbers.
+   column-scaled Jacobian at the optimum (Huber's M-estimator covariance for a robust
+   loss); a numerically rank-deficient Jacobian gives ``covar=None``, ``stderr=nan`` and a
+   readable explanation naming the parameters of the null-space direction instead of
+   meaningless numbers.
+4. Leverages and studentised residuals from the same SVD, and a Bonferroni outlier test
+   (:class:`fcopt.fit.result.StudentizedResiduals`).
+
+:func:`curve_fit` traces the law on one observation and maps it over the rows, so a fit
+costs time and memory in proportion to the data. The result types are in
+:mod:`fcopt.fit.result`, the text report in :mod:`fcopt.fit.report`.
 """
 
 from __future__ import annotations
@@ -37,7 +44,11 @@ import numpy as np
 import scipy.optimize
 import scipy.stats
 
-from fcopt.errors import InputError, SolverError
+from fcopt.errors import InputError
+from fcopt.fit.result import FitResult, Identifiability, ResidualStatistics, frozen_array
+from fcopt.fit.rowmap import RowMap
+from fcopt.fit.statistics import HIGH_CORRELATION, LOSSES, column_scale, fit_statistics, irls_weights
+from fcopt.fit.validation import EPS, Options, validate_data, validate_options
 
 __all__ = [
     "HIGH_CORRELATION",
@@ -49,24 +60,6 @@ __all__ = [
     "curve_fit",
     "least_squares",
 ]
-
-#: |correlation| above which a pair of parameters is reported as strongly correlated.
-HIGH_CORRELATION = 0.99
-
-#: Robust losses as in scipy.optimize.least_squares: name -> (rho(z), rho'(z)), z = (r/f_scale)².
-LOSSES: Mapping[str, tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]]
-LOSSES = types.MappingProxyType(
-    {
-        "linear": (lambda z: z, lambda z: np.ones_like(z)),
-        "soft_l1": (lambda z: 2.0 * (np.sqrt(1.0 + z) - 1.0), lambda z: 1.0 / np.sqrt(1.0 + z)),
-        "huber": (
-            lambda z: np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0),
-            lambda z: np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0))),
-        ),
-        "cauchy": (lambda z: np.log1p(z), lambda z: 1.0 / (1.0 + z)),
-        "arctan": (lambda z: np.arctan(z), lambda z: 1.0 / (1.0 + z * z)),
-    }
-)
 
 #: Termination reasons: FitResult.status -> message. Statuses starting "converged" succeed.
 TERMINATION_MESSAGES: Mapping[str, str] = types.MappingProxyType(
@@ -88,7 +81,6 @@ _SCIPY_STATUS = {
     4: "converged_ftol_xtol",
 }
 
-_EPS = float(np.finfo(float).eps)
 # Gauss-Newton polish: at trf's point the cost is flat to rounding; a converging step may
 # raise the computed cost by rounding noise, which grows as eps*|y|/|r| for small-residual
 # problems (measured up to ~1e-12 relative on Lanczos3). 1e-8 admits that noise, and a cost
@@ -98,491 +90,31 @@ _POLISH_MAX_STEPS = 20
 
 
 # --------------------------------------------------------------------------------------
-# Result types
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class ResidualStatistics:
-    """Statistics of the (weighted) residual vector at the optimum.
-
-    Attributes
-    ----------
-    rms : float
-        Root mean square, ``sqrt(chisqr / ndata)``.
-    mean : float
-        Mean residual (near zero for a model with an offset).
-    sd : float
-        Residual standard deviation ``sqrt(chisqr / nfree)`` (NIST's "Residual Standard
-        Deviation"); nan when ``nfree == 0``.
-    max_abs : float
-        Largest absolute residual.
-    index_max_abs : int
-        Index of the largest absolute residual.
-    durbin_watson : float
-        ``sum(diff(r)²) / sum(r²)``: about 2 for independent residuals, well below 2 when
-        neighbouring residuals are correlated (a model missing dynamics); nan if r = 0.
-    """
-
-    rms: float
-    mean: float
-    sd: float
-    max_abs: float
-    index_max_abs: int
-    durbin_watson: float
-
-
-@dataclass(frozen=True, eq=False)
-class Identifiability:
-    """Identifiability diagnostics from the column-scaled Jacobian at the optimum.
-
-    Attributes
-    ----------
-    singular_values : numpy.ndarray
-        Singular values of the Jacobian of the free parameters with every column scaled
-        to unit norm (descending); scale-free, so comparable across parameters.
-    condition_number : float
-        Largest over smallest singular value (inf if the smallest is zero).
-    rank : int
-        Number of singular values above ``rcond`` times the largest.
-    null_directions : tuple of mappings
-        One mapping per lost rank: free-parameter name -> component (|component| >= 0.1)
-        of the column-scaled direction along which the residuals do not change.
-    correlated_pairs : tuple of (str, str, float)
-        Pairs of free parameters with |correlation| > HIGH_CORRELATION.
-    explanation : str
-        Readable summary of the above; empty when there is nothing to report.
-    """
-
-    singular_values: np.ndarray
-    condition_number: float
-    rank: int
-    null_directions: tuple[Mapping[str, float], ...]
-    correlated_pairs: tuple[tuple[str, str, float], ...]
-    explanation: str
-
-    @property
-    def rank_deficient(self) -> bool:
-        """True if the Jacobian has lost rank (some parameters are not determined)."""
-        return self.rank < self.singular_values.size
-
-
-@dataclass(frozen=True, eq=False)
-class FitResult:
-    """Outcome of a least-squares fit, in lmfit's vocabulary.
-
-    Mappings are read-only and keyed by parameter name; arrays are read-only.
-
-    Attributes
-    ----------
-    names : tuple of str
-        All parameters, in the order of ``p0``.
-    var_names : tuple of str
-        Free (varied) parameters; the order of the rows and columns of ``covar``.
-    fixed : tuple of str
-        Parameters held at their start value.
-    init_values, values : mapping of str to float
-        Start values and fitted values (fixed ones equal their start value).
-    stderr : mapping of str to float
-        Standard errors; nan for fixed parameters and when the covariance is unavailable.
-    ci95 : mapping of str to (float, float)
-        95 % intervals ``value ± q·stderr``, q from Student's t with ``nfree`` degrees of
-        freedom (the normal quantile when ``absolute_sigma``).
-    covar : numpy.ndarray or None
-        Covariance of the free parameters; None when the Jacobian is rank-deficient or
-        the residual variance is undefined (``nfree == 0`` without ``absolute_sigma``).
-    correl : mapping or None
-        ``correl[a][b]`` correlation of free parameters a and b; None with ``covar``.
-    chisqr : float
-        Sum of squared (weighted) residuals.
-    redchi : float
-        ``chisqr / nfree`` (nan when nfree == 0).
-    cost : float
-        Objective minimised: ``0.5 f_scale² Σ rho((r/f_scale)²)`` (``chisqr/2`` for the
-        linear loss), as scipy defines it.
-    ndata, nvarys, nfree : int
-        Number of residuals, of free parameters, and their difference.
-    aic, bic : float
-        Akaike and Bayesian information criteria as lmfit computes them,
-        ``ndata·ln(chisqr/ndata) + 2·nvarys`` and ``... + ln(ndata)·nvarys``.
-    residual : numpy.ndarray
-        Residual vector at the optimum (``(model - y)/sigma`` for :func:`curve_fit`).
-    best_fit : numpy.ndarray or None
-        Model values at the optimum (:func:`curve_fit` only).
-    residual_stats : ResidualStatistics
-        Statistics of ``residual``.
-    identifiability : Identifiability
-        Singular values, condition number, null-space directions, correlated pairs.
-    unidentifiable : str or None
-        Explanation naming the parameters that the data cannot determine, or None when
-        the Jacobian has full rank.
-    at_bounds : tuple of str
-        Free parameters that end on a bound (their stderr is that of the unconstrained
-        linearisation and should be read with care).
-    bounds : mapping of str to (float, float)
-        Bounds of every parameter (±inf when unbounded).
-    success : bool
-        True when the solver converged; False otherwise (see ``message``).
-    status : str
-        Key of TERMINATION_MESSAGES.
-    message : str
-        Readable termination reason.
-    nfev, njev : int
-        Residual and Jacobian evaluations (trust region plus polish).
-    nfev_nonfinite : int
-        Residual evaluations that failed (CasADi raised, e.g. an integrator) or were not
-        finite; trf rejected those trial points and shrank its trust region.
-    polish_steps : int
-        Gauss-Newton polish steps accepted after the trust-region solve.
-    relative_offset : float
-        Bates-Watts relative offset: projection of the residual on the tangent plane
-        relative to its orthogonal part (each per degree of freedom). Below ~1e-3 the
-        remaining error of the values is negligible against their standard errors; near
-        1 only for residuals at the rounding floor. nan when undefined.
-    loss : str
-        Robust loss name (``"linear"`` for ordinary least squares).
-    f_scale : float
-        Residual scale of the robust loss.
-    absolute_sigma : bool
-        Whether the covariance was left unscaled by the residual variance.
-    method : str
-        Description of the algorithm that produced the result.
-    """
-
-    names: tuple[str, ...]
-    var_names: tuple[str, ...]
-    fixed: tuple[str, ...]
-    init_values: Mapping[str, float]
-    values: Mapping[str, float]
-    stderr: Mapping[str, float]
-    ci95: Mapping[str, tuple[float, float]]
-    covar: np.ndarray | None
-    correl: Mapping[str, Mapping[str, float]] | None
-    chisqr: float
-    redchi: float
-    cost: float
-    ndata: int
-    nvarys: int
-    nfree: int
-    aic: float
-    bic: float
-    residual: np.ndarray
-    best_fit: np.ndarray | None
-    residual_stats: ResidualStatistics
-    identifiability: Identifiability
-    unidentifiable: str | None
-    at_bounds: tuple[str, ...]
-    bounds: Mapping[str, tuple[float, float]]
-    success: bool
-    status: str
-    message: str
-    nfev: int
-    njev: int
-    nfev_nonfinite: int
-    polish_steps: int
-    relative_offset: float
-    loss: str
-    f_scale: float
-    absolute_sigma: bool
-    method: str
-
-    def raise_if_failed(self, *, allow_unidentifiable: bool = False) -> FitResult:
-        """Raise SolverError if the fit failed (or is unidentifiable); else return self.
-
-        Parameters
-        ----------
-        allow_unidentifiable : bool
-            Accept a converged fit whose Jacobian is rank-deficient.
-        """
-        if not self.success:
-            raise SolverError(f"least-squares fit failed: {self.message}")
-        if self.unidentifiable is not None and not allow_unidentifiable:
-            raise SolverError(f"least-squares fit is not identifiable: {self.unidentifiable}")
-        return self
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-safe dictionary of the result (non-finite numbers become None)."""
-        params = {}
-        for name in self.names:
-            lo, hi = self.bounds[name]
-            params[name] = {
-                "value": _json_float(self.values[name]),
-                "stderr": _json_float(self.stderr[name]),
-                "ci95": [_json_float(v) for v in self.ci95[name]],
-                "init_value": _json_float(self.init_values[name]),
-                "fixed": name in self.fixed,
-                "at_bound": name in self.at_bounds,
-                "bounds": [_json_float(lo), _json_float(hi)],
-            }
-        ident = self.identifiability
-        return {
-            "success": self.success,
-            "status": self.status,
-            "message": self.message,
-            "method": self.method,
-            "nfev": self.nfev,
-            "njev": self.njev,
-            "nfev_nonfinite": self.nfev_nonfinite,
-            "polish_steps": self.polish_steps,
-            "ndata": self.ndata,
-            "nvarys": self.nvarys,
-            "nfree": self.nfree,
-            "chisqr": _json_float(self.chisqr),
-            "redchi": _json_float(self.redchi),
-            "cost": _json_float(self.cost),
-            "aic": _json_float(self.aic),
-            "bic": _json_float(self.bic),
-            "relative_offset": _json_float(self.relative_offset),
-            "loss": self.loss,
-            "f_scale": self.f_scale,
-            "absolute_sigma": self.absolute_sigma,
-            "parameters": params,
-            "var_names": list(self.var_names),
-            "covar": None if self.covar is None else [[_json_float(v) for v in row] for row in self.covar],
-            "correl": None
-            if self.correl is None
-            else {a: {b: _json_float(v) for b, v in row.items()} for a, row in self.correl.items()},
-            "residual_stats": {
-                k: (_json_float(v) if isinstance(v, float) else v)
-                for k, v in vars(self.residual_stats).items()
-            },
-            "identifiability": {
-                "singular_values": [_json_float(v) for v in ident.singular_values],
-                "condition_number": _json_float(ident.condition_number),
-                "rank": ident.rank,
-                "null_directions": [{k: _json_float(v) for k, v in d.items()} for d in ident.null_directions],
-                "correlated_pairs": [[a, b, _json_float(r)] for a, b, r in ident.correlated_pairs],
-                "explanation": ident.explanation,
-            },
-            "unidentifiable": self.unidentifiable,
-        }
-
-    def fit_report(self, *, min_correl: float = 0.1) -> str:
-        """Readable multi-line report in the layout of lmfit's ``fit_report``.
-
-        Parameters
-        ----------
-        min_correl : float
-            Correlations with smaller magnitude are left out.
-        """
-        lines = [
-            "[[Fit Statistics]]",
-            f"    # fitting method   = {self.method}",
-            f"    # loss             = {self.loss} (f_scale = {self.f_scale:g})",
-            f"    # function evals   = {self.nfev} (Jacobian evals = {self.njev})",
-            f"    # data points      = {self.ndata}",
-            f"    # variables        = {self.nvarys}",
-            f"    chi-square         = {self.chisqr:.10g}",
-            f"    reduced chi-square = {self.redchi:.10g}",
-            f"    Akaike info crit   = {self.aic:.10g}",
-            f"    Bayesian info crit = {self.bic:.10g}",
-            f"    success            = {self.success}: {self.message}",
-            "[[Variables]]",
-        ]
-        width = max(len(n) for n in self.names)
-        for name in self.names:
-            value = self.values[name]
-            head = f"    {name + ':':<{width + 1}} {value: .10g}"
-            if name in self.fixed:
-                lines.append(f"{head} (fixed)")
-                continue
-            err = self.stderr[name]
-            if math.isfinite(err):
-                # A percentage is only informative for values not close to zero.
-                rel = f" ({abs(err / value):.2%})" if abs(err) < 10.0 * abs(value) else ""
-                lo, hi = self.ci95[name]
-                text = f"{head} +/- {err:.6g}{rel} 95%: [{lo:.8g}, {hi:.8g}]"
-            else:
-                text = f"{head} +/- (not available)"
-            text += f" (init = {self.init_values[name]:.8g})"
-            if name in self.at_bounds:
-                text += " at bound"
-            lines.append(text)
-        if self.correl is not None and self.nvarys > 1:
-            pairs = []
-            for i, a in enumerate(self.var_names):
-                for b in self.var_names[i + 1 :]:
-                    r = self.correl[a][b]
-                    if abs(r) >= min_correl:
-                        pairs.append((abs(r), a, b, r))
-            lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
-            for _, a, b, r in sorted(pairs, reverse=True):
-                lines.append(f"    C({a}, {b}) = {r:+.4f}")
-        ident = self.identifiability
-        lines.append("[[Identifiability]]")
-        lines.append(
-            f"    scaled condition number = {ident.condition_number:.4g}, rank {ident.rank} of {self.nvarys}"
-        )
-        if ident.explanation:
-            lines.append(f"    {ident.explanation}")
-        return "\n".join(lines)
-
-
-def _json_float(value: float) -> float | None:
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def _frozen_array(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
-
-
-# --------------------------------------------------------------------------------------
-# Input validation
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Options:
-    """Validated solver settings shared by both entry points."""
-
-    names: tuple[str, ...]
-    p0: np.ndarray
-    free: np.ndarray  # bool mask over names
-    lower: np.ndarray
-    upper: np.ndarray
-    loss: str
-    f_scale: float
-    absolute_sigma: bool
-    ftol: float
-    xtol: float
-    gtol: float
-    max_nfev: int
-    polish: bool
-    rcond: float
-    symbolic: str
-
-
-def _validate_options(
-    p0: Any,
-    bounds: Any,
-    fixed: Any,
-    loss: Any,
-    f_scale: Any,
-    absolute_sigma: Any,
-    ftol: Any,
-    xtol: Any,
-    gtol: Any,
-    max_nfev: Any,
-    polish: Any,
-    rcond: Any,
-    symbolic: Any,
-) -> _Options:
-    if not isinstance(p0, Mapping) or len(p0) == 0:
-        raise InputError("p0: expected a non-empty mapping of parameter names to start values")
-    names = tuple(p0)
-    for name in names:
-        if not isinstance(name, str) or not name:
-            raise InputError(f"p0: parameter names must be non-empty strings, got {name!r}")
-    try:
-        start = np.array([float(p0[n]) for n in names])
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"p0: start values must be real numbers ({exc})") from None
-    if not np.all(np.isfinite(start)):
-        bad = [n for n, v in zip(names, start) if not math.isfinite(v)]
-        raise InputError(f"p0: start values must be finite, not for {', '.join(bad)}")
-
-    if isinstance(fixed, str):
-        fixed = (fixed,)
-    try:
-        fixed_names = tuple(fixed)
-    except TypeError:
-        raise InputError("fixed: expected an iterable of parameter names") from None
-    unknown = [n for n in fixed_names if n not in p0]
-    if unknown:
-        raise InputError(f"fixed: unknown parameter name(s) {', '.join(map(repr, unknown))}")
-    free = np.array([n not in fixed_names for n in names])
-    if not free.any():
-        raise InputError("fixed: every parameter is fixed; nothing to fit")
-
-    lower = np.full(len(names), -np.inf)
-    upper = np.full(len(names), np.inf)
-    if bounds is not None:
-        if not isinstance(bounds, Mapping):
-            raise InputError("bounds: expected a mapping of parameter names to (lo, hi)")
-        for name, pair in bounds.items():
-            if name not in p0:
-                raise InputError(f"bounds: unknown parameter name {name!r}")
-            try:
-                lo, hi = (float(v) for v in pair)
-            except (TypeError, ValueError):
-                raise InputError(f"bounds: {name!r} needs a pair (lo, hi) of numbers, got {pair!r}") from None
-            if math.isnan(lo) or math.isnan(hi) or not lo < hi:
-                raise InputError(f"bounds: {name!r} needs lo < hi, got ({lo}, {hi})")
-            i = names.index(name)
-            if not lo <= start[i] <= hi:
-                raise InputError(f"p0: {name!r} = {start[i]} lies outside its bounds ({lo}, {hi})")
-            lower[i], upper[i] = lo, hi
-
-    if not isinstance(loss, str) or loss not in LOSSES:
-        raise InputError(f"loss: expected one of {', '.join(LOSSES)}, got {loss!r}")
-    f_scale = _positive_float("f_scale", f_scale)
-    if not isinstance(absolute_sigma, bool):
-        raise InputError(f"absolute_sigma: expected True or False, got {absolute_sigma!r}")
-    if not isinstance(polish, bool):
-        raise InputError(f"polish: expected True or False, got {polish!r}")
-    tols = {}
-    for key, value in (("ftol", ftol), ("xtol", xtol), ("gtol", gtol)):
-        tols[key] = _positive_float(key, value)
-        if tols[key] < _EPS:
-            raise InputError(f"{key}: must be at least machine epsilon ({_EPS:.3g}), got {tols[key]}")
-    n_free = int(free.sum())
-    if max_nfev is None:
-        # Bennett5 from NIST start 1 needs ~1400 evaluations for 3 parameters.
-        max_nfev = 1000 * n_free
-    elif isinstance(max_nfev, bool) or not isinstance(max_nfev, (int, np.integer)) or max_nfev < 1:
-        raise InputError(f"max_nfev: expected a positive integer, got {max_nfev!r}")
-    rcond = _positive_float("rcond", rcond)
-    if rcond >= 1.0:
-        raise InputError(f"rcond: expected a value in (0, 1), got {rcond}")
-    if symbolic not in ("SX", "MX"):
-        raise InputError(f"symbolic: expected 'SX' or 'MX', got {symbolic!r}")
-    return _Options(
-        names=names,
-        p0=start,
-        free=free,
-        lower=lower,
-        upper=upper,
-        loss=loss,
-        f_scale=f_scale,
-        absolute_sigma=absolute_sigma,
-        max_nfev=int(max_nfev),
-        polish=polish,
-        rcond=rcond,
-        symbolic=symbolic,
-        **tols,
-    )
-
-
-def _positive_float(key: str, value: Any) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{key}: expected a positive number, got {value!r}") from None
-    if not (math.isfinite(out) and out > 0.0):
-        raise InputError(f"{key}: expected a positive finite number, got {value!r}")
-    return out
-
-
-# --------------------------------------------------------------------------------------
 # Symbolic set-up: one CasADi function for r(p_free), one for J(p_free)
 # --------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class _Compiled:
-    residual: ca.Function  # p_free -> r (m x 1)
-    jacobian: ca.Function  # p_free -> dr/dp_free (m x n_free)
+    residual: Callable[[np.ndarray], np.ndarray]  # p_free -> r, shape (m,)
+    jacobian: Callable[[np.ndarray], np.ndarray]  # p_free -> dr/dp_free, shape (m, n_free)
     ndata: int
+
+
+def _numeric(f: ca.Function, shape: Callable[[np.ndarray], tuple[int, ...]]) -> Callable[[np.ndarray], np.ndarray]:
+    """A CasADi Function of one vector as a numpy callable (CasADi errors stay RuntimeError)."""
+
+    def call(p: np.ndarray) -> np.ndarray:
+        return f(p).full().reshape(shape(p), order="F")
+
+    return call
 
 
 def _sym_type(kind: str) -> type:
     return ca.SX if kind == "SX" else ca.MX
 
 
-def _full_parameter_vector(opts: _Options, p_free: Any) -> Any:
+def _full_parameter_vector(opts: Options, p_free: Any) -> Any:
     """p_all = A·p_free + c: free entries from the symbol, fixed ones constant."""
     free_idx = np.flatnonzero(opts.free)
     n_all, n_free = len(opts.names), free_idx.size
@@ -609,7 +141,7 @@ def _call_residual(residual: ca.Function, p_all: Any, names: tuple[str, ...]) ->
     )
 
 
-def _compile_residual(residual: Any, jac: Any, opts: _Options) -> _Compiled:
+def _compile_residual(residual: Any, jac: Any, opts: Options) -> _Compiled:
     names = opts.names
     n_free = int(opts.free.sum())
     if isinstance(residual, ca.Function):
@@ -645,9 +177,11 @@ def _compile_residual(residual: Any, jac: Any, opts: _Options) -> _Compiled:
         J = J_all[:, np.flatnonzero(opts.free).tolist()]
     else:
         raise InputError(f"jac: expected a casadi.Function or None, got {type(jac).__name__}")
+    r_fun = ca.Function("fit_residual", [p_free], [ca.densify(r)])
+    j_fun = ca.Function("fit_jacobian", [p_free], [ca.densify(J)])
     return _Compiled(
-        residual=ca.Function("fit_residual", [p_free], [ca.densify(r)]),
-        jacobian=ca.Function("fit_jacobian", [p_free], [ca.densify(J)]),
+        residual=_numeric(r_fun, lambda p: (m,)),
+        jacobian=_numeric(j_fun, lambda p: (m, p.size)),
         ndata=m,
     )
 
@@ -685,7 +219,7 @@ class _Evaluator:
     def residual(self, p: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         self.nfev += 1
         try:
-            r = self._c.residual(p).full().ravel()
+            r = self._c.residual(p)
         except RuntimeError:
             # CasADi raises when an evaluation fails inside (e.g. an integrator on a
             # trial point far from the data); a non-finite residual makes trf shrink its
@@ -705,21 +239,11 @@ class _Evaluator:
     def jacobian(self, p: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         self.njev += 1
         try:
-            return self._c.jacobian(p).full()
+            return self._c.jacobian(p)
         except RuntimeError:
             if not guarded:
                 raise
             return np.full((self._c.ndata, p.size), np.nan)
-
-
-def _irls_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
-    """rho'((r/f_scale)²): the weights of iteratively reweighted least squares."""
-    return LOSSES[loss][1]((r / f_scale) ** 2)
-
-
-def _column_scale(J: np.ndarray) -> np.ndarray:
-    norms = np.linalg.norm(J, axis=0)
-    return np.where(norms > 0.0, norms, 1.0)
 
 
 def _polish(
@@ -727,7 +251,7 @@ def _polish(
     p: np.ndarray,
     r: np.ndarray,
     J: np.ndarray,
-    opts: _Options,
+    opts: Options,
     lo: np.ndarray,
     hi: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -736,8 +260,8 @@ def _polish(
     previous_step = np.inf
     steps = 0
     for _ in range(_POLISH_MAX_STEPS):
-        sw = np.sqrt(_irls_weights(r, opts.loss, opts.f_scale))
-        scale = _column_scale(J)
+        sw = np.sqrt(irls_weights(r, opts.loss, opts.f_scale))
+        scale = column_scale(J)
         dz = np.linalg.lstsq((sw[:, None] * J) / scale, -sw * r, rcond=opts.rcond)[0]
         dp = dz / scale
         size = float(np.linalg.norm(dp / np.maximum(np.abs(p), np.finfo(float).tiny)))
@@ -755,12 +279,12 @@ def _polish(
             break
         p, r, J, cost, previous_step = p_new, r_new, J_new, cost_new, size
         steps += 1
-        if size < 4.0 * _EPS:
+        if size < 4.0 * EPS:
             break
     return p, r, J, steps
 
 
-def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
+def _solve(compiled: _Compiled, opts: Options) -> FitResult:
     names = opts.names
     free = opts.free
     var_names = tuple(n for n, f in zip(names, free) if f)
@@ -829,8 +353,7 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
 
     values_all = opts.p0.copy()
     values_all[free] = p
-    stats = _statistics(r, J, opts, var_names, m)
-    stderr_free, covar, correl, ident, offset, rank_text = stats
+    stats = fit_statistics(r, J, opts, var_names, m, active)
 
     t_quantile = (
         float(scipy.stats.norm.ppf(0.975))
@@ -840,9 +363,18 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
     stderr = {}
     ci95 = {}
     for name, value in zip(names, map(float, values_all)):
-        err = float(stderr_free[var_names.index(name)]) if name in var_names else np.nan
+        err = float(stats.stderr[var_names.index(name)]) if name in var_names else np.nan
         stderr[name] = err
         ci95[name] = (value - t_quantile * err, value + t_quantile * err)
+    at_bounds = tuple(n for n, a in zip(var_names, active) if a != 0)
+    beyond = {}
+    for i, (name, a) in enumerate(zip(var_names, active)):
+        if a == 0:
+            continue
+        # active = -1: on the lower bound, +1: on the upper bound; positive z = beyond it
+        bound = lo[i] if a < 0 else hi[i]
+        unconstrained = p[i] + stats.gauss_newton_step[i]
+        beyond[name] = float(-a * (bound - unconstrained) / stats.stderr[i]) if stats.stderr[i] > 0 else np.nan
 
     chisqr = float(r @ r)
     nfree = m - n_free
@@ -865,8 +397,8 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         values=types.MappingProxyType(dict(zip(names, map(float, values_all)))),
         stderr=types.MappingProxyType(stderr),
         ci95=types.MappingProxyType(ci95),
-        covar=None if covar is None else _frozen_array(covar),
-        correl=correl,
+        covar=None if stats.covar is None else frozen_array(stats.covar),
+        correl=stats.correl,
         chisqr=chisqr,
         redchi=chisqr / nfree if nfree > 0 else np.nan,
         cost=ev.cost(r),
@@ -875,12 +407,14 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         nfree=nfree,
         aic=neg2_log_likelihood + 2.0 * n_free,
         bic=neg2_log_likelihood + math.log(m) * n_free,
-        residual=_frozen_array(r),
+        residual=frozen_array(r),
         best_fit=None,
         residual_stats=residual_stats,
-        identifiability=ident,
-        unidentifiable=rank_text,
-        at_bounds=tuple(n for n, a in zip(var_names, active) if a != 0),
+        studentized=stats.studentized,
+        identifiability=stats.identifiability,
+        unidentifiable=stats.unidentifiable,
+        at_bounds=at_bounds,
+        beyond_bounds=types.MappingProxyType(beyond),
         bounds=types.MappingProxyType(
             {n: (float(a), float(b)) for n, a, b in zip(names, opts.lower, opts.upper)}
         ),
@@ -891,117 +425,13 @@ def _solve(compiled: _Compiled, opts: _Options) -> FitResult:
         njev=ev.njev,
         nfev_nonfinite=ev.nonfinite,
         polish_steps=steps,
-        relative_offset=offset,
+        relative_offset=stats.relative_offset,
         loss=opts.loss,
         f_scale=opts.f_scale,
         absolute_sigma=opts.absolute_sigma,
         method="trf(x_scale='jac')"
         + ((" + IRLS polish" if opts.loss != "linear" else " + Gauss-Newton polish") if opts.polish else ""),
     )
-
-
-def _statistics(
-    r: np.ndarray, J: np.ndarray, opts: _Options, var_names: tuple[str, ...], m: int
-) -> tuple[
-    np.ndarray,
-    np.ndarray | None,
-    Mapping[str, Mapping[str, float]] | None,
-    Identifiability,
-    float,
-    str | None,
-]:
-    """Covariance, correlations and identifiability from the SVD of the scaled Jacobian."""
-    n_free = len(var_names)
-    nan_err = np.full(n_free, np.nan)
-    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
-        ident = Identifiability(
-            singular_values=_frozen_array(np.full(n_free, np.nan)),
-            condition_number=np.nan,
-            rank=0,
-            null_directions=(),
-            correlated_pairs=(),
-            explanation="the Jacobian or residual is not finite at the final point",
-        )
-        return nan_err, None, None, ident, np.nan, None
-
-    w = _irls_weights(r, opts.loss, opts.f_scale)
-    Jw = np.sqrt(w)[:, None] * J
-    scale = _column_scale(Jw)
-    U, S, Vt = np.linalg.svd(Jw / scale, full_matrices=False)
-    rank = int(np.sum(S > opts.rcond * S[0])) if S[0] > 0.0 else 0
-    condition = float(S[0] / S[-1]) if S[-1] > 0.0 else np.inf
-
-    null_directions = []
-    parts = []
-    if rank < n_free:
-        for v in Vt[rank:]:
-            v = v * np.sign(v[np.argmax(np.abs(v))])  # largest component positive
-            comp = {n: float(c) for n, c in zip(var_names, v) if abs(c) >= 0.1}
-            null_directions.append(types.MappingProxyType(comp))
-        dirs = "; ".join(" ".join(f"{c:+.3f}·{n}" for n, c in d.items()) for d in null_directions)
-        involved = sorted({n for d in null_directions for n in d}, key=var_names.index)
-        if len(involved) == 1:
-            what = f"the residuals do not depend on {involved[0]}"
-        else:
-            what = f"the data cannot separate {', '.join(involved)}"
-        parts.append(
-            f"rank-deficient Jacobian (rank {rank} of {n_free}, scaled condition number "
-            f"{condition:.3g}): {what}; the residuals do not change along the column-scaled "
-            f"direction(s) {dirs}. Fix or reparameterise one of them."
-        )
-
-    covar = None
-    correl = None
-    stderr = nan_err
-    correlated: list[tuple[str, str, float]] = []
-    nfree = m - n_free
-    if rank == n_free and (opts.absolute_sigma or nfree > 0):
-        s2 = 1.0 if opts.absolute_sigma else float(np.sum(w * r * r) / nfree)
-        Vs = Vt.T / S
-        covar = s2 * (Vs @ Vs.T) / np.outer(scale, scale)
-        stderr = np.sqrt(np.diag(covar))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            corr = np.clip(covar / np.outer(stderr, stderr), -1.0, 1.0)
-        np.fill_diagonal(corr, 1.0)
-        correl = types.MappingProxyType(
-            {
-                a: types.MappingProxyType({b: float(corr[i, j]) for j, b in enumerate(var_names) if j != i})
-                for i, a in enumerate(var_names)
-            }
-        )
-        for i in range(n_free):
-            for j in range(i + 1, n_free):
-                if abs(corr[i, j]) > HIGH_CORRELATION:
-                    correlated.append((var_names[i], var_names[j], float(corr[i, j])))
-        if correlated:
-            parts.append(
-                "strongly correlated (|r| > "
-                f"{HIGH_CORRELATION}): "
-                + ", ".join(f"{a}/{b} ({c:+.5f})" for a, b, c in correlated)
-                + "; their standard errors are inflated by each other"
-            )
-    elif rank == n_free:
-        parts.append("no residual degrees of freedom (ndata == nvarys): the covariance is undefined")
-
-    # Bates-Watts relative offset: tangent-plane part of r over its orthogonal part.
-    Ur = U[:, :rank]
-    rw = np.sqrt(w) * r
-    tangent = Ur.T @ rw
-    normal2 = max(float(rw @ rw - tangent @ tangent), 0.0)
-    offset = (
-        math.sqrt(float(tangent @ tangent) / max(rank, 1)) / math.sqrt(normal2 / nfree)
-        if nfree > 0 and normal2 > 0.0
-        else np.nan
-    )
-    ident = Identifiability(
-        singular_values=_frozen_array(S),
-        condition_number=condition,
-        rank=rank,
-        null_directions=tuple(null_directions),
-        correlated_pairs=tuple(correlated),
-        explanation=" ".join(parts),
-    )
-    return stderr, covar, correl, ident, offset, (parts[0] if rank < n_free else None)
 
 
 # --------------------------------------------------------------------------------------
@@ -1078,7 +508,7 @@ def least_squares(
     InputError
         For invalid arguments, with a one-line message naming the argument.
     """
-    opts = _validate_options(
+    opts = validate_options(
         p0, bounds, fixed, loss, f_scale, absolute_sigma, ftol, xtol, gtol, max_nfev, polish, rcond, symbolic
     )
     compiled = _compile_residual(residual, jac, opts)
@@ -1140,67 +570,61 @@ def curve_fit(
     InputError
         For invalid arguments, with a one-line message naming the argument.
     """
-    opts = _validate_options(
+    opts = validate_options(
         p0, bounds, fixed, loss, f_scale, absolute_sigma, ftol, xtol, gtol, max_nfev, polish, rcond, symbolic
     )
-    x_arr, y_arr, sigma_arr = _validate_data(x, y, sigma)
+    x_arr, y_arr, sigma_arr = validate_data(x, y, sigma)
     n = y_arr.size
     n_free = int(opts.free.sum())
     if n < n_free:
         raise InputError(f"y: {n} observations are fewer than the {n_free} free parameters")
-    sym = _sym_type(opts.symbolic)
-    x_sym = sym.sym("x", n, 1 if x_arr.ndim == 1 else x_arr.shape[1])
-    p_sym = [sym.sym(name) for name in opts.names]
-    expr = _as_casadi(law(x_sym, types.MappingProxyType(dict(zip(opts.names, p_sym)))), sym, "law")
-    if expr.numel() == 1:
-        expr = ca.repmat(expr, n, 1)
-    elif expr.numel() != n:
-        raise InputError(f"law: returned shape {expr.shape}, expected {n} values (one per observation)")
-    model = ca.Function("model", [x_sym, ca.vertcat(*p_sym)], [ca.vec(expr)])
-
-    p_vec = sym.sym("p", len(opts.names))
-    x_num = ca.DM(x_arr.reshape(n, -1))
-    weighted = (model(x_num, p_vec) - ca.DM(y_arr)) / ca.DM(sigma_arr)
-    residual = ca.Function("curve_fit_residual", [p_vec], [weighted])
-    result = _solve(_compile_residual(residual, None, opts), opts)
+    compiled, model = _compile_law(law, x_arr, y_arr, sigma_arr, opts)
+    result = _solve(compiled, opts)
 
     p_best = np.array([result.values[name] for name in opts.names])
-    best_fit = model(x_num, ca.DM(p_best)).full().ravel()
-    return replace(result, best_fit=_frozen_array(best_fit))
+    best_fit = model(p_best)
+    return replace(result, best_fit=frozen_array(best_fit))
 
 
-def _validate_data(x: Any, y: Any, sigma: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    try:
-        y_arr = np.asarray(y, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError("y: expected an array of numbers") from None
-    if y_arr.ndim != 1 or y_arr.size == 0:
-        raise InputError(f"y: expected a non-empty 1-D array, got shape {y_arr.shape}")
+def _compile_law(law: Callable, x_arr: np.ndarray, y_arr: np.ndarray, sigma_arr: np.ndarray,
+                 opts: Options) -> tuple[_Compiled, Callable[[np.ndarray], np.ndarray]]:
+    """Residual and Jacobian of ``(law(x, p) - y) / sigma`` from a law traced on one row.
+
+    The law is traced once on a single observation; the row and its gradient (exact AD) are
+    evaluated over the data by :class:`fcopt.fit.rowmap.RowMap`. Neither the expression graph nor the time
+    to build and differentiate it grows with n; evaluations cost time and memory in
+    proportion to n. Returns the compiled residual and ``p_all -> model values``.
+    """
     n = y_arr.size
-    try:
-        x_arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError("x: expected an array of numbers") from None
-    if x_arr.ndim not in (1, 2) or x_arr.shape[0] != n:
-        hint = " (one row per observation: transpose x?)" if x_arr.ndim == 2 and x_arr.shape[1] == n else ""
-        raise InputError(f"x: expected shape ({n},) or ({n}, k) to match y, got {x_arr.shape}{hint}")
-    bad_rows = ~np.isfinite(x_arr.reshape(n, -1)).all(axis=1)
-    if bad_rows.any():
-        raise InputError(f"x: contains NaN or inf (first at row {int(np.argmax(bad_rows))})")
-    if not np.all(np.isfinite(y_arr)):
-        raise InputError(f"y: contains NaN or inf (first at index {int(np.argmax(~np.isfinite(y_arr)))})")
-    if sigma is None:
-        sigma_arr = np.ones(n)
-    else:
-        try:
-            sigma_arr = np.asarray(sigma, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError("sigma: expected a number or an array of numbers") from None
-        if sigma_arr.ndim == 0:
-            sigma_arr = np.full(n, float(sigma_arr))
-        if sigma_arr.shape != (n,):
-            raise InputError(f"sigma: expected a scalar or shape ({n},), got {sigma_arr.shape}")
-        good = np.isfinite(sigma_arr) & (sigma_arr > 0.0)
-        if not good.all():
-            raise InputError(f"sigma: must be finite and > 0 (first bad at index {int(np.argmax(~good))})")
-    return x_arr, y_arr, sigma_arr
+    k = 1 if x_arr.ndim == 1 else x_arr.shape[1]
+    sym = _sym_type(opts.symbolic)
+    x_row = sym.sym("x", k)
+    p_sym = [sym.sym(name) for name in opts.names]
+    p_row = ca.vertcat(*p_sym)
+    expr = _as_casadi(law(x_row.T, types.MappingProxyType(dict(zip(opts.names, p_sym)))), sym, "law")
+    if expr.numel() != 1:
+        raise InputError(f"law: returned shape {expr.shape} for one observation (x of shape (1, {k})), expected "
+                         f"one value per observation: the law is traced on a single row")
+    free = opts.free
+    n_free = int(free.sum())
+    # dense outputs: the buffer interface writes nonzeros only
+    value_row = ca.Function("law_row", [x_row, p_row], [ca.densify(expr)])
+    grad_row = ca.Function("law_gradient_row", [x_row, p_row],
+                           [ca.densify(ca.jacobian(expr, p_row)[:, np.flatnonzero(free).tolist()].T)])
+    data = np.ravel(x_arr.reshape(n, k), order="C")   # row after row = (k x n) column-major
+    values = RowMap(value_row, data, k, n, 1)
+    grads = RowMap(grad_row, data, k, n, n_free)
+    inv_sigma = 1.0 / sigma_arr
+    fixed_values = np.where(free, 0.0, opts.p0)
+
+    def p_all(p_free: np.ndarray) -> np.ndarray:
+        out = fixed_values.copy()
+        out[free] = p_free
+        return out
+
+    compiled = _Compiled(
+        residual=lambda p: (values(p_all(p)) - y_arr) * inv_sigma,
+        jacobian=lambda p: grads(p_all(p)).reshape(n, n_free) * inv_sigma[:, None],
+        ndata=n,
+    )
+    return compiled, values
