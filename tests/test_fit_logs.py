@@ -75,8 +75,9 @@ BAD = [
      ["row 1", "unknown column 'forse_n'", "did you mean 'force_n'"]),
     ("misspelt optional", "run", "t_s,u_v,s_m,dp_pa,v_m_per_sec\n0,1.9,0.1,300,0\n0.01,1.9,0.1,299,0\n",
      ["unknown column 'v_m_per_sec'", "did you mean 'v_m_per_s'"]),
-    ("wrong unit in name", "leakage", "dp_pa,leak_m3_per_s\n10,0.0002\n",
-     ["unknown column 'leak_m3_per_s'", "did you mean 'leak_m3_per_h'"]),
+    # (leak_m3_per_s is a column of fcopt's own simulation.csv, so it is never taken for a misspelling)
+    ("wrong unit in name", "leakage", "dp_pa,leak_m3_per_min\n10,0.0002\n",
+     ["unknown column 'leak_m3_per_min'", "did you mean 'leak_m3_per_h'"]),
     ("nan", "motor", MOTOR_ROWS.replace("80.0", "nan"), ["row 3, column force_n", "finite", "'nan'"]),
     ("inf", "motor", MOTOR_ROWS.replace("0.5,90.0", "inf,90.0"), ["row 5, column v_m_per_s", "finite"]),
     ("not a number", "motor", MOTOR_ROWS.replace("130.0", "13O.0"), ["row 4, column force_n", "not a number"]),
