@@ -32,7 +32,8 @@ def _ok(args):
 def _fails(args, code=2):
     result = runner.invoke(app, args)
     assert result.exit_code == code, (result.exit_code, result.output)
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    # progress lines ("fcopt fit: ...", printed when stderr is not a terminal) may precede the error
+    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("fcopt ")]
     assert len(lines) == 1, result.stderr            # one line, no traceback
     assert lines[0].startswith("error: ")
     assert "Traceback" not in result.output

@@ -88,7 +88,7 @@ def test_overrides_and_params_fragments(tmp_path):
     bad = _write(tmp_path, "[motor]\nalpha = 90.5\n", "fitted-bad.toml")
     with pytest.raises(ProblemFileError, match=r"fitted-bad.toml: unknown key \[motor\] alpha"):
         load_problem(ref, params_files=[bad])
-    with pytest.raises(ProblemFileError, match=r"--set: unknown key \[piston\] mass"):
+    with pytest.raises(ProblemFileError, match=r"--set piston.mass=1: unknown key \[piston\] mass"):
         load_problem(ref, overrides=["piston.mass=1"])
     with pytest.raises(ProblemFileError, match="expected KEY=VALUE"):
         parse_override("piston.mass_kg")

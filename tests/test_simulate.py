@@ -123,7 +123,9 @@ def test_cli_simulate_writes_results(tmp_path):
     prov = summary["provenance"]
     assert prov["problem_sha256"] and prov["casadi_version"] and prov["fcopt_version"]
     assert prov["discretisation"]["cells_per_volume"] == 8
-    header = (out / "simulation.csv").read_text().splitlines()[0].split(",")
+    lines = (out / "simulation.csv").read_text().splitlines()
+    header = next(line for line in lines if not line.startswith("#")).split(",")
+    assert lines[0].startswith("# fcopt ") and any(line.startswith("# problem: prototype-116") for line in lines)
     for col in ("t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
                 "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s"):
         assert col in header

@@ -14,7 +14,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import hashlib
+import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -276,6 +278,67 @@ _SECTIONS: dict[str, type] = {
 
 
 @dataclass(frozen=True)
+class ValueChange:
+    """One key changed by a ``--params`` fragment or a ``--set`` override.
+
+    ``old`` is the value before the change (the problem file's, an earlier fragment's, or the
+    schema default; None for a required key that was missing), ``new`` the value given.
+    """
+
+    key: str
+    old: Any
+    new: Any
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form."""
+        return {"key": self.key, "old": self.old, "new": self.new}
+
+
+@dataclass(frozen=True)
+class MergedSource:
+    """A source merged over the problem file: a ``--params`` fragment or the ``--set`` overrides.
+
+    Attributes
+    ----------
+    kind : "params" or "set".
+    path : the fragment's path ("--set" for overrides).
+    sha256 : SHA-256 of the fragment file ("" for overrides).
+    changes : every key it set, with the value before and after.
+    """
+
+    kind: str
+    path: str
+    sha256: str
+    changes: tuple[ValueChange, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form (for ``summary.json`` provenance)."""
+        out: dict[str, Any] = {"path": self.path}
+        if self.sha256:
+            out["sha256"] = self.sha256
+        out["changes"] = [c.to_dict() for c in self.changes]
+        return out
+
+
+#: A problem name must be a plain file name: it names the result folders.
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
+
+
+def plain_name(text: str) -> str:
+    """``text`` made a plain file name: other characters become '-', leading '.'/'-' dropped."""
+    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "-", text).lstrip(".-")[:100]
+    return cleaned or "problem"
+
+
+def _check_name(sections: Mapping[str, Any], where: str) -> None:
+    name = sections["meta"].name
+    if name and not _PLAIN_NAME.fullmatch(name):
+        raise ProblemFileError(f"{where}: [meta] name: expected a plain file name (letters, digits and . _ + -, "
+                               f"starting with a letter or digit, at most 100 characters; it names the result "
+                               f"folders), got {name!r}")
+
+
+@dataclass(frozen=True)
 class Problem:
     """A validated problem: one frozen section per component, plus where it came from."""
 
@@ -299,11 +362,27 @@ class Problem:
     source: str = ""
     sha256: str = ""
     overrides: tuple[str, ...] = ()
+    merged: tuple["MergedSource", ...] = ()
 
     @property
     def name(self) -> str:
-        """Problem name (``[meta] name`` or the file stem)."""
-        return self.meta.name or (Path(self.source).stem if self.source else "problem")
+        """Problem name (``[meta] name``, else the file stem made a plain file name)."""
+        return self.meta.name or (plain_name(Path(self.source).stem) if self.source else "problem")
+
+    @property
+    def resolved_sha256(self) -> str:
+        """SHA-256 of every value after merging fragments and overrides (canonical JSON).
+
+        Two problems with the same resolved hash are the same problem, whichever files and
+        overrides they came from; ``sha256`` is the hash of the problem file alone.
+        """
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+    @property
+    def params_fragments(self) -> tuple["MergedSource", ...]:
+        """The ``--params`` fragments merged into the problem, in order."""
+        return tuple(m for m in self.merged if m.kind == "params")
 
     def get(self, dotted_key: str) -> Any:
         """Value of ``section.key``."""
@@ -322,7 +401,7 @@ class Problem:
 def _split_key(dotted_key: str, origin: str) -> tuple[str, str]:
     parts = dotted_key.split(".")
     if len(parts) != 2:
-        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'motor.current_a'")
+        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'flow.flow_m3_per_h'")
     section, key = parts
     if section not in _SECTIONS:
         raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
@@ -375,8 +454,14 @@ def _convert(value: Any, f: dataclasses.Field, where: str) -> Any:
     return value
 
 
-def _build(raw: Mapping[str, Any], origin: str) -> dict[str, Any]:
-    """Validate a raw nested mapping into section objects (no cross-checks yet)."""
+def _build(raw: Mapping[str, Any], origin: str,
+           key_origins: Mapping[tuple[str, str], str] | None = None) -> dict[str, Any]:
+    """Validate a raw nested mapping into section objects (no cross-checks yet).
+
+    ``key_origins`` names the source of keys that did not come from ``origin`` (a
+    ``--params`` fragment, a ``--set`` override), so an error blames the right one.
+    """
+    key_origins = key_origins or {}
     for section, table in raw.items():
         if section not in _SECTIONS:
             raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
@@ -391,7 +476,7 @@ def _build(raw: Mapping[str, Any], origin: str) -> dict[str, Any]:
                 raise ProblemFileError(f"{origin}: unknown key [{section}] {key}{_suggest(key, fields)}")
         values = {}
         for name, f in fields.items():
-            where = f"{origin}: [{section}] {name}"
+            where = f"{key_origins.get((section, name), origin)}: [{section}] {name}"
             if name in table:
                 values[name] = _convert(table[name], f, where)
             elif f.default is dataclasses.MISSING:
@@ -445,7 +530,7 @@ def _parse_toml(path: Path) -> dict[str, Any]:
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``section.key=value`` (value as a TOML literal, else a bare string)."""
     if "=" not in text:
-        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. motor.current_a=8.5")
+        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. flow.flow_m3_per_h=90")
     key, value = text.split("=", 1)
     key, value = key.strip(), value.strip()
     try:
@@ -473,9 +558,14 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
     overrides : ``section.key=value`` strings (CLI ``--set``), applied last.
     params_files : TOML fragments (e.g. ``fitted.toml`` from ``fcopt fit``) merged in order
         before the overrides; each is validated against the same schema.
+
+    Every merged source is recorded in ``Problem.merged`` (path, hash, keys changed with the
+    values before and after), and an invalid value is blamed on the source that gave it.
     """
     path = Path(path)
     raw = _parse_toml(path)
+    key_origins: dict[tuple[str, str], str] = {}
+    merged: list[MergedSource] = []
     for frag in params_files:
         frag_path = Path(frag)
         frag_raw = _parse_toml(frag_path)
@@ -485,17 +575,52 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
                 raise ProblemFileError(f"{frag_path}: [{section}] must be a table of keys")
             for key, value in table.items():
                 flat[f"{section}.{key}"] = value
+        changes = _changes(raw, flat, str(frag_path))
         raw = _merge(raw, flat, str(frag_path))
+        for c in changes:
+            key_origins[tuple(c.key.split("."))] = str(frag_path)
+        merged.append(MergedSource("params", str(frag_path), hashlib.sha256(frag_path.read_bytes()).hexdigest(),
+                                   changes))
     parsed = {}
     for text in overrides:
         key, value = parse_override(text)
+        _split_key(key, f"--set {text.strip()}")
         parsed[key] = value
+        key_origins[tuple(key.split("."))] = f"--set {text.strip()}"
+    if parsed:
+        merged.append(MergedSource("set", "--set", "", _changes(raw, parsed, "--set")))
     raw = _merge(raw, parsed, "--set")
     origin = str(path)
-    sections = _build(raw, origin)
-    _cross_check(sections, origin)
+    sections = _build(raw, origin, key_origins)
+    try:
+        _cross_check(sections, origin)
+    except ProblemFileError as exc:
+        raise ProblemFileError(_blame(str(exc), key_origins)) from None
+    _check_name(sections, key_origins.get(("meta", "name"), origin))
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return Problem(**sections, source=str(path), sha256=digest, overrides=tuple(overrides))
+    return Problem(**sections, source=str(path), sha256=digest, overrides=tuple(overrides), merged=tuple(merged))
+
+
+def _changes(raw: Mapping[str, Any], dotted: Mapping[str, Any], origin: str) -> tuple[ValueChange, ...]:
+    """The keys ``dotted`` sets over ``raw``, with the values before (raw or schema default)."""
+    out = []
+    for dotted_key, value in dotted.items():
+        section, key = _split_key(dotted_key, origin)
+        table = raw.get(section, {})
+        if isinstance(table, dict) and key in table:
+            old = table[key]
+        else:
+            f = {f.name: f for f in dataclasses.fields(_SECTIONS[section])}[key]
+            old = None if f.default is dataclasses.MISSING else f.default
+        out.append(ValueChange(dotted_key, old, value))
+    return tuple(out)
+
+
+def _blame(message: str, key_origins: Mapping[tuple[str, str], str]) -> str:
+    """Add to a cross-check error which of the keys it names came from a fragment or --set."""
+    blamed = [f"{key} from {src}" for (section, key), src in key_origins.items()
+              if f"[{section}] {key}" in message or ("_" in key and re.search(rf"\b{re.escape(key)}\b", message))]
+    return f"{message} ({'; '.join(blamed)})" if blamed else message
 
 
 def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str = "override") -> Problem:
@@ -503,8 +628,10 @@ def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str 
     raw = _merge(problem.to_dict(), dotted_values, origin)
     sections = _build(raw, origin)
     _cross_check(sections, origin)
+    _check_name(sections, origin)
     extra = tuple(f"{k}={v!r}" for k, v in dotted_values.items())
-    return Problem(**sections, source=problem.source, sha256=problem.sha256, overrides=problem.overrides + extra)
+    return Problem(**sections, source=problem.source, sha256=problem.sha256, overrides=problem.overrides + extra,
+                   merged=problem.merged)
 
 
 def schema_markdown() -> str:

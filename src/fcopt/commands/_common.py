@@ -1,18 +1,26 @@
-"""Shared pieces of the CLI commands: error handling, option types, loading, printing."""
+"""Shared pieces of the CLI commands: error handling, option types, loading, printing.
+
+Output streams: tables and the result line go to stdout; progress, warnings and errors to
+stderr. ``--json`` prints the summary object (with the result folder under ``"results"``) on
+stdout and nothing else there. ``-q`` prints the result line only. The result line is
+printed as plain text and never wrapped. On a terminal, progress is a live display; when
+stderr is not a terminal (CI, pipes, logs) it is one plain line per stage.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import functools
+import json
 import os
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from fcopt import interrupt
 from fcopt.errors import FcoptError
 
 console = Console()
@@ -21,39 +29,54 @@ err_console = Console(stderr=True)
 ProblemArg = Annotated[Path, typer.Argument(help="Problem file (TOML), e.g. problems/prototype-116.toml",
                                             show_default=False)]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Result folder (new or empty); default "
-                                                "results/<problem>-<command>-<timestamp>")]
-SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a problem key: section.key=value "
-                                                     "(repeatable)")]
+                                                "results/<problem>-<command>-<UTC time>-<hash>")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a problem key: section.key=value, "
+                                                     "e.g. flow.flow_m3_per_h=90 (repeatable)")]
 ParamsOpt = Annotated[Optional[list[Path]], typer.Option("--params", help="Merge a TOML fragment (e.g. fitted.toml "
                                                          "from `fcopt fit`) into the problem (repeatable)")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print only the result line")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout (nothing else on "
+                                       "stdout); the result folder is under \"results\"")]
+
+#: Largest simulation.csv (estimated) written without a warning, and the refused size.
+WARN_OUTPUT_BYTES = 100e6
+MAX_OUTPUT_ROWS = 2_000_000
 
 
 def handle_errors(fn):
-    """Map fcopt errors to one stderr line and their exit code (no traceback)."""
+    """Map fcopt errors to one stderr line and their exit code (no traceback); Ctrl-C to 130."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except typer.Exit:
-            raise
-        except FcoptError as exc:
-            if os.environ.get("FCOPT_DEBUG"):
+        with interrupt.handling():
+            try:
+                return fn(*args, **kwargs)
+            except typer.Exit:
                 raise
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-            raise typer.Exit(exc.exit_code) from None
-        except KeyboardInterrupt:
-            err_console.print("error: interrupted", highlight=False)
-            raise typer.Exit(130) from None
-        except Exception as exc:  # unexpected: still one line, exit code 1
-            if os.environ.get("FCOPT_DEBUG"):
-                raise
-            err_console.print(f"[bold red]error:[/] unexpected failure: {type(exc).__name__}: {escape(str(exc))} "
-                              f"(set FCOPT_DEBUG=1 for a traceback)", highlight=False, soft_wrap=True)
-            raise typer.Exit(1) from None
+            except KeyboardInterrupt:
+                _interrupted()
+            except FcoptError as exc:
+                if interrupt.requested():   # a failure caused by Ctrl-C inside compiled code
+                    _interrupted()
+                if os.environ.get("FCOPT_DEBUG"):
+                    raise
+                err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+                raise typer.Exit(exc.exit_code) from None
+            except Exception as exc:  # unexpected: still one line, exit code 1
+                if interrupt.requested():
+                    _interrupted()
+                if os.environ.get("FCOPT_DEBUG"):
+                    raise
+                err_console.print(f"[bold red]error:[/] unexpected failure: {type(exc).__name__}: {escape(str(exc))} "
+                                  f"(set FCOPT_DEBUG=1 for a traceback)", highlight=False, soft_wrap=True)
+                raise typer.Exit(1) from None
 
     return wrapper
+
+
+def _interrupted():
+    typer.echo("interrupted", err=True)
+    raise typer.Exit(130) from None
 
 
 def load(problem: Path, set_: list[str] | None, params: list[Path] | None):
@@ -63,13 +86,59 @@ def load(problem: Path, set_: list[str] | None, params: list[Path] | None):
     return load_problem(problem, overrides=set_ or (), params_files=params or ())
 
 
-def out_dir(out: Path | None, problem_name: str, command: str) -> Path:
-    """The result folder: given (must be new or empty) or a fresh default."""
-    from fcopt.results import check_out_dir, default_out_dir
+def claim_folder(out: Path | None, command: str, problem=None, *, name: str | None = None, identity=()):
+    """Claim the result folder before any work (exit code 2 if it cannot be written).
 
-    path = out if out is not None else default_out_dir(problem_name, command)
-    check_out_dir(path)
-    return path
+    The default name carries a hash of the resolved problem, its fragments and overrides,
+    the command and ``identity`` (e.g. the logs of a fit), so runs started in the same second
+    with different inputs get different names; equal ones get a suffix.
+    """
+    from fcopt.results import ResultFolder, run_digest
+
+    parts: list[Any] = [command, *identity]
+    if problem is not None:
+        parts += [problem.resolved_sha256, *problem.overrides, *(m.sha256 for m in problem.params_fragments)]
+    return ResultFolder.claim(out, problem_name=name or (problem.name if problem is not None else "run"),
+                              command=command, digest=run_digest(*parts))
+
+
+def result_line(text: str) -> None:
+    """The machine-readable result line: plain, never wrapped."""
+    typer.echo(text)
+
+
+def print_json(folder: Path, summary_file: str = "summary.json") -> None:
+    """The run's summary file as one JSON object on stdout, the result folder under ``"results"``."""
+    data = json.loads((Path(folder) / summary_file).read_text(encoding="utf-8"))
+    typer.echo(json.dumps({"results": str(folder), **data}, indent=2))
+
+
+def warn(message: str) -> None:
+    """A one-line warning on stderr."""
+    err_console.print(f"[bold yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def check_output_size(problem, *, columns: int, what: str = "simulation.csv", runs: int = 1) -> None:
+    """Refuse or warn about a huge output grid (``[simulation] output_step_s`` against duration)."""
+    from fcopt.errors import OptionError
+
+    sim = problem.simulation
+    rows = sim.duration_s / sim.output_step_s + 1
+    size = rows * columns * 22.0 * runs      # ~22 characters a value at full precision
+    memory = rows * 70 * 8.0                 # states and outputs held as float64 per run
+    step = f"[simulation] output_step_s = {sim.output_step_s:g} s over duration_s = {sim.duration_s:g} s"
+    if rows > MAX_OUTPUT_ROWS:
+        raise OptionError(f"{step}: {rows:.3g} output samples (limit {MAX_OUTPUT_ROWS:.0e}; {what} would be "
+                          f"~{_bytes(size)}, ~{_bytes(memory)} in memory); choose a larger output_step_s")
+    if size > WARN_OUTPUT_BYTES:
+        warn(f"{step}: {rows:.3g} output samples; {what} will be ~{_bytes(size)} (and ~{_bytes(memory)} in memory)")
+
+
+def _bytes(n: float) -> str:
+    for unit, factor in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= factor:
+            return f"{n / factor:.1f} {unit}"
+    return f"{n:.0f} B"
 
 
 def figures_table(title: str, rows: list[tuple[str, str]]) -> Table:
@@ -82,6 +151,38 @@ def figures_table(title: str, rows: list[tuple[str, str]]) -> Table:
     return table
 
 
-def status(message: str, quiet: bool):
-    """A spinner while work runs (nothing when quiet)."""
-    return contextlib.nullcontext() if quiet else console.status(message, spinner="dots")
+class Stages:
+    """Progress of a command on stderr: a spinner on a terminal, else one plain line a stage.
+
+    ``stage(text)`` starts a stage; nothing is shown when ``quiet``.
+    """
+
+    def __init__(self, command: str, quiet: bool):
+        self.command = command
+        self.quiet = quiet
+        self.interactive = err_console.is_terminal
+        self._status = None
+        self.current = ""
+
+    def __enter__(self) -> "Stages":
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        if self._status is not None:
+            self._status.__exit__(*exc)
+            self._status = None
+        return False
+
+    def stage(self, text: str) -> None:
+        """Announce a stage (a new line when not on a terminal, only if it changed)."""
+        if self.quiet or text == self.current:
+            return
+        self.current = text
+        if not self.interactive:
+            typer.echo(f"fcopt {self.command}: {text}", err=True)
+            return
+        if self._status is None:
+            self._status = err_console.status(escape(text), spinner="dots")
+            self._status.__enter__()
+        else:
+            self._status.update(escape(text))

@@ -9,8 +9,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, QuietOpt, SetOpt, console, figures_table, handle_errors,
-                                    load, out_dir, status)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, QuietOpt, SetOpt, Stages, claim_folder, console,
+                                    figures_table, handle_errors, load, print_json, result_line)
 from fcopt.errors import InputError
 
 
@@ -81,6 +81,7 @@ def fit(
     t_max: Annotated[Optional[float], typer.Option("--t-max-s", help="Dynamic: fit samples up to this time only")]
     = None,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Fit motor, leakage, turbine-meter or plant coefficients to rig logs.
 
@@ -99,9 +100,11 @@ def fit(
     kind_name = kind.value
     log_kind = "run" if kind is FitKind.dynamic else kind_name
     runs = read_logs(logs, log_kind)
-    folder = out_dir(out, prob.name if prob is not None else Path(logs[0]).stem, f"fit-{kind_name}")
     starts = _pairs(start, "--start")
-    with status(f"fitting {kind_name} ...", quiet):
+    folder = claim_folder(out, f"fit-{kind_name}", prob, name=None if prob is not None else Path(logs[0]).stem,
+                          identity=tuple(log.sha256 for log in runs))
+    with folder, Stages("fit", quiet) as stages:
+        stages.stage(f"fitting {kind_name} ...")
         if kind is FitKind.dynamic:
             from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicOptions, fit_dynamic
 
@@ -125,17 +128,21 @@ def fit(
                             start=starts or None)
         for f in fits:
             check_fit(f)
-    wall = time.perf_counter() - t0
-    write_fit_folder(folder, fits, kind=kind_name, problem=prob, wall_time_s=wall,
-                     plots=lambda tmp: save_fit_plots(fits, tmp))
+        wall = time.perf_counter() - t0
+        stages.stage("writing results")
+        write_fit_folder(folder.path, fits, kind=kind_name, problem=prob, wall_time_s=wall,
+                         plots=lambda tmp: save_fit_plots(fits, tmp))
     keys = fitted_parameters(fits)
+    if json_:
+        print_json(folder.path, "fit.json")
+        return
     if not quiet:
         for f in fits:
             console.print(f.report(), highlight=False, markup=False)
         rows = [(k, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit}") for k, p in keys.items()]
         rows += [(p.name, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit} (no problem key)") for f in fits for p in f.extra]
         console.print(figures_table(f"fcopt fit {kind_name}: {', '.join(f.name for f in fits)}", rows))
-    console.print(f"fitted={len(keys)} wall_s={wall:.2f} results={folder}")
+    result_line(f"fitted={len(keys)} wall_s={wall:.2f} results={folder.path}")
 
 
 def register(app: typer.Typer) -> None:

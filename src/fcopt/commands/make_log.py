@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table,
-                                    handle_errors, load, out_dir, status)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, Stages, claim_folder,
+                                    console, figures_table, handle_errors, load, print_json, result_line, warn)
 from fcopt.errors import InputError
 
 
@@ -55,22 +55,34 @@ def make_log(
                                                     "s_m,u_v)")] = None,
     output_step: Annotated[float, typer.Option("--output-step-s", help="run: sampling interval")] = 0.01,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Write synthetic logs in the formats of docs/logs.md, made with the model's own laws.
 
     The problem (with --set/--params) is the truth; make-log.json records it with the noise.
     """
     from fcopt.fit import synthetic
-    from fcopt.results import provenance, write_json, write_result_folder
+    from fcopt.results import provenance, write_json
 
     prob = load(problem, set_, params)
     levels = _noise(noise)
-    folder = out_dir(out, prob.name, f"make-log-{kind.value}")
     if kind is not LogKind.run and (constant_voltage or voltage is not None):
         raise InputError("--constant-voltage/--voltage: options of --kind run")
     if kind is not LogKind.motor and with_current:
         raise InputError("--with-current: an option of --kind motor")
-    with status(f"synthesising {kind.value} log ...", quiet):
+    if constant_voltage and voltage is not None:
+        raise InputError("--constant-voltage and --voltage: give one of them, not both")
+    if not output_step > 0:
+        raise InputError(f"--output-step-s {output_step:g}: expected a sampling interval > 0 s")
+    if kind is LogKind.run and prob.simulation.duration_s / output_step > 2e6:
+        raise InputError(f"--output-step-s {output_step:g}: {prob.simulation.duration_s / output_step:.3g} rows over "
+                         f"[simulation] duration_s = {prob.simulation.duration_s:g} s (limit 2e6); choose a larger "
+                         f"sampling interval")
+    folder = claim_folder(out, f"make-log-{kind.value}", prob,
+                          identity=(seed, with_current, output_step, *(noise or ()), *(constant_voltage or ()),
+                                    str(voltage or "")))
+    with folder, Stages("make-log", quiet) as stages:
+        stages.stage(f"synthesising {kind.value} log ...")
         if kind is LogKind.motor:
             made = [synthetic.motor_log(prob, with_current=with_current, noise=levels, rng=seed)]
         elif kind is LogKind.leakage:
@@ -80,14 +92,15 @@ def make_log(
             made = [synthetic.turbine_log(prob, noise=levels, rng=seed)]
         else:
             from fcopt.plant import build_plant
-            from fcopt.simulate import ConstantVoltage, read_voltage_profile
+            from fcopt.simulate import ConstantVoltage, profile_warnings, read_voltage_profile
 
-            if constant_voltage and voltage is not None:
-                raise InputError("--constant-voltage and --voltage: give one of them, not both")
             inv = prob.inverter
             if voltage is not None:
                 schedules = [read_voltage_profile(voltage, min_voltage_v=inv.min_voltage_v,
                                                   max_voltage_v=inv.max_voltage_v)]
+                for note in profile_warnings(schedules[0], slew_rate_v_per_s=inv.slew_rate_v_per_s,
+                                             start_position_m=prob.cylinder.start_position_m):
+                    warn(note)
             else:
                 volts = constant_voltage or [prob.baseline.voltage_v]
                 for u in volts:
@@ -100,19 +113,22 @@ def make_log(
                                       name="run" if len(schedules) == 1 else f"run-{k + 1}")
                     for k, sch in enumerate(schedules)]
 
-    def write(tmp: Path):
-        for lg in made:
-            lg.write(tmp)
-        write_json(tmp / "make-log.json", {"command": "make-log", "kind": kind.value, "seed": seed,
-                                           "logs": [lg.describe() for lg in made],
-                                           "provenance": provenance(prob)})
+        def write(tmp: Path):
+            for lg in made:
+                lg.write(tmp)
+            write_json(tmp / "make-log.json", {"command": "make-log", "kind": kind.value, "seed": seed,
+                                               "logs": [lg.describe() for lg in made],
+                                               "provenance": provenance(prob)})
 
-    write_result_folder(folder, write)
+        folder.commit(write)
+    if json_:
+        print_json(folder.path, "make-log.json")
+        return
     if not quiet:
         console.print(figures_table(f"fcopt make-log {prob.name} --kind {kind.value}", [
             (f"{lg.name}.csv", f"{len(next(iter(lg.columns.values())))} rows: {', '.join(lg.columns)}")
             for lg in made]))
-    console.print(f"logs={len(made)} results={folder}")
+    result_line(f"logs={len(made)} results={folder.path}")
 
 
 def register(app: typer.Typer) -> None:

@@ -10,8 +10,9 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table,
-                                    handle_errors, load, out_dir)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, check_output_size,
+                                    claim_folder, console, err_console, figures_table, handle_errors, load, print_json,
+                                    result_line)
 from fcopt.errors import VerificationError
 
 
@@ -23,18 +24,22 @@ class Method(str, Enum):
 
 
 class _ProgressView:
-    """Live display: stages, the shooting search, IPOPT iterations."""
+    """Progress on stderr: a live display of stages and IPOPT iterations on a terminal, else
+    one plain line per stage (and every 20th IPOPT iteration)."""
+
+    #: IPOPT iterations between two plain progress lines.
+    PLAIN_EVERY = 20
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
+        self.interactive = err_console.is_terminal
         self.stage = "starting"
-        self.lines: list[str] = []
         self.iterations: list[tuple] = []
         self.live = None
 
     def __enter__(self):
-        if not self.quiet:
-            self.live = Live(self._render(), console=console, refresh_per_second=8, transient=True)
+        if not self.quiet and self.interactive:
+            self.live = Live(self._render(), console=err_console, refresh_per_second=8, transient=True)
             self.live.__enter__()
         return self
 
@@ -44,18 +49,27 @@ class _ProgressView:
         return False
 
     def __call__(self, stage: str, info: dict) -> None:
+        previous = self.stage
         if stage == "ipopt":
             self.iterations.append((info.get("iter"), info.get("objective"), info.get("inf_pr"), info.get("inf_du"),
                                     info.get("mu")))
+            k = info.get("iter") or 0
+            if not self.quiet and not self.interactive and k % self.PLAIN_EVERY == 0:
+                typer.echo(f"fcopt optimize: ipopt iteration {k}: objective {info.get('objective'):.6g}, "
+                           f"inf_pr {info.get('inf_pr'):.2e}, inf_du {info.get('inf_du'):.2e}", err=True)
         elif stage == "shooting":
             self.stage = (f"shooting search: {info['simulations']}/{info['budget']} simulations, best "
                           f"{info['best_s']:.3f} s")
         else:
-            text = {"baseline": "simulating the baseline", "best-constant": "searching the best constant voltage",
-                    "verify": "verifying by simulation (problem grid, finer grid, profile by position)"}.get(stage)
+            text = {"baseline": "simulating the baseline",
+                    "best-constant": "searching the best constant voltage over the inverter range",
+                    "verify": "verifying by simulation (problem grid, finer grid, profile by position)",
+                    "writing": "writing results"}.get(stage)
             self.stage = text or f"{stage}: {info.get('message', info.get('stage', ''))}"
         if self.live is not None:
             self.live.update(self._render())
+        elif not self.quiet and stage not in ("ipopt", "shooting") and self.stage != previous:
+            typer.echo(f"fcopt optimize: {self.stage}", err=True)
 
     def _render(self):
         table = Table(title=self.stage, title_justify="left", show_edge=False)
@@ -85,52 +99,86 @@ def optimize(
                                                  "(and a 1 Pa wider margin) while verification fails")] = 2,
     set_: SetOpt = None,
     params: ParamsOpt = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also print the verification runs and the "
+                                          "solver figures")] = False,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Find the control-voltage profile that keeps |dp| <= dp_max longest; verify it by simulation."""
+    from fcopt.design.collocation import check_options
     from fcopt.design.optimize import optimize_problem
     from fcopt.plots import save_optimize_plots
-    from fcopt.results import write_result_folder
+    from fcopt.simulate import CSV_COLUMNS
 
     prob = load(problem, set_, params)
-    folder = out_dir(out, prob.name, "optimize")
-    with _ProgressView(quiet) as view:
-        options = ({"max_simulations": shooting_budget} if method is Method.shooting else
-                   {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa,
-                    "max_refinements": max_refinements})
-        result = optimize_problem(prob, method=method.value, progress=view, options=options)
+    options = ({"max_simulations": shooting_budget} if method is Method.shooting else
+               {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa,
+                "max_refinements": max_refinements})
+    if method is Method.collocation:
+        check_options(options)
+    check_output_size(prob, columns=len(CSV_COLUMNS), what="trajectory.csv and baseline.csv", runs=2)
+    with claim_folder(out, "optimize", prob) as folder:
+        with _ProgressView(quiet) as view:
+            result = optimize_problem(prob, method=method.value, progress=view, options=options)
+            view("writing", {})
 
-    def write(tmp: Path):
-        result.write(tmp)
-        save_optimize_plots(result, tmp)
+            def write(tmp: Path):
+                result.write(tmp, run=folder.name)
+                save_optimize_plots(result, tmp)
 
-    write_result_folder(folder, write)
+            folder.commit(write)
     s = result.summary()
-    if not quiet:
-        rows = [
-            ("measuring time", f"{result.measuring_time_s:.3f} s  ({'verified' if result.verified else 'NOT VERIFIED'}"
-                               f" by simulation, |Δp| ≤ {prob.limits.dp_max_pa:g} Pa)"),
-            ("best constant voltage", f"{result.best_constant.voltage_v:.3f} V: "
-                                      f"{result.best_constant.measuring_time_s:.3f} s  (gain "
-                                      f"{s['gain_vs_best_constant']:.2f}x)"),
-            ("baseline", f"{prob.baseline.voltage_v:g} V: {result.baseline.measuring_time_s:.3f} s"),
-            ("kinematic bound", f"{result.bound.bound_s:.3f} s at the gas velocity "
-                                f"({100 * s['fraction_of_kinematic_bound']:.1f} % reached); "
-                                f"{result.bound.bound_with_leak_s:.3f} s with leakage at the band edge"),
-            ("max |Δp| in window", f"{s['max_abs_dp_window_pa']:.2f} Pa"),
-        ]
-        for run in result.verification.runs:
-            rows.append((f"check: {run.label}", f"{run.measuring_time_s:.4f} s"))
-        for key in ("status", "iterations", "build_time_s", "solve_time_s", "n_variables", "n_simulations"):
-            if key in result.solver:
-                value = result.solver[key]
-                rows.append((key.replace("_", " "), f"{value:.2f}" if isinstance(value, float) else str(value)))
-        rows.append(("wall time", f"{result.wall_time_s:.1f} s"))
-        console.print(figures_table(f"fcopt optimize {prob.name} (--method {method.value})", rows))
-    console.print(f"measuring_time_s={result.measuring_time_s:.4f} verified={str(result.verified).lower()} "
-                  f"results={folder}")
+    if json_:
+        print_json(folder.path)
+    elif not quiet:
+        _print_tables(result, s, prob, method, verbose)
+    if not json_:
+        result_line(f"measuring_time_s={result.measuring_time_s:.4f} verified={str(result.verified).lower()} "
+                    f"results={folder.path}")
     if not result.verified:
-        raise VerificationError(f"optimum not verified: {result.verification.message} (results kept in {folder})")
+        raise VerificationError(f"optimum not verified: {result.verification.message} (results kept in "
+                                f"{folder.path})")
+
+
+def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
+    """The figures a metrologist decides on; with ``verbose`` the checks and solver figures."""
+    w = result.simulation.window
+    best = result.best_constant
+    verdict = ("verified" if result.verified else "NOT VERIFIED") + " by simulation"
+    gain_base = s["gain_vs_baseline"]
+    edge = f", at the {best.search_edge} of the inverter range" if getattr(best, "search_edge", "") else ""
+    rows = [
+        ("measuring time", f"{result.measuring_time_s:.3f} s  ({verdict}, |Δp| ≤ {prob.limits.dp_max_pa:g} Pa)"),
+        ("gain vs best constant", f"{s['gain_vs_best_constant']:.2f}×  ({best.voltage_v:.3f} V: "
+                                  f"{best.measuring_time_s:.3f} s{edge})"),
+        ("gain vs baseline", (f"{gain_base:.2f}×" if gain_base is not None else "–")
+         + f"  ({prob.baseline.voltage_v:g} V: {result.baseline.measuring_time_s:.3f} s)"),
+        ("window", f"{w.start_s:.3f} s .. {w.end_s:.3f} s, s = {w.start_position_m:.3f} .. {w.end_position_m:.3f} m, "
+                   f"ended by {w.end_reason}; max |Δp| {w.max_abs_dp_pa:.2f} Pa" if w.duration_s > 0 else
+         "never in band"),
+        ("inverter input", "profile_position.csv (voltage by piston position); by time: profile_time.csv"),
+        ("kinematic bound", f"{result.bound.bound_s:.3f} s ({100 * s['fraction_of_kinematic_bound']:.1f} % reached); "
+                            f"{result.bound.bound_with_leak_s:.3f} s with leakage at the band edge"
+         if s["fraction_of_kinematic_bound"] is not None else "–"),
+    ]
+    if not result.verified:
+        rows.append(("verification", result.verification.message))
+    console.print(figures_table(f"fcopt optimize {prob.name} (--method {method.value})", rows))
+    if not verbose:
+        console.print(f"wall time {result.wall_time_s:.1f} s; --verbose for the verification runs and the solver "
+                      f"figures", highlight=False, soft_wrap=True)
+        return
+    rows = [(f"check: {run.label}", f"{run.measuring_time_s:.4f} s, max |Δp| {run.max_abs_dp_window_pa:.2f} Pa")
+            for run in result.verification.runs]
+    rows.append(("spread of the checks", f"{100 * result.verification.spread:.3f} % (tolerance "
+                                         f"{100 * result.verification.tolerance:g} %)"))
+    for key in ("status", "iterations", "refinements", "build_time_s", "solve_time_s", "n_variables",
+                "n_constraints", "predicted_measuring_time_s", "max_abs_dp_between_nodes_pa", "n_simulations"):
+        if key in result.solver:
+            value = result.solver[key]
+            rows.append((key.replace("_", " "), f"{value:.4g}" if isinstance(value, float) else str(value)))
+    rows.append(("wall time", f"{result.wall_time_s:.1f} s"))
+    console.print(figures_table("verification and solver", rows))
 
 
 def register(app: typer.Typer) -> None:

@@ -11,8 +11,8 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, err_console,
-                                    handle_errors, load, out_dir)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, check_output_size,
+                                    claim_folder, console, err_console, handle_errors, load, print_json, result_line)
 from fcopt.errors import InputError
 
 
@@ -28,12 +28,13 @@ def verify(
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Verify the plant model: tolerances, grids, the paper's Figs. 6-8, initial states, a second integrator.
 
     Writes verification.json, verification.md and PNG plots; exits 3 if a check fails.
     """
-    from fcopt.results import write_result_folder
+    from fcopt.results import write_json
     from fcopt.studies import verification
 
     keys = None
@@ -44,34 +45,44 @@ def verify(
             raise InputError(f"--study {unknown[0]}: unknown study; expected one of "
                              f"{', '.join(verification.STUDY_KEYS)}")
     prob = load(problem, set_, params)
-    folder = out_dir(out, prob.name, "verify")
-    with Progress(TextColumn("[bold]verify[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.description}"), console=console, transient=True, disable=quiet) as bar:
-        task = bar.add_task("building ...", total=None)
+    check_output_size(prob, columns=70, what="the simulations held in memory")
+    with claim_folder(out, "verify", prob, identity=(quick, *(keys or ()))) as folder:
+        interactive = err_console.is_terminal
+        with Progress(TextColumn("[bold]verify[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TextColumn("{task.description}"), console=err_console, transient=True,
+                      disable=quiet or not interactive) as bar:
+            task = bar.add_task("building ...", total=None)
+            last = {"tenth": -1}
 
-        def progress(done: int, total: int, label: str) -> None:
-            bar.update(task, completed=done, total=total, description=escape(label))
+            def progress(done: int, total: int, label: str) -> None:
+                bar.update(task, completed=done, total=total, description=escape(label))
+                # without a terminal: a plain line at every tenth of the runs
+                tenth = 10 * done // max(total, 1)
+                if not quiet and not interactive and tenth != last["tenth"]:
+                    last["tenth"] = tenth
+                    typer.echo(f"fcopt verify: {done}/{total} runs (last: {label})", err=True)
 
-        report = verification.run_verification(prob, quick=quick, studies=keys, progress=progress)
+            report = verification.run_verification(prob, quick=quick, studies=keys, progress=progress)
 
-    def write(tmp: Path):
-        from fcopt.results import write_json
+        def write(tmp: Path):
+            write_json(tmp / "verification.json", report.summary())
+            (tmp / "verification.md").write_text(report.markdown(), encoding="utf-8")
+            save_verification_plots(report, tmp)
 
-        write_json(tmp / "verification.json", report.summary())
-        (tmp / "verification.md").write_text(report.markdown(), encoding="utf-8")
-        save_verification_plots(report, tmp)
-
-    write_result_folder(folder, write)
-    if not quiet:
-        table = Table(title=f"fcopt verify {prob.name}{' (quick)' if quick else ''}", title_justify="left")
-        for col in ("check", "value", "limit", "result"):
-            table.add_column(col, justify="right" if col in ("value", "limit") else "left")
-        for c in report.checks:
-            table.add_row(c.name, f"{c.value:.3g}", f"{c.limit:.3g}", "pass" if c.passed else "[bold red]FAIL[/]")
-        console.print(table)
+        folder.commit(write)
     failed = report.failed
-    console.print(f"verification: {len(report.checks) - len(failed)}/{len(report.checks)} checks pass, "
-                  f"{report.wall_time_s:.1f} s, results={folder}", highlight=False, soft_wrap=True)
+    if json_:
+        print_json(folder.path, "verification.json")
+    else:
+        if not quiet:
+            table = Table(title=f"fcopt verify {prob.name}{' (quick)' if quick else ''}", title_justify="left")
+            for col in ("check", "value", "limit", "result"):
+                table.add_column(col, justify="right" if col in ("value", "limit") else "left")
+            for c in report.checks:
+                table.add_row(c.name, f"{c.value:.3g}", f"{c.limit:.3g}", "pass" if c.passed else "[bold red]FAIL[/]")
+            console.print(table)
+        result_line(f"verification: {len(report.checks) - len(failed)}/{len(report.checks)} checks pass, "
+                    f"{report.wall_time_s:.1f} s, results={folder.path}")
     if failed:
         err_console.print(f"[bold red]error:[/] verification failed: {escape('; '.join(c.name for c in failed))}",
                           highlight=False, soft_wrap=True)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -13,51 +13,91 @@ from fcopt.simulate import ConstantVoltage
 
 @dataclass(frozen=True)
 class ConstantVoltageResult:
-    """Measuring time at a constant control voltage."""
+    """Measuring time at a constant control voltage (``scan``: simulated on the coarse scan's
+    output grid, not a candidate for the reported best)."""
 
     voltage_v: float
     measuring_time_s: float
+    scan: bool = False
 
 
 @dataclass(frozen=True)
 class BestConstantVoltage:
-    """The best constant voltage found by a 1-D search.
+    """The best constant voltage found by a 1-D search over the inverter range.
 
     Attributes
     ----------
     voltage_v, measuring_time_s : the best point.
-    evaluations : every (voltage, measuring time) simulated, in order.
+    evaluations : every (voltage, measuring time) simulated, in order (the coarse scan is
+        simulated with a coarser output grid, see :func:`best_constant_voltage`).
+    search_range_v : the voltages searched (the inverter range unless restricted).
+    search_edge : "lower end" or "upper end" when the best value lies at an end of the
+        searched range (a longer time may lie beyond it), else "".
     """
 
     voltage_v: float
     measuring_time_s: float
     evaluations: tuple[ConstantVoltageResult, ...]
+    search_range_v: tuple[float, float] = (float("nan"), float("nan"))
+    search_edge: str = ""
 
 
-def best_constant_voltage(runs: RigRuns, *, centre_v: float | None = None, half_width_v: float = 0.3,
-                          coarse_points: int = 13, refine_tol_v: float = 2e-3) -> BestConstantVoltage:
-    """Maximise the measuring time over constant voltages.
+#: Output step of the coarse scan: the window edges move by well under 1 ms against the
+#: problem's 2 ms grid, enough to choose the bracket, at a third of the cost of a run.
+SCAN_OUTPUT_STEP_S = 0.01
 
-    The measuring time is piecewise smooth in U and jumps where the longest window changes, so
-    a coarse grid over ``centre +- half_width`` (clipped to the inverter range) picks the best
-    bracket and a golden-section search refines inside it to ``refine_tol_v``.
+
+def best_constant_voltage(runs: RigRuns, *, lower_v: float | None = None, upper_v: float | None = None,
+                          coarse_step_v: float = 0.1, fine_step_v: float = 0.02,
+                          refine_tol_v: float = 2e-3) -> BestConstantVoltage:
+    """Maximise the measuring time over constant voltages in ``[lower_v, upper_v]``.
+
+    The default range is the inverter's, ``[min_voltage_v, max_voltage_v]``. The measuring
+    time is non-zero only on a narrow band of voltages (a few tenths of a volt), piecewise
+    smooth, and jumps where the condition that ends the window changes. So: a coarse grid
+    over the whole range (step <= ``coarse_step_v``, simulated with a 10 ms output grid)
+    finds the band, a grid of step ``fine_step_v`` over the best coarse bracket and a
+    golden-section search around the best of it refine to ``refine_tol_v``. Only the
+    refinement's runs, on the problem's output grid, can be the reported best.
     """
-    prob = runs.problem
-    lo_lim, hi_lim = prob.inverter.min_voltage_v, prob.inverter.max_voltage_v
-    centre = prob.baseline.voltage_v if centre_v is None else centre_v
-    grid = np.linspace(max(lo_lim, centre - half_width_v), min(hi_lim, centre + half_width_v), coarse_points)
-    evals: list[ConstantVoltageResult] = []
+    from fcopt.errors import SolverError
+    from fcopt.simulate import Simulator, simulate_problem
 
-    def f(u: float) -> float:
-        t = runs.measuring_time(ConstantVoltage(float(u)))
-        evals.append(ConstantVoltageResult(float(u), t))
+    prob = runs.problem
+    lo_lim = prob.inverter.min_voltage_v if lower_v is None else max(lower_v, prob.inverter.min_voltage_v)
+    hi_lim = prob.inverter.max_voltage_v if upper_v is None else min(upper_v, prob.inverter.max_voltage_v)
+    evals: list[ConstantVoltageResult] = []
+    scan_options = replace(runs.options, output_step_s=max(runs.options.output_step_s, SCAN_OUTPUT_STEP_S))
+    scan_sim = Simulator(runs.plant, ConstantVoltage(lo_lim), scan_options)
+
+    def scan(u: float) -> float:
+        try:
+            t = simulate_problem(prob, ConstantVoltage(float(u)), simulator=scan_sim, initial=runs.initial,
+                                 p=runs.p).measuring_time_s
+        except SolverError:
+            t = 0.0
+        evals.append(ConstantVoltageResult(float(u), t, scan=True))
         return t
 
-    values = [f(u) for u in grid]
+    refined: list[ConstantVoltageResult] = []
+
+    def f(u: float) -> float:
+        u = float(min(max(u, lo_lim), hi_lim))
+        t = runs.measuring_time(ConstantVoltage(u))
+        evals.append(ConstantVoltageResult(u, t))
+        refined.append(evals[-1])
+        return t
+
+    n = max(2, int(math.ceil((hi_lim - lo_lim) / coarse_step_v - 1e-9)) + 1)
+    grid = np.linspace(lo_lim, hi_lim, n)
+    values = np.array([scan(u) for u in grid])
     k = int(np.argmax(values))
-    a = grid[max(k - 1, 0)]
-    b = grid[min(k + 1, grid.size - 1)]
-    # golden section on [a, b] (maximisation), keeping the coarse best as a fallback
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, n - 1)]
+    fine = np.linspace(a, b, max(3, int(math.ceil((b - a) / fine_step_v - 1e-9)) + 1))
+    fine_values = [f(u) for u in fine]
+    j = int(np.argmax(fine_values))
+    a, b = fine[max(j - 1, 0)], fine[min(j + 1, fine.size - 1)]
+    # golden section on [a, b] (maximisation); every point simulated counts
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
     fc, fd = f(c), f(d)
@@ -70,8 +110,15 @@ def best_constant_voltage(runs: RigRuns, *, centre_v: float | None = None, half_
             a, c, fc = c, d, fd
             d = a + g * (b - a)
             fd = f(d)
-    best = max(evals, key=lambda e: e.measuring_time_s)
-    return BestConstantVoltage(best.voltage_v, best.measuring_time_s, tuple(evals))
+    best = max(refined, key=lambda e: e.measuring_time_s)
+    edge = ""
+    if best.measuring_time_s > 0:
+        if k == 0 and best.voltage_v - lo_lim <= fine_step_v:
+            edge = "lower end"
+        elif k == n - 1 and hi_lim - best.voltage_v <= fine_step_v:
+            edge = "upper end"
+    return BestConstantVoltage(best.voltage_v, best.measuring_time_s, tuple(evals), (float(lo_lim), float(hi_lim)),
+                               edge)
 
 
 @dataclass(frozen=True)

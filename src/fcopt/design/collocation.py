@@ -306,6 +306,8 @@ class CollocationSession:
 
     def _solve(self, mt: MeasuringTimeOCP, guess):
         sol = mt.solve(self.init_x, guess, callback=self._hook)
+        if sol.stats.status == "User_Requested_Stop":   # only Ctrl-C stops IPOPT here
+            raise KeyboardInterrupt
         self.solve_time_s += sol.stats.solve_time
         self.iterations += sol.stats.iterations
         return sol

@@ -9,7 +9,7 @@ a result that fails verification says so (``verified = False``) and the CLI exit
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -21,7 +21,7 @@ from fcopt.design.shooting import ShootingResult, shooting_search
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import OptionError
 from fcopt.problem import Problem
-from fcopt.results import provenance, write_csv, write_json
+from fcopt.results import csv_header, provenance, write_csv, write_json
 from fcopt.simulate import CSV_COLUMNS, ConstantVoltage, SimulationResult, VoltageProfile, write_voltage_profile
 
 METHODS = ("collocation", "shooting")
@@ -81,6 +81,8 @@ class OptimizeResult:
             "baseline_measuring_time_s": self.baseline.measuring_time_s,
             "best_constant_voltage_v": best.voltage_v,
             "best_constant_measuring_time_s": best.measuring_time_s,
+            "best_constant_search": {"range_v": list(best.search_range_v), "edge": best.search_edge,
+                                     "simulations": len(best.evaluations)},
             "kinematic_bound_s": b.bound_s,
             "kinematic_bound_with_leak_s": b.bound_with_leak_s,
             "fraction_of_kinematic_bound": self.measuring_time_s / b.bound_s if b.bound_s > 0 else None,
@@ -107,13 +109,28 @@ class OptimizeResult:
                                      wall_time_s=self.wall_time_s),
         }
 
-    def write(self, out_dir: Path) -> None:
-        """Profiles, trajectory and summary into ``out_dir`` (which exists)."""
+    def write(self, out_dir: Path, run: str = "") -> None:
+        """Profiles, trajectory and summary into ``out_dir`` (which exists).
+
+        Every CSV starts with ``#`` lines saying what produced it; ``run`` names the run (its
+        result folder) there.
+        """
         out_dir = Path(out_dir)
-        write_voltage_profile(out_dir / "profile_time.csv", self.profile_time)
-        write_voltage_profile(out_dir / "profile_position.csv", self.profile_position)
-        write_csv(out_dir / "trajectory.csv", {n: self.simulation.trajectory.outputs[n] for n in CSV_COLUMNS})
-        write_csv(out_dir / "baseline.csv", {n: self.baseline.trajectory.outputs[n] for n in CSV_COLUMNS})
+        verdict = "verified" if self.verified else "NOT VERIFIED"
+        result = (f"measuring time: {self.measuring_time_s:.4f} s ({verdict} by simulation, "
+                  f"|dp| <= {self.problem.limits.dp_max_pa:g} Pa), method {self.method}")
+        header = lambda *lines: csv_header(self.problem, "optimize", run=run, lines=lines)  # noqa: E731
+        write_voltage_profile(out_dir / "profile_time.csv", self.profile_time,
+                              comments=header("the optimal control voltage by time since release", result))
+        write_voltage_profile(out_dir / "profile_position.csv", self.profile_position,
+                              comments=header("the optimal control voltage by piston position: the inverter's input",
+                                              result))
+        events = "at a valve event the time stamp repeats: the left limit (before the switch), then the right limit"
+        write_csv(out_dir / "trajectory.csv", {n: self.simulation.trajectory.outputs[n] for n in CSV_COLUMNS},
+                  comments=header("simulation of the optimal profile by time on the problem grid", result, events))
+        write_csv(out_dir / "baseline.csv", {n: self.baseline.trajectory.outputs[n] for n in CSV_COLUMNS},
+                  comments=header(f"simulation of the baseline, constant {self.problem.baseline.voltage_v:g} V",
+                                  f"measuring time: {self.baseline.measuring_time_s:.4f} s", events))
         write_json(out_dir / "summary.json", self.summary())
 
 
@@ -150,8 +167,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     # on the problem's grid
     coarse = RigRuns(problem, cells_per_volume=2, cells_pipe=2)
     best_coarse = best_constant_voltage(coarse)
-    best = BestConstantVoltage(best_coarse.voltage_v, runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)),
-                               best_coarse.evaluations)
+    best = replace(best_coarse, measuring_time_s=runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)))
     bound = kinematic_bound(runs)
     shooting = None
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import casadi as ca
 
+from fcopt import interrupt
 from fcopt.errors import OptionError, SolverError
 
 #: Linear solvers that work in this CasADi build (tested: tests/test_ocp_solver.py).
@@ -119,6 +120,8 @@ class _IterationCallback(ca.Callback):
         return ca.Sparsity.dense(n, 1) if n != 1 else ca.Sparsity.dense(1, 1)
 
     def eval(self, arg: list) -> list:
+        if interrupt.requested():   # Ctrl-C: stop IPOPT here; the solve raises KeyboardInterrupt
+            return [1]
         if self.hook is None or self.solver is None:
             return [0]
         try:

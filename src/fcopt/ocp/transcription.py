@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from fcopt import interrupt
 from fcopt.errors import InputError, OptionError, SolverError
 from fcopt.ocp.collocation import Collocation, collocation
 from fcopt.ocp.model import (
@@ -1123,8 +1124,9 @@ class Problem:
             self._callback.error = None
         t = perf_counter()
         try:
-            res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
-                               lbg=self.constraints.lower, ubg=self.constraints.upper)
+            with interrupt.deferred():  # Ctrl-C stops IPOPT through the callback, then raises
+                res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
+                                   lbg=self.constraints.lower, ubg=self.constraints.upper)
         except RuntimeError as exc:
             raise SolverError(f"IPOPT failed: {_casadi_message(exc)}") from exc
         finally:

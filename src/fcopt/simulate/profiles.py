@@ -141,11 +141,67 @@ def read_voltage_profile(path: str | Path, *, min_voltage_v: float | None = None
     return VoltageProfile(by=by, knots=tuple(knots), voltages_v=tuple(volts), source=str(path))
 
 
-def write_voltage_profile(path: str | Path, profile: VoltageProfile) -> None:
-    """Write a profile as CSV (``t_s,u_v`` or ``s_m,u_v``), full precision."""
+#: Relative excess over the slew limit that counts as breaking it: a time profile written by
+#: fcopt keeps the limit to the optimiser's tolerance; a position profile is checked on its
+#: simulated u(t), whose samples re-time the knots by the simulated velocity (a few % off).
+SLEW_TOLERANCE_TIME = 1e-6
+SLEW_TOLERANCE_SIMULATED = 0.05
+
+
+def profile_warnings(profile: VoltageProfile, *, slew_rate_v_per_s: float, start_position_m: float) -> tuple[str, ...]:
+    """What the simulator assumes about a profile the rig's inverter would not follow as given.
+
+    A profile by time that starts after t = 0 (by position: after the start position s0)
+    holds its first value before its first knot; a profile by time faster than the inverter's
+    slew limit is simulated as given. (A profile by position is checked after simulation,
+    :func:`slew_warning`.)
+    """
+    k = np.asarray(profile.knots, dtype=float)
+    u = np.asarray(profile.voltages_v, dtype=float)
+    src = profile.source or "profile"
+    out = []
+    if profile.by == "time" and k[0] > 0.0:
+        out.append(f"{src}: starts at t = {k[0]:g} s, after the release at t = 0; assumed: its first value "
+                   f"{u[0]:g} V from t = 0")
+    if profile.by == "position" and k[0] > start_position_m:
+        out.append(f"{src}: starts at s = {k[0]:g} m, beyond the start position s0 = {start_position_m:g} m; "
+                   f"assumed: its first value {u[0]:g} V from s0")
+    if profile.by == "time" and k.size > 1:
+        message = slew_warning(k, u, slew_rate_v_per_s, tolerance=SLEW_TOLERANCE_TIME, what=src)
+        if message:
+            out.append(message)
+    return tuple(out)
+
+
+def slew_warning(t_s, u_v, slew_rate_v_per_s: float, *, tolerance: float = SLEW_TOLERANCE_SIMULATED,
+                 what: str = "profile") -> str:
+    """A warning if u(t) changes faster than the slew limit anywhere ("" if it does not)."""
+    t = np.asarray(t_s, dtype=float)
+    u = np.asarray(u_v, dtype=float)
+    dt = np.diff(t)
+    ok = dt > 1e-12                   # repeated time stamps at events carry no rate
+    if not np.any(ok):
+        return ""
+    rate = np.zeros_like(dt)
+    rate[ok] = np.abs(np.diff(u)[ok]) / dt[ok]
+    bad = rate > slew_rate_v_per_s * (1.0 + tolerance)
+    if not np.any(bad):
+        return ""
+    i = int(np.argmax(rate))
+    more = int(np.count_nonzero(bad)) - 1
+    return (f"{what}: changes from {u[i]:g} V to {u[i + 1]:g} V between t = {t[i]:g} s and {t[i + 1]:g} s "
+            f"({rate[i]:.3g} V/s), faster than the inverter's slew limit [inverter] slew_rate_v_per_s = "
+            f"{slew_rate_v_per_s:g} V/s" + (f" ({more} more such steps)" if more > 0 else "")
+            + "; assumed: the voltage follows the profile as given (the rig's inverter would lag behind)")
+
+
+def write_voltage_profile(path: str | Path, profile: VoltageProfile, comments=()) -> None:
+    """Write a profile as CSV (``t_s,u_v`` or ``s_m,u_v``), full precision, after ``#`` comment lines."""
     col = _COLUMNS[profile.by]
     with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
+        for line in comments:
+            fh.write(f"# {line}\n")
+        w = csv.writer(fh, lineterminator="\n")
         w.writerow([col, "u_v"])
         for k, u in zip(profile.knots, profile.voltages_v):
             w.writerow([repr(float(k)), repr(float(u))])

@@ -10,7 +10,7 @@ import numpy as np
 
 from fcopt.plant import InitialState, Plant, PlantConfig, build_plant, steady_initial_state
 from fcopt.problem import Problem
-from fcopt.results import provenance, write_csv, write_json
+from fcopt.results import csv_header, provenance, write_csv, write_json
 from fcopt.simulate.metrics import MeasuringWindow, measuring_window
 from fcopt.simulate.profiles import ConstantVoltage
 from fcopt.simulate.simulator import SimulationOptions, Simulator, Trajectory
@@ -91,9 +91,16 @@ class SimulationResult:
         """Time series for ``simulation.csv``."""
         return {name: self.trajectory.outputs[name] for name in CSV_COLUMNS}
 
-    def write(self, out_dir: Path) -> None:
-        """Write ``simulation.csv`` and ``summary.json`` into ``out_dir`` (which exists)."""
-        write_csv(Path(out_dir) / "simulation.csv", self.columns())
+    def write(self, out_dir: Path, run: str = "") -> None:
+        """Write ``simulation.csv`` (with ``#`` header lines) and ``summary.json`` into ``out_dir``.
+
+        ``run`` names the run (its result folder) in the CSV header.
+        """
+        header = csv_header(self.problem, "simulate", run=run, lines=[
+            f"schedule: {self.schedule.describe()}",
+            f"measuring time: {self.window.duration_s:.4f} s (|dp| <= {self.problem.limits.dp_max_pa:g} Pa)",
+            "at a valve event the time stamp repeats: the left limit (before the switch), then the right limit"])
+        write_csv(Path(out_dir) / "simulation.csv", self.columns(), comments=header)
         write_json(Path(out_dir) / "summary.json", self.summary())
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from fcopt import interrupt
 from fcopt.errors import InputError, SolverError
 from fcopt.plant.model import OUTPUT_NAMES, Plant
 
@@ -162,7 +163,8 @@ class Simulator:
 
     def _call(self, integrator, xa0, params):
         try:
-            res = integrator(x0=xa0, p=params)
+            with interrupt.deferred():  # Ctrl-C ends this call, then raises KeyboardInterrupt
+                res = integrator(x0=xa0, p=params)
         except RuntimeError as exc:
             raise SolverError(f"simulation: CVODES failed ({_first_line(exc)})") from None
         st = integrator.stats()
