@@ -44,7 +44,7 @@ def test_best_constant_and_bound(runs_116, baseline_116):
     assert best.measuring_time_s >= baseline_116.measuring_time_s - 1e-9
     assert runs_116.problem.inverter.min_voltage_v <= best.voltage_v <= runs_116.problem.inverter.max_voltage_v
     # the reported best is one of the evaluated points and the largest of them
-    assert best.measuring_time_s == max(e.measuring_time_s for e in best.evaluations)
+    assert best.measuring_time_s == max(e.measuring_time_s for e in best.evaluations if not e.scan)
     bound = kinematic_bound(runs_116)
     prob = runs_116.problem
     assert prob.cylinder.start_position_m < bound.accel_position_m < 1.0
@@ -148,7 +148,9 @@ def test_infeasible_request_is_diagnosed(tmp_path):
     out = tmp_path / "never"
     res = CliRunner().invoke(app, ["optimize", P116, "--set", "flow.flow_m3_per_h=400", "--out", str(out)])
     assert res.exit_code == 3, res.output
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert not res.stdout.strip()
+    # progress lines ("fcopt optimize: ...", printed when stderr is not a terminal) precede the error
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("fcopt ")]
     assert len(lines) == 1 and "infeasible" in lines[0] and "gas velocity" in lines[0]
     assert not out.exists()
 

@@ -326,7 +326,7 @@ _PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
 
 def plain_name(text: str) -> str:
     """``text`` made a plain file name: other characters become '-', leading '.'/'-' dropped."""
-    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "-", text).lstrip(".-")[:100]
+    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "-", text).lstrip(".-").rstrip("-")[:100]
     return cleaned or "problem"
 
 

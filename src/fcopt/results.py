@@ -139,6 +139,11 @@ def csv_header(problem, command: str, *, run: str = "", lines: Sequence[str] = (
 
 # ---- result folders ------------------------------------------------------------------------------
 
+def utc_stamp() -> str:
+    """The UTC time of a result folder's name, to the second (``20250101T120000Z``)."""
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
 def run_digest(*parts: Any) -> str:
     """Short hash (8 hex digits) of what identifies a run: resolved problem, overrides, command."""
     text = json.dumps([str(p) for p in parts], separators=(",", ":"))
@@ -150,7 +155,7 @@ def default_out_dir(problem_name: str, command: str, root: Path | str = "results
 
     The name is only proposed here; :meth:`ResultFolder.claim` creates it atomically.
     """
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = utc_stamp()
     base = Path(root) / "-".join(p for p in (plain_name(problem_name), plain_name(command), stamp, digest) if p)
     out, k = base, 1
     while out.exists():
@@ -246,9 +251,15 @@ class ResultFolder:
     @staticmethod
     def _mkdir(folder: Path, parents: bool) -> bool:
         """Create ``folder`` (mode from the umask); False if it existed (checked empty)."""
-        try:
-            if parents:
+        if parents:
+            try:
                 folder.parent.mkdir(parents=True, exist_ok=True)
+            except FileExistsError:
+                raise InputError(f"{folder}: cannot create the result folder ({folder.parent} exists and is not "
+                                 f"a folder)") from None
+            except OSError as exc:
+                raise InputError(f"{folder}: cannot create the result folder ({_os_reason(exc)})") from None
+        try:
             os.mkdir(folder)
             return True
         except FileExistsError:
@@ -259,7 +270,7 @@ class ResultFolder:
 
     @classmethod
     def _new_default(cls, root: Path, problem_name: str, command: str, digest: str) -> Path:
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = utc_stamp()
         base = "-".join(p for p in (plain_name(problem_name), plain_name(command), stamp, digest) if p)
         try:
             root.mkdir(parents=True, exist_ok=True)
