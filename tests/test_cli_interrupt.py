@@ -17,8 +17,6 @@ from pathlib import Path
 
 import pytest
 
-from fcopt import interrupt
-
 ROOT = Path(__file__).resolve().parents[1]
 P116 = str(ROOT / "problems" / "prototype-116.toml")
 
@@ -55,6 +53,8 @@ def test_sigint_stops_optimize(tmp_path, moment):
 
 def test_deferred_raises_after_the_block(monkeypatch):
     """Inside a deferred block SIGINT is only recorded; leaving the block raises."""
+    from fcopt import interrupt
+
     reached = []
     with pytest.raises(KeyboardInterrupt):
         with interrupt.deferred():

@@ -195,3 +195,14 @@ def test_csv_headers_say_what_produced_the_file_and_readers_skip_them(tmp_path):
     assert lines[:len(header)] == [f"# {h}" for h in header] and lines[len(header)] == "s_m,u_v"
     back = read_voltage_profile(path)
     assert back.knots == (0.1, 1.0, 3.5) and back.voltages_v == (1.9, 2.0, 1.8)
+
+
+def test_outputs_doc_lists_every_csv_column():
+    """docs/outputs.md describes each column of simulation.csv with its unit."""
+    from fcopt.plant.model import OUTPUTS
+    from fcopt.simulate import CSV_COLUMNS
+
+    units = {name: unit for name, unit, _ in OUTPUTS} | {"t_s": "s", "valve_target": "-"}
+    doc = (ROOT / "docs" / "outputs.md").read_text()
+    missing = [c for c in CSV_COLUMNS if f"| `{c}` | {units[c]} |" not in doc]
+    assert not missing, f"docs/outputs.md: describe the columns {missing}"

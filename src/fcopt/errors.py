@@ -1,8 +1,8 @@
 """Error hierarchy of fcopt.
 
 Every error a user can cause carries a one-line message that names the file, the key or
-column and what was expected; the CLI maps each class to an exit code (DESIGN.md §5):
-0 ok, 1 unexpected failure, 2 bad input, 3 infeasible or unverified.
+column and what was expected; the CLI maps each class to an exit code:
+0 ok, 1 unexpected failure, 2 bad input, 3 infeasible or unverified (130: interrupted).
 """
 
 from __future__ import annotations

@@ -125,7 +125,8 @@ class OptimizeResult:
         write_voltage_profile(out_dir / "profile_position.csv", self.profile_position,
                               comments=header("the optimal control voltage by piston position: the inverter's input",
                                               result))
-        events = "at a valve event the time stamp repeats: the left limit (before the switch), then the right limit"
+        events = ("at a valve event the time repeats: the state just before the switch (old valve_target), then just "
+                  "after it (new valve_target)")
         write_csv(out_dir / "trajectory.csv", {n: self.simulation.trajectory.outputs[n] for n in CSV_COLUMNS},
                   comments=header("simulation of the optimal profile by time on the problem grid", result, events))
         write_csv(out_dir / "baseline.csv", {n: self.baseline.trajectory.outputs[n] for n in CSV_COLUMNS},

@@ -15,11 +15,13 @@ from fcopt.simulate.metrics import MeasuringWindow, measuring_window
 from fcopt.simulate.profiles import ConstantVoltage
 from fcopt.simulate.simulator import SimulationOptions, Simulator, Trajectory
 
-#: Columns of simulation.csv (and trajectory.csv), in order, with units in the names.
+#: Columns of simulation.csv (and trajectory.csv), in order, with units in the names
+#: (docs/outputs.md). ``valve_target`` is the simulator's valve state (1 open, 0 closed): at a
+#: valve event the time repeats, first with the old target, then with the new one.
 CSV_COLUMNS: tuple[str, ...] = (
     "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
     "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s", "inflow_velocity_m_per_s",
-    "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "ramp_fraction", "cable_drag_n",
+    "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "valve_target", "ramp_fraction", "cable_drag_n",
     "rolling_resistance_n", "sensor_v_m_per_s", "inflow_kg_per_s", "meter_pressure_pa", "meter_temperature_k",
     "meter_density_kg_per_m3", "upstream_gas_mass_kg", "volume1_pressure_pa", "volume1_temperature_k",
     "volume1_density_kg_per_m3",
@@ -99,7 +101,8 @@ class SimulationResult:
         header = csv_header(self.problem, "simulate", run=run, lines=[
             f"schedule: {self.schedule.describe()}",
             f"measuring time: {self.window.duration_s:.4f} s (|dp| <= {self.problem.limits.dp_max_pa:g} Pa)",
-            "at a valve event the time stamp repeats: the left limit (before the switch), then the right limit"])
+            "at a valve event the time repeats: the state just before the switch (old valve_target), then just "
+            "after it (new valve_target)"])
         write_csv(Path(out_dir) / "simulation.csv", self.columns(), comments=header)
         write_json(Path(out_dir) / "summary.json", self.summary())
 

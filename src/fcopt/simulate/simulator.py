@@ -31,7 +31,7 @@ class SimulationOptions:
     rtol, atol : CVODES tolerances (atol on the scaled states, 1 ~ 100 Pa, 1 K, nominal flow).
     duration_s : end of the output grid.
     output_step_s : spacing of the output grid.
-    max_order : largest BDF order (2 damps the acoustic modes best; DESIGN.md §7).
+    max_order : largest BDF order (2 damps the acoustic modes best).
     max_num_steps : CVODES steps allowed per output interval.
     stop_position_m : terminal event where the piston reaches this position (end of stroke).
     min_position_m : terminal event where it runs back below this position.

@@ -571,7 +571,7 @@ def settings_study(problem: Problem, plan: VerificationPlan | None = None, *, _r
              "the output step matters through the interpolated window edges, event detection at output samples "
              "and the integrator restarts every 100 outputs",
              f"BDF order {other_order} rows are information: orders 3-5 are not A-stable, and the lightly damped "
-             "acoustic modes of the gas columns then ring by 100-200 Pa (DESIGN.md §7)")
+             "acoustic modes of the gas columns then ring by 100-200 Pa")
     return Study(key="settings", title="Integrator settings on finer grids", parameter="settings",
                  runs=tuple(figs), reference="problem's settings on each grid", checks=tuple(checks), notes=notes,
                  results=tuple(results))
