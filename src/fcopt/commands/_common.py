@@ -118,20 +118,25 @@ def warn(message: str) -> None:
     err_console.print(f"[bold yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
-def check_output_size(problem, *, columns: int, what: str = "simulation.csv", runs: int = 1) -> None:
-    """Refuse or warn about a huge output grid (``[simulation] output_step_s`` against duration)."""
+def check_output_size(problem, *, columns: int = 0, files: str = "simulation.csv") -> None:
+    """Refuse or announce a huge output grid (``[simulation] output_step_s`` against duration).
+
+    ``columns`` of the CSV ``files`` are written per output sample (0: nothing is written,
+    only the memory of a run counts).
+    """
     from fcopt.errors import OptionError
 
     sim = problem.simulation
     rows = sim.duration_s / sim.output_step_s + 1
-    size = rows * columns * 22.0 * runs      # ~22 characters a value at full precision
-    memory = rows * 70 * 8.0                 # states and outputs held as float64 per run
+    size = rows * columns * 22.0             # ~22 characters a value at full precision
+    memory = rows * 100 * 8.0                # states and outputs of a run held as float64
     step = f"[simulation] output_step_s = {sim.output_step_s:g} s over duration_s = {sim.duration_s:g} s"
+    what = (f"{files} would be ~{_bytes(size)}, " if columns else "") + f"~{_bytes(memory)} in memory a run"
     if rows > MAX_OUTPUT_ROWS:
-        raise OptionError(f"{step}: {rows:.3g} output samples (limit {MAX_OUTPUT_ROWS:.0e}; {what} would be "
-                          f"~{_bytes(size)}, ~{_bytes(memory)} in memory); choose a larger output_step_s")
-    if size > WARN_OUTPUT_BYTES:
-        warn(f"{step}: {rows:.3g} output samples; {what} will be ~{_bytes(size)} (and ~{_bytes(memory)} in memory)")
+        raise OptionError(f"{step}: {rows:.3g} output samples (limit {MAX_OUTPUT_ROWS:.0e}; {what}); choose a "
+                          f"larger output_step_s")
+    if max(size, memory) > WARN_OUTPUT_BYTES:
+        warn(f"{step}: {rows:.3g} output samples; {what}")
 
 
 def _bytes(n: float) -> str:

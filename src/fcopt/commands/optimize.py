@@ -116,7 +116,7 @@ def optimize(
                 "max_refinements": max_refinements})
     if method is Method.collocation:
         check_options(options)
-    check_output_size(prob, columns=len(CSV_COLUMNS), what="trajectory.csv and baseline.csv", runs=2)
+    check_output_size(prob, columns=len(CSV_COLUMNS), files="trajectory.csv and baseline.csv each")
     with claim_folder(out, "optimize", prob) as folder:
         with _ProgressView(quiet) as view:
             result = optimize_problem(prob, method=method.value, progress=view, options=options)

@@ -45,7 +45,7 @@ def verify(
             raise InputError(f"--study {unknown[0]}: unknown study; expected one of "
                              f"{', '.join(verification.STUDY_KEYS)}")
     prob = load(problem, set_, params)
-    check_output_size(prob, columns=70, what="the simulations held in memory")
+    check_output_size(prob)
     with claim_folder(out, "verify", prob, identity=(quick, *(keys or ()))) as folder:
         interactive = err_console.is_terminal
         with Progress(TextColumn("[bold]verify[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

@@ -92,6 +92,11 @@ def best_constant_voltage(runs: RigRuns, *, lower_v: float | None = None, upper_
     grid = np.linspace(lo_lim, hi_lim, n)
     values = np.array([scan(u) for u in grid])
     k = int(np.argmax(values))
+    if values[k] <= 0.0:            # no constant voltage holds the band: nothing to refine
+        f(grid[k])
+        best = refined[0]
+        return BestConstantVoltage(best.voltage_v, best.measuring_time_s, tuple(evals),
+                                   (float(lo_lim), float(hi_lim)), "")
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, n - 1)]
     fine = np.linspace(a, b, max(3, int(math.ceil((b - a) / fine_step_v - 1e-9)) + 1))
     fine_values = [f(u) for u in fine]
