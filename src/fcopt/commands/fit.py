@@ -9,8 +9,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, QuietOpt, SetOpt, console, err_console, figures_table,
-                                    handle_errors, load, out_dir, status)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, QuietOpt, SetOpt, Stages, claim_folder, console,
+                                    err_console, figures_table, handle_errors, load, print_json, result_line,
+                                    warn)
 from fcopt.errors import InputError, VerificationError
 from fcopt.keyvalue import parse_key_values
 
@@ -98,6 +99,7 @@ def fit(
                                         "bound the data push it against or is not determined (relative standard "
                                         "error > 100 %)")] = False,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Fit motor, leakage, turbine-meter or plant coefficients to rig logs.
 
@@ -116,9 +118,11 @@ def fit(
     kind_name = kind.value
     log_kind = "run" if kind is FitKind.dynamic else kind_name
     runs = read_logs(logs, log_kind)
-    folder = out_dir(out, prob.name if prob is not None else Path(logs[0]).stem, f"fit-{kind_name}")
     starts = parse_key_values(start, option="--start", number=True)
-    with status(f"fitting {kind_name} ...", quiet):
+    folder = claim_folder(out, f"fit-{kind_name}", prob, name=None if prob is not None else Path(logs[0]).stem,
+                          identity=tuple(log.sha256 for log in runs))
+    with folder, Stages("fit", quiet) as stages:
+        stages.stage(f"fitting {kind_name} ...")
         if kind is FitKind.dynamic:
             from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicOptions, fit_dynamic
 
@@ -145,12 +149,15 @@ def fit(
                             start=starts or None, loss=loss.value, f_scale=_f_scale(f_scale))
         for f in fits:
             check_fit(f)
-    wall = time.perf_counter() - t0
-    refusals = [r for f in fits for r in fragment_refusals(f)]
-    write_fit_folder(folder, fits, kind=kind_name, problem=prob, wall_time_s=wall,
-                     plots=lambda tmp: save_fit_plots(fits, tmp), force=force)
+        wall = time.perf_counter() - t0
+        refusals = [r for f in fits for r in fragment_refusals(f)]
+        stages.stage("writing results")
+        write_fit_folder(folder.path, fits, kind=kind_name, problem=prob, wall_time_s=wall,
+                         plots=lambda tmp: save_fit_plots(fits, tmp), force=force)
     keys = fitted_parameters(fits)
-    if not quiet:
+    if json_:
+        print_json(folder.path, "fit.json")
+    elif not quiet:
         for f in fits:
             console.print(f.report(), highlight=False, markup=False)
         rows = [(k, f"{p.value:.6g} ± {p.stderr:.2g} {p.unit}") for k, p in keys.items()]
@@ -162,18 +169,18 @@ def fit(
                 err_console.print(f"note: {log.path}: {note}", highlight=False, markup=False, soft_wrap=True)
     for f in fits:
         for warning in getattr(f, "warnings", ()):
-            err_console.print(f"warning: {warning}", highlight=False, markup=False, soft_wrap=True)
+            warn(str(warning))
     if refusals and force:
         for reason in refusals:
-            err_console.print(f"warning: fitted.toml written with --force despite: {reason}", highlight=False,
-                              markup=False, soft_wrap=True)
+            warn(f"fitted.toml written with --force despite: {reason}")
     if refusals and not force:
         more = f" (and {len(refusals) - 1} more, see fit.json)" if len(refusals) > 1 else ""
         outliers = any(getattr(f, "warnings", ()) for f in fits)
         hint = ("check the outlier rows named above or refit with --loss soft_l1; " if outliers else "")
         raise VerificationError(f"fitted.toml not written: {refusals[0]}{more}; {hint}fit.json, report.txt and the "
-                                f"plots are in {folder}; --force writes it anyway")
-    console.print(f"fitted={len(keys)} wall_s={wall:.2f} results={folder}")
+                                f"plots are in {folder.path}; --force writes it anyway")
+    if not json_:
+        result_line(f"fitted={len(keys)} wall_s={wall:.2f} results={folder.path}")
 
 
 def register(app: typer.Typer) -> None:

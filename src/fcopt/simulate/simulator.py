@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from fcopt import interrupt
 from fcopt.errors import InputError, SolverError
 from fcopt.plant.model import OUTPUT_NAMES, Plant
 
@@ -30,7 +31,7 @@ class SimulationOptions:
     rtol, atol : CVODES tolerances (atol on the scaled states, 1 ~ 100 Pa, 1 K, nominal flow).
     duration_s : end of the output grid.
     output_step_s : spacing of the output grid.
-    max_order : largest BDF order (2 damps the acoustic modes best; DESIGN.md §7).
+    max_order : largest BDF order (2 damps the acoustic modes best).
     max_num_steps : CVODES steps allowed per output interval.
     stop_position_m : terminal event where the piston reaches this position (end of stroke).
     min_position_m : terminal event where it runs back below this position.
@@ -162,7 +163,8 @@ class Simulator:
 
     def _call(self, integrator, xa0, params):
         try:
-            res = integrator(x0=xa0, p=params)
+            with interrupt.deferred():  # Ctrl-C ends this call, then raises KeyboardInterrupt
+                res = integrator(x0=xa0, p=params)
         except RuntimeError as exc:
             raise SolverError(f"simulation: CVODES failed ({_first_line(exc)})") from None
         st = integrator.stats()
