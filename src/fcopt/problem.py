@@ -188,6 +188,63 @@ class TurbineSection:
                           minimum=0.0, maximum=100.0, exclusive_minimum=True)
     max_flow_m3_per_h: float = _key("Maximum flow v_max of the meter (v_i,rel = v_i / v_max)", "m3/h",
                                     default=400.0, minimum=0.0, maximum=1e5, exclusive_minimum=True)
+    pulses_per_m3: float = _key("K-factor of the meter's high-frequency pulse output (a DN100 rotor turns ~10^3 "
+                                "times per m3; sensors over its blades or a toothed disc give 10^3-10^4 pulses/m3)",
+                                "1/m3", default=5000.0, minimum=0.0, maximum=1e7, exclusive_minimum=True)
+    rotor_time_constant_s: float = _key("Time constant of the rotor at rotor_reference_mass_flow_kg_per_s; it scales "
+                                        "as one over the mass flow (docs/calibrate.md)", "s", default=1.0,
+                                        minimum=0.0, maximum=1e3, exclusive_minimum=True)
+    rotor_reference_mass_flow_kg_per_s: float = _key("Mass flow at which rotor_time_constant_s holds", "kg/s",
+                                                     default=0.04, minimum=0.0, maximum=1e4, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class InstrumentsSection:
+    """Instruments of a calibration run (fcopt calibrate) and their standard uncertainties.
+
+    Noise is the standard deviation of one reading, independent from reading to reading;
+    the other figures are standard uncertainties of a calibration (the same error in every
+    reading of a run). The defaults describe the instrumentation of a primary standard; the
+    reason for each is given in docs/calibrate.md.
+    """
+
+    position_resolution_m: float = _key("Resolution of the piston position measurement", "m", default=1e-6,
+                                        minimum=0.0, maximum=0.01)
+    position_noise_m: float = _key("Noise of one position reading (standard deviation)", "m", default=2e-6,
+                                   minimum=0.0, maximum=0.01)
+    position_scale_u_rel: float = _key("Relative standard uncertainty of the position scale", default=2e-6,
+                                       minimum=0.0, maximum=0.01)
+    bore_diameter_u_m: float = _key("Standard uncertainty of the mean bore diameter", "m", default=5e-6,
+                                    minimum=0.0, maximum=0.01)
+    counter_resolution_s: float = _key("Resolution of the time-stamping counter (triggers and pulses)", "s",
+                                       default=1e-7, minimum=0.0, maximum=0.01)
+    trigger_jitter_s: float = _key("Jitter between the trigger instant and its position reading (standard "
+                                   "deviation)", "s", default=1e-6, minimum=0.0, maximum=0.01)
+    time_base_u_rel: float = _key("Relative standard uncertainty of the counter's time base", default=1e-6,
+                                  minimum=0.0, maximum=0.01)
+    pulses_per_m3_u_rel: float = _key("Relative standard uncertainty of the K-factor used to convert pulses "
+                                      "(0: the meter's nominal K-factor defines its indication)", default=0.0,
+                                      minimum=0.0, maximum=0.1)
+    pressure_u_rel: float = _key("Relative standard uncertainty of each absolute pressure sensor (meter, cylinder)",
+                                 default=1e-4, minimum=0.0, maximum=0.1)
+    pressure_noise_rel: float = _key("Noise of one pressure reading relative to the reading", default=1e-5,
+                                     minimum=0.0, maximum=0.1)
+    temperature_u_k: float = _key("Standard uncertainty of each temperature sensor (meter, cylinder)", "K",
+                                  default=0.03, minimum=0.0, maximum=10.0)
+    temperature_noise_k: float = _key("Noise of one temperature reading", "K", default=0.005, minimum=0.0,
+                                      maximum=10.0)
+    dp_u_pa: float = _key("Standard uncertainty of the zero of the differential-pressure sensor", "Pa", default=0.3,
+                          minimum=0.0, maximum=1e3)
+    dp_noise_pa: float = _key("Noise of one differential-pressure reading", "Pa", default=0.2, minimum=0.0,
+                              maximum=1e3)
+    flow_sensor_u_m_per_s: float = _key("Standard uncertainty of the zero of the flow sensor in the piston (eq. 5)",
+                                        "m/s", default=0.005, minimum=0.0, maximum=10.0)
+    flow_sensor_noise_m_per_s: float = _key("Noise of one flow-sensor reading", "m/s", default=0.002, minimum=0.0,
+                                            maximum=10.0)
+    leakage_u_rel: float = _key("Relative standard uncertainty of the leakage coefficients of eq. 4 and 5 when "
+                                "--params gives no standard errors", default=0.1, minimum=0.0, maximum=10.0)
+    stored_volume_u_rel: float = _key("Relative standard uncertainty of the gas volume between meter and cylinder "
+                                      "(feed pipe and inlet chamber)", default=0.02, minimum=0.0, maximum=1.0)
 
 
 @dataclass(frozen=True)
@@ -266,6 +323,7 @@ _SECTIONS: dict[str, type] = {
     "leakage": LeakageSection,
     "check_valve": CheckValveSection,
     "turbine": TurbineSection,
+    "instruments": InstrumentsSection,
     "inverter": InverterSection,
     "baseline": BaselineSection,
     "limits": LimitsSection,
@@ -290,6 +348,7 @@ class Problem:
     leakage: LeakageSection
     check_valve: CheckValveSection
     turbine: TurbineSection
+    instruments: InstrumentsSection
     inverter: InverterSection
     baseline: BaselineSection
     limits: LimitsSection

@@ -97,3 +97,49 @@ def turbine_pressure_loss_pa(zeta, rho, flow_m3_per_h, diameter_m, velocity_widt
     """
     return loss_pressure_drop_pa(zeta, rho, meter_velocity_m_per_s(flow_m3_per_h, diameter_m),
                                  velocity_width_m_per_s)
+
+
+# ---- rotor dynamics ------------------------------------------------------------------------
+#
+# Eq. (18) is the steady state of a torque balance on the rotor. Written as
+#
+#     kappa dv_i,rel/dt = a + A rho v**2 - v_i,rel (1 - b + B rho v v_max),
+#
+# the right-hand side is the net torque in units of eq. (18): the driving term grows with
+# rho v**2 and the fluid's restoring term with rho v v_i (Euler's turbine equation: the gas
+# leaves the blades with the rotor's angular momentum), so the time constant
+# kappa / (1 - b + B rho v v_max) falls as 1/(rho v), i.e. as one over the mass flow, and stays
+# finite at zero flow (a spinning-down rotor held back by its bearings). For the ideal meter
+# the law is dv_i/dt ~ rho v (v - v_i): the rotor speeds up faster at high flow than it slows
+# down at low flow, so it over-registers a swinging flow, as real gas turbine meters do.
+# ``kappa`` scales with (a, A, B, 1 - b) together, so the invariance of eq. (18) under a
+# common factor carries over to the dynamics when kappa is set from a time constant.
+
+
+def turbine_rotor_rate(vi_rel, v_rel, rho, a, b, coeff_a, coeff_b, v_max_m3_per_h, kappa_s):
+    """Rate of change of the relative indication, d v_i,rel / dt (1/s), of the rotor law.
+
+    Parameters
+    ----------
+    vi_rel : relative indicated flow (rotor speed in flow units over v_max).
+    v_rel : true volume flow through the meter over v_max.
+    rho : gas density at the meter (kg/m3).
+    a, b, coeff_a, coeff_b, v_max_m3_per_h : eq. (18) as in :func:`turbine_indicated_relative_flow`.
+    kappa_s : rotor inertia constant (s), see :func:`turbine_rotor_inertia_constant_s`.
+    """
+    v = v_rel * v_max_m3_per_h
+    return (a + coeff_a * rho * v ** 2 - vi_rel * (1.0 - b + coeff_b * rho * v * v_max_m3_per_h)) / kappa_s
+
+
+def turbine_rotor_time_constant_s(v_m3_per_h, rho, b, coeff_b, v_max_m3_per_h, kappa_s):
+    """Time constant (s) of the rotor law at a true flow (m3/h) and density."""
+    return kappa_s / (1.0 - b + coeff_b * rho * v_m3_per_h * v_max_m3_per_h)
+
+
+def turbine_rotor_inertia_constant_s(time_constant_s, reference_mass_flow_kg_per_s, b, coeff_b, v_max_m3_per_h):
+    """Inertia constant kappa (s) that gives ``time_constant_s`` at a reference mass flow.
+
+    With rho v = 3600 mdot (v in m3/h, mdot in kg/s) the time constant depends on the mass
+    flow only: tau(mdot) = kappa / (1 - b + 3600 B v_max mdot), close to tau_ref mdot_ref / mdot.
+    """
+    return time_constant_s * (1.0 - b + coeff_b * 3600.0 * reference_mass_flow_kg_per_s * v_max_m3_per_h)
