@@ -21,7 +21,7 @@ import numpy as np
 
 from fcopt.calibration.meter import RotorResponse, TurbineMeter, pulse_times, quantise_times, rotor_response
 from fcopt.calibration.record import CalibrationRecord, Triggers, trapezoid_weights, trigger_points
-from fcopt.errors import InfeasibleError, ProblemFileError
+from fcopt.errors import InfeasibleError, InputError, ProblemFileError
 from fcopt.problem import InstrumentsSection, Problem
 
 #: Problem keys of the leakage coefficients and the name of their budget quantity.
@@ -187,6 +187,10 @@ def take_readings(record: CalibrationRecord, meter: TurbineMeter, instruments: I
         response = rotor_response(meter, record.t_s, record["meter_flow_m3_per_h"], record["meter_density_kg_per_m3"])
     phase = float(rng.uniform(0.0, 1.0)) if phase is None else float(phase)
     exact_pulses = pulse_times(response, meter.pulses_per_m3, phase)
+    if exact_pulses.size > 1 and ins.counter_resolution_s >= 0.5 * float(np.min(np.diff(exact_pulses))):
+        raise InputError(f"[instruments] counter_resolution_s: expected a value below half the shortest pulse "
+                         f"period ({0.5 * float(np.min(np.diff(exact_pulses))):.3g} s), got "
+                         f"{ins.counter_resolution_s:g} s")
     stamped = quantise_times(exact_pulses, ins.counter_resolution_s)
 
     def stamp(t):

@@ -321,15 +321,30 @@ class CalibrationResult:
 
 
 def _bias_parts(exact: Evaluation, truth: Truth, f_true: float) -> dict:
-    """Split the exact run's error (see :class:`CalibrationResult`)."""
+    """Split the exact run's error (see :class:`CalibrationResult`).
+
+    The prover's part is further split by the masses the reduction estimates against the
+    simulation's: the swept gas, the change of the stored gas, the leakage, and the check
+    valve's flow, which no instrument of the prover sees (each relative to the meter mass).
+    """
     q_true = truth.meter_flow_m3_per_h / 3600.0
     q_ind = truth.indicated_flow_m3_per_h / 3600.0
     q_tm = exact.outputs["meter_flow_m3_per_s"]
     q_fc = exact.outputs["prover_flow_m3_per_s"]
-    return {"meter_dynamics": q_ind / q_true - 1.0 - f_true, "pulse_timing": q_tm / q_ind - 1.0,
-            "prover_reduction": q_true / q_fc - 1.0,
-            "note": "(1 + f) = (Q_TM/Q_ind) (Q_ind/Q_true) (Q_true/Q_FC): the parts add up to the procedure's "
-                    "bias to second order"}
+    parts = {"meter_dynamics": q_ind / q_true - 1.0 - f_true, "pulse_timing": q_tm / q_ind - 1.0,
+             "prover_reduction": q_true / q_fc - 1.0}
+    out = exact.outputs
+    m = truth.meter_mass_kg
+    if "swept_mass_kg" in out:
+        parts["prover_reduction_parts"] = {
+            "swept_gas": (truth.swept_mass_kg - out["swept_mass_kg"]) / m,
+            "stored_gas": (truth.stored_mass_change_kg - out["stored_mass_kg"]) / m,
+            "leakage": (truth.leak_mass_kg - out["leak_mass_kg"]) / m,
+            "check_valve": truth.valve_mass_kg / m,
+        }
+    parts["note"] = ("(1 + f) = (Q_TM/Q_ind) (Q_ind/Q_true) (Q_true/Q_FC): the three parts add up to the "
+                     "procedure's bias to second order; the prover's parts are mass errors over the meter mass")
+    return parts
 
 
 def _corrections_report(readings: Readings, record: CalibrationRecord, meter: TurbineMeter, instruments: Instruments,

@@ -26,10 +26,6 @@ def _e6(value: float) -> str:
     return f"{value * 1e6:+.1f}e-6"
 
 
-def _contributions(result, n: int = 3) -> str:
-    return ", ".join(f"{r.quantity} {r.contribution * 1e6:.0f}e-6" for r in result.gum.largest(n))
-
-
 def _single_report(result, prob, quiet: bool) -> None:
     if quiet:
         return
@@ -45,6 +41,9 @@ def _single_report(result, prob, quiet: bool) -> None:
         ("  of which", f"rotor dynamics {_e6(result.bias_parts['meter_dynamics'])}, pulse timing "
                        f"{_e6(result.bias_parts['pulse_timing'])}, prover side "
                        f"{_e6(result.bias_parts['prover_reduction'])}"),
+        *([("  prover side", ", ".join(f"{k.replace('_', ' ')} {_e6(v)}" for k, v in
+                                         result.bias_parts["prover_reduction_parts"].items()))]
+          if "prover_reduction_parts" in result.bias_parts else []),
         ("u(f)", f"GUM {result.gum.u_f * 1e6:.1f}e-6 (random {result.gum.u_random * 1e6:.1f}e-6), Monte Carlo "
                  f"{mc.u_f * 1e6:.1f}e-6 from {mc.draws} draws, 95 % [{mc.interval_95[0]:+.6f}, "
                  f"{mc.interval_95[1]:+.6f}]"),
@@ -62,29 +61,31 @@ def _single_report(result, prob, quiet: bool) -> None:
                                       f"{rep.ratio_interval_95[0]:.2f}..{rep.ratio_interval_95[1]:.2f}"
                                       f"{'' if rep.consistent else ': OUTSIDE'}); no rig variation"))
     console.print(figures_table(f"fcopt calibrate {prob.name} ({result.label})", rows))
-    table = Table(title="uncertainty budget (largest first)", title_justify="left")
-    for col, just in (("quantity", "left"), ("value", "right"), ("u", "right"), ("sensitivity", "right"),
-                      ("contribution", "right"), ("share", "right"), ("kind", "left")):
+    table = Table(title="uncertainty budget, largest first (all rows in budget.csv)", title_justify="left")
+    for col, just in (("quantity", "left"), ("u", "right"), ("sensitivity", "right"), ("contribution", "right"),
+                      ("share", "right"), ("kind", "left")):
         table.add_column(col, justify=just)
     for row in result.gum.rows[:10]:
-        table.add_row(row.quantity, f"{row.value:.6g} {row.unit}", f"{row.u:.3g}", f"{row.sensitivity:.3g}",
-                      f"{row.contribution:.2e}", f"{100 * row.share:.1f} %", row.kind)
+        unit = "" if row.unit == "-" else f" {row.unit}"
+        table.add_row(row.quantity, f"{row.u:.3g}{unit}", f"{row.sensitivity:.3g}", f"{row.contribution:.2e}",
+                      f"{100 * row.share:.1f} %", "sys" if row.kind == "systematic" else "rand")
     console.print(table)
 
 
 def _comparison_table(prob, rows) -> Table:
     table = Table(title=f"fcopt calibrate {prob.name}: profiles compared by the calibration they give",
                   title_justify="left")
-    for col, just in (("profile", "left"), ("measuring time", "right"), ("pulses", "right"), ("bias", "right"),
-                      ("u(f)", "right"), ("bias / u", "right"), ("largest contributions", "left")):
+    for col, just in (("profile", "left"), ("time / s", "right"), ("pulses", "right"), ("bias / 1e-6", "right"),
+                      ("u(f) / 1e-6", "right"), ("bias / u", "right"), ("largest contributions / 1e-6", "left")):
         table.add_column(col, justify=just)
     for row in rows:
         res = row.result
         if res is None:
             table.add_row(row.name, "-", "-", "-", "-", "-", f"not available: {row.error}")
             continue
-        table.add_row(row.name, f"{res.measuring_time_s:.3f} s", str(res.evaluation.readings.pulse_intervals),
-                      _e6(res.bias), f"{res.u_f * 1e6:.1f}e-6", f"{res.bias / res.u_f:+.2f}", _contributions(res))
+        top = "\n".join(f"{r.quantity} {r.contribution * 1e6:.0f}" for r in res.gum.largest(3))
+        table.add_row(row.name, f"{res.measuring_time_s:.3f}", str(res.evaluation.readings.pulse_intervals),
+                      f"{res.bias * 1e6:+.0f}", f"{res.u_f * 1e6:.0f}", f"{res.bias / res.u_f:+.2f}", top)
     return table
 
 
