@@ -399,3 +399,21 @@ def test_reduction_on_numbers_equals_the_traced_function(simulated):
     numbers = reduce_numeric({q.name: q.value for q in ev.quantities}, ev.data, Corrections())
     for name, value in ev.outputs.items():
         assert numbers[name] == pytest.approx(value, rel=1e-12, abs=1e-300), name
+
+
+def test_differentiable_gum_form_equals_the_budget(simulated):
+    import casadi as ca
+
+    from fcopt.calibration.budget import gum_variance_expression
+
+    prob, rec = simulated
+    ev = _f(rec, TurbineMeter.from_problem(prob), Instruments.from_problem(prob), seed=8)
+    x = ca.SX.sym("x", len(ev.quantities))
+    q = {qq.name: x[i] for i, qq in enumerate(ev.quantities)}
+    f, var = gum_variance_expression(q, {qq.name: qq.u for qq in ev.quantities}, ev.data, Corrections())
+    fun = ca.Function("gum", [x], [f, var, ca.gradient(var, x)])
+    f0, var0, dvar = fun(ev.x0)
+    gum = gum_budget(ev.function, ev.quantities)
+    assert float(f0) == pytest.approx(gum.f, rel=1e-12)
+    assert math.sqrt(float(var0)) == pytest.approx(gum.u_f, rel=1e-10)
+    assert np.all(np.isfinite(np.asarray(dvar)))       # u(f) has derivatives an optimiser can use

@@ -136,7 +136,8 @@ def test_bad_options(tmp_path, args, fragment):
 
 def test_fitted_standard_errors_enter_the_budget(tmp_path):
     frag = tmp_path / "fitted.toml"
-    frag.write_text("[leakage]\na_m3_per_s_sqrt_pa = 7e-05  # +- 7e-07 m3/(s Pa^0.5) (leakage-sqrt)\n", encoding="utf-8")
+    frag.write_text("[leakage]\na_m3_per_s_sqrt_pa = 7e-05  # +- 7e-07 m3/(s Pa^0.5) (leakage-sqrt)\n",
+                    encoding="utf-8")
     out = tmp_path / "cal"
     _ok(["calibrate", PROBLEM, *FAST, "--params", str(frag), "--out", str(out), "-q"])
     rows = {r["quantity"]: r for r in json.loads((out / "calibration.json").read_text())["budget"]}

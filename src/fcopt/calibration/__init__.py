@@ -14,7 +14,7 @@ from fcopt.calibration.budget import (BudgetComparison, BudgetRow, GumBudget, Mo
 from fcopt.calibration.instruments import Instruments, Readings, fitted_standard_errors, take_readings
 from fcopt.calibration.meter import RotorResponse, TurbineMeter, pulse_times, quantise_times, rotor_response
 from fcopt.calibration.profiles import (NAMED_PROFILES, ComparisonRow, Profile, ProfileSource, calibrate_problem,
-                                        calibration_options, compare_profiles)
+                                        calibration_options, compare_profiles, comparison_markdown)
 from fcopt.calibration.record import CalibrationRecord, Triggers, trapezoid_weights, trigger_points
 from fcopt.calibration.reduction import Corrections, ReductionData, ReductionFunction, reduce
 from fcopt.calibration.run import CalibrationResult, Evaluation, Repeatability, Truth, calibrate_record, evaluate
@@ -23,7 +23,8 @@ __all__ = [
     "BudgetComparison", "BudgetRow", "GumBudget", "MonteCarloResult", "Quantity", "compare_budgets", "gum_budget",
     "monte_carlo", "Instruments", "Readings", "fitted_standard_errors", "take_readings", "RotorResponse",
     "TurbineMeter", "pulse_times", "quantise_times", "rotor_response", "NAMED_PROFILES", "ComparisonRow", "Profile",
-    "ProfileSource", "calibrate_problem", "calibration_options", "compare_profiles", "CalibrationRecord", "Triggers",
+    "ProfileSource", "calibrate_problem", "calibration_options", "compare_profiles", "comparison_markdown",
+    "CalibrationRecord", "Triggers",
     "trapezoid_weights", "trigger_points", "Corrections", "ReductionData", "ReductionFunction", "reduce",
     "CalibrationResult", "Evaluation", "Repeatability", "Truth", "calibrate_record", "evaluate",
 ]

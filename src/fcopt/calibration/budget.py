@@ -171,7 +171,8 @@ def budget_quantities(readings: Readings, record: CalibrationRecord, meter_pulse
             readings.cylinder_pressure_end_pa
         q += [
             Quantity("meter_pressure_mean", "meter pressure, mean over the window", "Pa", pm,
-                     p_noise * pm / math.sqrt(n), kind="random", source=f"[instruments] pressure_noise_rel / sqrt({n})"),
+                     p_noise * pm / math.sqrt(n), kind="random",
+                     source=f"[instruments] pressure_noise_rel / sqrt({n})"),
             Quantity("meter_pressure_offset", "calibration error of the meter's pressure sensor", "Pa", 0.0, p_rel * pm,
                      source="[instruments] pressure_u_rel"),
             Quantity("meter_temperature_mean", "meter temperature, mean over the window", "K",
@@ -216,7 +217,8 @@ def budget_quantities(readings: Readings, record: CalibrationRecord, meter_pulse
     noise_u = _leak_noise_u(data, corrections, record, instruments) if corrections.leakage != "none" else 0.0
     if corrections.leakage == "dp":
         q += [
-            Quantity("dp_offset", "zero error of the Δp sensor", "Pa", 0.0, ins.dp_u_pa, source="[instruments] dp_u_pa"),
+            Quantity("dp_offset", "zero error of the Δp sensor", "Pa", 0.0, ins.dp_u_pa,
+                     source="[instruments] dp_u_pa"),
             Quantity("leak_a", "leakage coefficient a of eq. 4", "m3/(s Pa^0.5)", lk["a"], lu["a"], source=ls["a"]),
             Quantity("leak_b", "leakage coefficient b of eq. 4", "m3/s", lk["b"], lu["b"], source=ls["b"]),
             Quantity("leak_volume_noise", "leak volume: noise of the Δp samples", "m3", 0.0, noise_u, kind="random",
@@ -301,6 +303,25 @@ def gum_budget(fun: ReductionFunction, quantities: Sequence[Quantity]) -> GumBud
     syst = math.sqrt(sum(r.contribution ** 2 for r in rows if r.kind != "random"))
     return GumBudget(f=f0, u_f=u_f, coverage_factor=COVERAGE_FACTOR, U_f_95=COVERAGE_FACTOR * u_f, rows=tuple(rows),
                      u_random=rand, u_systematic=syst)
+
+
+def gum_variance_expression(q: dict, u: dict, data: ReductionData, corrections: Corrections):
+    """f and u(f)^2 of the GUM as CasADi expressions: the differentiable form of the budget.
+
+    ``q`` maps every quantity name to a CasADi scalar (an SX or MX symbol, or an expression of
+    an optimiser's variables) and ``u`` maps names to their standard uncertainties (numbers or
+    expressions). The sensitivities are the exact derivatives of :func:`reduce` with respect
+    to ``q``, so the returned u(f)^2 = sum_i (df/dq_i u_i)^2 can itself be differentiated,
+    e.g. by an optimiser that minimises u(f) over a profile whose window edges, positions and
+    Δp samples are its variables.
+    """
+    from fcopt.calibration.reduction import reduce
+
+    names = list(q)
+    x = ca.vertcat(*[q[n] for n in names])
+    f = reduce(q, data, corrections)["f"]
+    grad = ca.jacobian(f, x)
+    return f, ca.sumsqr(grad * ca.horzcat(*[u.get(n, 0.0) for n in names]))
 
 
 def _check_names(fun: ReductionFunction, quantities: Sequence[Quantity]) -> None:
@@ -398,7 +419,8 @@ def monte_carlo(fun: ReductionFunction, quantities: Sequence[Quantity], *, seed:
     sym, short = _interval(values)
     u = float(np.std(values, ddof=1))
     return MonteCarloResult(draws=int(values.size), mean=float(np.mean(values)), u_f=u, interval_95=sym,
-                            shortest_95=short, converged=converged, numerical_tolerance=_tolerance(u, significant_digits),
+                            shortest_95=short, converged=converged,
+                            numerical_tolerance=_tolerance(u, significant_digits),
                             batches=len(batches), batch_size=batch_size, seed=seed, values=values)
 
 
@@ -491,7 +513,8 @@ def compare_budgets(gum: GumBudget, mc: MonteCarloResult, fun: ReductionFunction
                        f"not Gaussian and f ± 1.96u is not its 95 % interval")
     if not reasons:
         reasons.append("the distribution of f is not Gaussian (see the Monte Carlo interval)")
-    return BudgetComparison(agree=False, tolerance=tolerance, u_ratio=ratio, endpoint_differences=(d_low / u, d_high / u),
+    return BudgetComparison(agree=False, tolerance=tolerance, u_ratio=ratio,
+                            endpoint_differences=(d_low / u, d_high / u),
                             jcgm101_validated=validated, use="Monte Carlo",
                             reason="; ".join(reasons) + "; use the Monte Carlo result (JCGM 101 §5.7: it makes no "
                                                         "linearisation and no Gaussian assumption)",

@@ -63,6 +63,21 @@ class ProfileSource:
         self._optimum = None
         self._best = None
 
+    def sharing(self, problem: Problem) -> "ProfileSource":
+        """A source for ``problem`` that shares this one's optimum and best constant voltage.
+
+        Only for a problem that differs in what the profiles do not depend on: the
+        instruments and the meter (``[instruments]``, ``[turbine]``).
+        """
+        mine, theirs = self.problem.to_dict(), problem.to_dict()
+        changed = sorted(k for k in mine if mine[k] != theirs[k] and k not in ("instruments", "turbine", "meta"))
+        if changed:
+            raise InputError(f"ProfileSource.sharing: the problems differ in [{'], ['.join(changed)}], which the "
+                             f"profiles depend on")
+        other = ProfileSource(problem, self.say, self.optimize_options)
+        other._optimum, other._best = self._optimum, self._best
+        return other
+
     def optimum(self):
         """The verified optimum (``fcopt optimize``), computed on first use."""
         if self._optimum is None:
@@ -149,15 +164,17 @@ class ComparisonRow:
 
 def compare_profiles(problem: Problem, names: Sequence[str], *, instruments: Instruments | None = None,
                      corrections: Corrections | None = None, seed: int = 0, mc_max_draws: int = 200000,
-                     progress: Progress | None = None, optimize_options: dict | None = None) -> list[ComparisonRow]:
+                     progress: Progress | None = None, optimize_options: dict | None = None,
+                     source: ProfileSource | None = None) -> list[ComparisonRow]:
     """Calibrate ``problem`` under each named profile with the same instruments and seed.
 
     A profile that cannot be made (an unverified optimum, a solver failure) is kept as a row
-    with its error, so the others are still compared.
+    with its error, so the others are still compared. ``source`` reuses the profiles of an
+    earlier comparison of the same problem (the optimum is computed once).
     """
     if not names:
         raise InputError("--compare: expected a comma-separated list, e.g. baseline,best-constant,optimal")
-    source = ProfileSource(problem, progress, optimize_options)
+    source = source or ProfileSource(problem, progress, optimize_options)
     # read every CSV before any long computation, so a bad file fails at once (exit code 2)
     ready = {i: source.resolve(n) for i, n in enumerate(names) if n not in ("best-constant", "optimal")}
     # the optimum carries the best constant voltage: compute it first when both are asked for
@@ -175,3 +192,33 @@ def compare_profiles(problem: Problem, names: Sequence[str], *, instruments: Ins
         except FcoptError as exc:
             done[i] = ComparisonRow(name, None, None, exc)
     return [done[i] for i in range(len(names))]
+
+
+def comparison_markdown(prob: Problem, rows: Sequence[ComparisonRow]) -> str:
+    """The comparison as Markdown (``comparison.md``, the measured tables of docs/calibrate.md).
+
+    Two tables: the calibration of each profile (figures in 1e-6), and its bias split into the
+    parts of :attr:`fcopt.calibration.CalibrationResult.bias_parts` (exact instruments).
+    """
+    lines = [f"**{prob.name}** ({prob.flow.flow_m3_per_h:g} m³/h, {prob.gas.medium}, "
+             f"{prob.gas.inlet_pressure_pa / 1e5:.3g} bar; f, bias and u in 1e-6)", "",
+             "| profile | window | pulses | f | f_true | bias | u(f) | of which random | bias / u | "
+             "largest contributions |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    parts = ["| profile | window opens | rotor dynamics | pulse timing | prover side | of which check valve |",
+             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for row in rows:
+        res = row.result
+        if res is None:
+            lines.append(f"| {row.name} | not available: {row.error} | | | | | | | | |")
+            continue
+        top = ", ".join(f"{r.quantity} {r.contribution * 1e6:.0f}" for r in res.gum.largest(3))
+        lines.append(f"| {row.name} | {res.measuring_time_s:.3f} s | {res.evaluation.readings.pulse_intervals} | "
+                     f"{res.f * 1e6:+.0f} | {res.f_true * 1e6:+.0f} | {res.bias * 1e6:+.0f} | "
+                     f"{res.u_f * 1e6:.0f} | {res.gum.u_random * 1e6:.0f} | {res.bias / res.u_f:+.2f} | {top} |")
+        b = res.bias_parts
+        valve = b.get("prover_reduction_parts", {}).get("check_valve", float("nan"))
+        parts.append(f"| {row.name} | {res.evaluation.readings.triggers.start_s:.2f} s | "
+                     f"{b['meter_dynamics'] * 1e6:+.0f} | {b['pulse_timing'] * 1e6:+.0f} | "
+                     f"{b['prover_reduction'] * 1e6:+.0f} | {valve * 1e6:+.0f} |")
+    return "\n".join(lines + ["", "Bias of the procedure (exact instruments, 1e-6):", ""] + parts) + "\n"

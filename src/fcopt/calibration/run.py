@@ -12,7 +12,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 import scipy.stats
@@ -297,7 +297,8 @@ class CalibrationResult:
     def budget_columns(self) -> dict:
         """Numeric columns of ``budget.csv`` (the text columns are written by :meth:`write_budget_csv`)."""
         rows = self.gum.rows
-        return {"value": [r.value for r in rows], "u": [r.u for r in rows], "sensitivity": [r.sensitivity for r in rows],
+        return {"value": [r.value for r in rows], "u": [r.u for r in rows],
+                "sensitivity": [r.sensitivity for r in rows],
                 "contribution": [r.contribution for r in rows], "share": [r.share for r in rows]}
 
     def write_budget_csv(self, path: Path) -> None:

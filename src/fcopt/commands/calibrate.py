@@ -141,7 +141,8 @@ def calibrate(
                                                    "best-constant, optimal and/or voltage-profile CSVs")] = None,
     repeat: Annotated[int, typer.Option("--repeat", min=0, help="Also run N calibrations with independent sensor "
                                         "noise and rotor phase; compare their spread with the budget")] = 0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the noise, the rotor phase and the Monte Carlo draws")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the noise, the rotor phase and the Monte Carlo "
+                                      "draws")] = 0,
     leakage: Annotated[Leakage, typer.Option("--leakage", help="Leakage correction: dp (eq. 4), sensor (eq. 5) or "
                                              "none")] = Leakage.dp,
     no_pulse_timing: Annotated[bool, typer.Option("--no-pulse-timing", help="Count pulses in the window instead of "
@@ -158,7 +159,7 @@ def calibrate(
 ):
     """Simulate a calibration of the turbine meter: f (eq. 2), its bias and its uncertainty (GUM, Monte Carlo)."""
     from fcopt.calibration import (Corrections, Instruments, ProfileSource, calibrate_problem, compare_profiles,
-                                   fitted_standard_errors)
+                                   comparison_markdown, fitted_standard_errors)
     from fcopt.plots_calibration import save_calibration_plots, save_comparison_plot
     from fcopt.results import write_json, write_result_folder
     from fcopt.simulate import ConstantVoltage, read_voltage_profile
@@ -192,6 +193,7 @@ def calibrate(
         def write_all(tmp: Path):
             write_json(tmp / "comparison.json", _comparison_summary(prob, rows))
             _write_comparison_csv(tmp / "comparison.csv", rows)
+            (tmp / "comparison.md").write_text(comparison_markdown(prob, rows), encoding="utf-8")
             save_comparison_plot(rows, tmp)
             for row in rows:
                 if row.result is not None:
@@ -201,7 +203,8 @@ def calibrate(
                     save_calibration_plots(row.result, sub)
 
         write_result_folder(folder, write_all)
-        console.print(_comparison_table(prob, rows))
+        if not quiet:
+            console.print(_comparison_table(prob, rows))
         console.print(f"profiles={','.join(names)} results={folder}")
         failed = [row for row in rows if row.result is None]
         if failed:
