@@ -75,10 +75,14 @@ def test_compare_prints_one_table_and_writes_each_profile(tmp_path):
     profile = tmp_path / "ramp.csv"
     profile.write_text("s_m,u_v\n0.0,2.2\n1.0,1.9\n3.5,2.0\n", encoding="utf-8")
     out = tmp_path / "cmp"
-    result = _ok(["calibrate", PROBLEM, *FAST, "--compare", f"baseline,{profile}", "--out", str(out)])
+    result = _ok(["calibrate", PROBLEM, *FAST, "--compare", f"baseline,{profile},baseline", "--out", str(out)])
     assert "profiles compared by the calibration they give" in result.output
     summary = json.loads((out / "comparison.json").read_text())
-    assert [p["profile"] for p in summary["profiles"]] == ["baseline", "ramp.csv"]
+    assert [p["profile"] for p in summary["profiles"]] == ["baseline", "ramp.csv", "baseline"]
+    assert [p["folder"] for p in summary["profiles"]] == ["baseline", "ramp.csv", "baseline-2"]
+    # the same profile, instruments and seed give the same calibration
+    assert summary["profiles"][0]["f"] == summary["profiles"][2]["f"]
+    assert "| baseline |" in (out / "comparison.md").read_text()
     for entry in summary["profiles"]:
         assert entry["u_f"] > 0 and len(entry["largest_contributions"]) == 3
         assert (out / entry["folder"] / "calibration.json").exists()

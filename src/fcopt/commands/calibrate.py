@@ -89,11 +89,20 @@ def _comparison_table(prob, rows) -> Table:
     return table
 
 
+def _folder_names(rows) -> list[str]:
+    """One sub-folder name per profile, unique (a repeated name gets -2, -3, ...)."""
+    names, seen = [], {}
+    for row in rows:
+        seen[row.name] = seen.get(row.name, 0) + 1
+        names.append(row.name if seen[row.name] == 1 else f"{row.name}-{seen[row.name]}")
+    return names
+
+
 def _comparison_summary(prob, rows) -> dict:
     from fcopt.results import provenance
 
     out = []
-    for row in rows:
+    for row, folder_name in zip(rows, _folder_names(rows)):
         res = row.result
         if res is None:
             out.append({"profile": row.name, "error": str(row.error)})
@@ -104,7 +113,7 @@ def _comparison_summary(prob, rows) -> dict:
                     "u_f": res.u_f, "U_f_95": res.U_f_95, "uncertainty_method": res.comparison.use,
                     "largest_contributions": [{"quantity": r.quantity, "contribution": r.contribution}
                                               for r in res.gum.largest(3)],
-                    "bias_parts": res.bias_parts, "folder": row.name})
+                    "bias_parts": res.bias_parts, "folder": folder_name})
     return {"command": "calibrate --compare", "problem": prob.name, "profiles": out, "provenance": provenance(prob)}
 
 
@@ -195,9 +204,9 @@ def calibrate(
             _write_comparison_csv(tmp / "comparison.csv", rows)
             (tmp / "comparison.md").write_text(comparison_markdown(prob, rows), encoding="utf-8")
             save_comparison_plot(rows, tmp)
-            for row in rows:
+            for row, folder_name in zip(rows, _folder_names(rows)):
                 if row.result is not None:
-                    sub = tmp / row.name
+                    sub = tmp / folder_name
                     sub.mkdir()
                     row.result.write(sub)
                     save_calibration_plots(row.result, sub)
