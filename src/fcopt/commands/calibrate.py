@@ -9,8 +9,8 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from fcopt.commands._common import (OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, err_console,
-                                    figures_table, handle_errors, load, out_dir, status)
+from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, Stages, claim_folder,
+                                    console, figures_table, handle_errors, load, print_json, result_line)
 from fcopt.errors import InputError
 
 
@@ -165,12 +165,13 @@ def calibrate(
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Simulate a calibration of the turbine meter: f (eq. 2), its bias and its uncertainty (GUM, Monte Carlo)."""
     from fcopt.calibration import (Corrections, Instruments, ProfileSource, calibrate_problem, compare_profiles,
                                    comparison_markdown, fitted_standard_errors)
     from fcopt.plots_calibration import save_calibration_plots, save_comparison_plot
-    from fcopt.results import write_json, write_result_folder
+    from fcopt.results import write_json
     from fcopt.simulate import ConstantVoltage, read_voltage_profile
     from fcopt.calibration.profiles import Profile
 
@@ -188,38 +189,6 @@ def calibrate(
     corrections = Corrections(pulse_timing=not no_pulse_timing, leakage=leakage.value, density=not no_density,
                               stored_mass=not no_stored_mass)
     inv = prob.inverter
-    folder = out_dir(out, prob.name, "calibrate")
-
-    def say(message: str) -> None:
-        if not quiet:
-            err_console.print(f"[dim]{message}[/]", highlight=False)
-
-    if compare is not None:
-        names = [n.strip() for n in compare.split(",") if n.strip()]
-        rows = compare_profiles(prob, names, instruments=instruments, corrections=corrections, seed=seed,
-                                mc_max_draws=mc_max_draws, progress=say)
-
-        def write_all(tmp: Path):
-            write_json(tmp / "comparison.json", _comparison_summary(prob, rows))
-            _write_comparison_csv(tmp / "comparison.csv", rows)
-            (tmp / "comparison.md").write_text(comparison_markdown(prob, rows), encoding="utf-8")
-            save_comparison_plot(rows, tmp)
-            for row, folder_name in zip(rows, _folder_names(rows)):
-                if row.result is not None:
-                    sub = tmp / folder_name
-                    sub.mkdir()
-                    row.result.write(sub)
-                    save_calibration_plots(row.result, sub)
-
-        write_result_folder(folder, write_all)
-        if not quiet:
-            console.print(_comparison_table(prob, rows))
-        console.print(f"profiles={','.join(names)} results={folder}")
-        failed = [row for row in rows if row.result is None]
-        if failed:
-            raise failed[0].error
-        return
-
     if voltage is not None:
         profile = Profile(voltage.name, read_voltage_profile(voltage, min_voltage_v=inv.min_voltage_v,
                                                              max_voltage_v=inv.max_voltage_v), f"from {voltage}")
@@ -230,19 +199,59 @@ def calibrate(
         profile = Profile(f"constant-{constant_voltage:g}V", ConstantVoltage(constant_voltage),
                           f"constant {constant_voltage:g} V")
     else:
-        profile = ProfileSource(prob, say).resolve("optimal" if optimal else "baseline")
-    with status("calibrating ...", quiet or optimal):
-        result, _ = calibrate_problem(prob, profile, instruments=instruments, corrections=corrections, seed=seed,
-                                      repeat=repeat, mc_max_draws=mc_max_draws)
+        profile = None
 
-    def write(tmp: Path):
-        result.write(tmp)
-        save_calibration_plots(result, tmp)
+    with claim_folder(out, "calibrate", prob) as folder, Stages("calibrate", quiet) as stages:
+        if compare is not None:
+            names = [n.strip() for n in compare.split(",") if n.strip()]
+            rows = compare_profiles(prob, names, instruments=instruments, corrections=corrections, seed=seed,
+                                    mc_max_draws=mc_max_draws, progress=stages.stage)
+            stages.stage("writing results")
 
-    write_result_folder(folder, write)
+            def write_all(tmp: Path):
+                write_json(tmp / "comparison.json", _comparison_summary(prob, rows))
+                _write_comparison_csv(tmp / "comparison.csv", rows)
+                (tmp / "comparison.md").write_text(comparison_markdown(prob, rows), encoding="utf-8")
+                save_comparison_plot(rows, tmp)
+                for row, folder_name in zip(rows, _folder_names(rows)):
+                    if row.result is not None:
+                        sub = tmp / folder_name
+                        sub.mkdir()
+                        row.result.write(sub)
+                        save_calibration_plots(row.result, sub)
+
+            folder.commit(write_all)
+        else:
+            if profile is None:
+                profile = ProfileSource(prob, stages.stage).resolve("optimal" if optimal else "baseline")
+            stages.stage(f"calibrating ({profile.note or profile.name})")
+            result, _ = calibrate_problem(prob, profile, instruments=instruments, corrections=corrections, seed=seed,
+                                          repeat=repeat, mc_max_draws=mc_max_draws)
+            stages.stage("writing results")
+
+            def write(tmp: Path):
+                result.write(tmp)
+                save_calibration_plots(result, tmp)
+
+            folder.commit(write)
+
+    if compare is not None:
+        if json_:
+            print_json(folder.path, "comparison.json")
+        else:
+            if not quiet:
+                console.print(_comparison_table(prob, rows))
+            result_line(f"profiles={','.join(names)} results={folder.path}")
+        failed = [row for row in rows if row.result is None]
+        if failed:
+            raise failed[0].error
+        return
+    if json_:
+        print_json(folder.path, "calibration.json")
+        return
     _single_report(result, prob, quiet)
-    console.print(f"f={result.f:.7f} u_f={result.u_f:.2e} bias={result.bias:.2e} measuring_time_s="
-                  f"{result.measuring_time_s:.4f} results={folder}")
+    result_line(f"f={result.f:.7f} u_f={result.u_f:.2e} bias={result.bias:.2e} measuring_time_s="
+                f"{result.measuring_time_s:.4f} results={folder.path}")
 
 
 def register(app: typer.Typer) -> None:
