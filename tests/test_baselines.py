@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcopt.design.baselines import best_constant_voltage
+from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
 from fcopt.design.runs import RigRuns
 from fcopt.problem import load_problem
 from fcopt.simulate import ConstantVoltage
@@ -31,18 +31,19 @@ def best_90(runs_90):
 def test_best_constant_voltage_is_the_best_of_a_dense_scan(runs_90, best_90):
     """At 90 m3/h the old search (baseline +- 0.3 V) stopped at its lower edge; the whole range
     must be searched, and nothing in a dense scan of the same simulations may beat the result."""
-    inv = runs_90.problem.inverter
+    lo, hi = usable_voltage_range(runs_90.problem)
     best = best_90
-    assert best.search_range_v == (inv.min_voltage_v, inv.max_voltage_v)
+    # the inverter's range within the motor law's
+    assert best.search_range_v == (lo, hi)
     # dense scan: every 0.05 V over the range, every 5 mV around each voltage that measures at all
     coarse = {float(u): runs_90.measuring_time(ConstantVoltage(float(u)))
-              for u in np.arange(inv.min_voltage_v, inv.max_voltage_v + 1e-9, 0.05)}
+              for u in np.arange(lo, hi + 1e-9, 0.05)}
     peak = max(coarse.values())
     assert peak > 0
     scan = dict(coarse)
     for u0 in [u for u, t in coarse.items() if t > 0.1 * peak]:
         for u in np.arange(u0 - 0.05, u0 + 0.05 + 1e-9, 0.005):
-            u = float(min(max(u, inv.min_voltage_v), inv.max_voltage_v))
+            u = float(min(max(u, lo), hi))
             if u not in scan:
                 scan[u] = runs_90.measuring_time(ConstantVoltage(u))
     u_scan = max(scan, key=scan.get)
