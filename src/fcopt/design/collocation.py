@@ -46,9 +46,11 @@ from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 
 #: IPOPT settings that work on this problem: a monotone barrier from a good guess, a small
-#: initial mu and bound push so that the feasible guess is not pushed away.
+#: initial mu and bound push so that the feasible guess is not pushed away. tol 1e-6: the
+#: measuring time is then within 2e-4 of its tol-1e-8 value (in about 70 instead of 180
+#: iterations), far inside what verification on the problem's grid resolves.
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
-                 "tol": 1e-8, "max_iter": 400}
+                 "tol": 1e-6, "max_iter": 400}
 
 #: Scale of constraints written in differential pressure (one unit = 100 Pa, the scale of the
 #: plant's states, so that they are O(1) like the states).
