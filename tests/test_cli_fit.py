@@ -57,7 +57,8 @@ def test_make_log_writes_csv_and_truth(logs):
                                                                     "make-log.json"]
     info = json.loads((logs / "motor" / "make-log.json").read_text())
     assert info["kind"] == "motor" and info["seed"] == 4
-    assert info["logs"][0]["truth"]["motor.sync_velocity_m_per_s_v"] == 0.3725
+    problem = load_problem(ROOT / "problems" / "prototype-116.toml")
+    assert info["logs"][0]["truth"]["motor.sync_velocity_m_per_s_v"] == problem.motor.sync_velocity_m_per_s_v
     assert info["logs"][0]["noise"]["force_n"] == 2.0
     run = (logs / "run" / "run.csv").read_text()
     assert "# set: flow.flow_m3_per_h = 116.0" in run
@@ -136,12 +137,15 @@ def test_fit_dynamic_one_run(logs, tmp_path):
 
 def test_fit_dynamic_reads_fcopts_own_simulation_csv(tmp_path):
     # simulation.csv repeats the valve event's time (left and right limits); fit dynamic
-    # takes it as a run log (up to 0.8 s: the valve closes at ~0.66 s)
+    # takes it as a run log (up to 1.0 s: the valve closes at ~0.8 s). Up to then the start-up
+    # runs at the inverter's thrust limit, so the limit and the rolling resistance are what the
+    # log determines (eq. 16's coefficients act only near synchronism, later)
     _ok(["simulate", PROBLEM, "--set", COARSE, "--out", str(tmp_path / "sim"), "-q"])
     out = tmp_path / "dyn"
     _ok(["fit", "dynamic", str(tmp_path / "sim" / "simulation.csv"), "--problem", PROBLEM, "--set", COARSE,
          "--fix", "motor.current_per_volt_a_per_v", "--fix", "motor.magnetizing_current_a", "--fix", "cable.mass_kg",
-         "--sigma", "s_m=1e-4", "--sigma", "dp_pa=1.0", "--sigma", "v_m_per_s=2e-3", "--t-max-s", "0.8",
+         "--fix", "motor.sync_velocity_m_per_s_v", "--free", "motor.max_force_n",
+         "--sigma", "s_m=1e-4", "--sigma", "dp_pa=1.0", "--sigma", "v_m_per_s=2e-3", "--t-max-s", "1.0",
          "--out", str(out), "-q"])
     summary = json.loads((out / "fit.json").read_text())
     assert any("left and right limits" in note for note in summary["logs"][0]["notes"])

@@ -93,11 +93,11 @@ def test_json_on_every_command(tmp_path):
                               "--out", str(tmp_path / "opt"), "--json"])
     assert res.exit_code in (0, 3), res.output
     data = _json(res, tmp_path / "opt", "summary.json")
+    from fcopt.design.baselines import usable_voltage_range
     from fcopt.problem import load_problem
 
-    inv = load_problem(P116).inverter
     assert data["command"] == "optimize"
-    assert data["best_constant_search"]["range_v"] == [inv.min_voltage_v, inv.max_voltage_v]
+    assert data["best_constant_search"]["range_v"] == list(usable_voltage_range(load_problem(P116)))
 
 
 def test_errors_name_the_real_source(tmp_path):

@@ -85,22 +85,36 @@ def test_annular_gap_laminar_limit_and_couette():
 
 def test_motor_law_and_ramp():
     """Eq. (16): zero force at v = v_S U (no offset), slope -alpha (I - I_S)/U; ramp 10 % / 90 %."""
-    alpha, current, i_s, vs = 89.0, 4.3, 3.88, 0.51
+    alpha, c, i_s, vs = 89.0, 4.84, 3.88, 0.3715
     u = 1.95
+    current = float(motor.motor_current_a(u, 0.0, c))
+    assert current == pytest.approx(c * u, rel=1e-15)
+    assert float(motor.motor_current_a(u, 4.3, 0.0)) == 4.3          # a current-controlled inverter
     assert float(motor.motor_force_n(vs * u, u, alpha, current, i_s, vs, 0.0)) == pytest.approx(0.0, abs=1e-12)
     slope = float(motor.motor_force_n(0.1, u, alpha, current, i_s, vs, 0.0)) - float(
         motor.motor_force_n(0.0, u, alpha, current, i_s, vs, 0.0))
     assert slope / 0.1 == pytest.approx(-alpha * (current - i_s) / u, rel=1e-12)
     assert float(motor.inverter_ramp(0.468, 0.468, 0.264)) == pytest.approx(0.1, rel=1e-9)
     assert float(motor.inverter_ramp(0.468 + 0.264, 0.468, 0.264)) == pytest.approx(0.9, rel=1e-9)
-    # one current at every voltage: the thrust at standstill is alpha (I - I_S) v_S r(t) whatever U
-    # is (the paper's Fig. 6, the same start-up acceleration at every control voltage)
-    for ramp in (0.1, 0.5, 1.0):
-        forces = [float(motor.motor_force_n(0.0, uu, alpha, current, i_s, vs, 0.0, ramp)) for uu in (1.0, 1.95, 3.0)]
-        assert forces == pytest.approx([alpha * (current - i_s) * vs * ramp] * 3, rel=1e-12)
     # slip: 1 at standstill, 0 at the synchronous velocity v_S U
     assert float(motor.motor_slip(0.0, u, vs)) == 1.0
     assert float(motor.motor_slip(vs * u, u, vs)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_thrust_limit_makes_the_start_up_the_same_at_every_voltage():
+    """r(t) clamp(F_16, +-F_max): above the limit the thrust is F_max r(t) whatever U (Fig. 6);
+    below it the law; the exact clamp at width 0 and the smooth one within width/2 of it."""
+    alpha, c, i_s, vs, fmax = 89.0, 4.84, 3.88, 0.3715, 40.0
+    for ramp in (0.1, 0.5, 1.0):
+        at_rest = [float(motor.driven_thrust_n(motor.motor_force_n(0.0, u, alpha, c * u, i_s, vs, 0.0), ramp, fmax,
+                                               0.0)) for u in (1.5, 1.95, 2.5)]
+        assert at_rest == pytest.approx([fmax * ramp] * 3, rel=1e-15)
+    law = float(motor.motor_force_n(0.7, 1.95, alpha, c * 1.95, i_s, vs, 0.0))
+    assert 0 < law < fmax
+    assert float(motor.driven_thrust_n(law, 1.0, fmax, 0.0)) == law
+    for f in (-100.0, -fmax, -5.0, 0.0, 5.0, fmax, 100.0):
+        exact = float(np.clip(f, -fmax, fmax))
+        assert abs(float(motor.driven_thrust_n(f, 1.0, fmax, 0.5)) - exact) <= 0.25 + 1e-12
 
 
 @pytest.mark.parametrize("width", [0.0, 1.0, 10.0])

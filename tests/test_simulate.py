@@ -33,12 +33,12 @@ def test_baseline_behaves_like_the_paper(bare_band_116, baseline_116):
     # the valid window is part of the bare band and meets every condition of [limits]
     v = baseline_116.window
     lim = baseline_116.problem.limits
-    assert 0 < v.duration_s < w.duration_s
+    assert 0 < v.duration_s <= w.duration_s
     assert w.start_s - 1e-9 <= v.start_s and v.end_s <= w.end_s + 1e-9
     assert abs(v.leak_fraction_window) <= lim.max_leak_fraction
     assert v.meter_flow_swing_window <= lim.meter_flow_tolerance
     assert v.max_valve_flow_fraction_window <= lim.max_valve_flow_fraction
-    assert v.max_abs_dp_pa <= lim.dp_max_pa
+    assert v.max_abs_dp_pa <= lim.dp_max_pa + 1e-9        # the edges interpolate to the band, to rounding
 
 
 def test_valve_hysteresis_is_exact(baseline_116, problem_116):
@@ -56,35 +56,46 @@ def test_valve_hysteresis_is_exact(baseline_116, problem_116):
         assert tr.t_s[k] == tr.t_s[k + 1]          # the switch is recorded at one instant
 
 
-def test_profile_schedules_match_constant_voltage(problem_116, plant_116, baseline_116):
-    """A flat profile by time or by position reproduces the constant-voltage run (1e-9 s)."""
+def test_profile_schedules_match_constant_voltage(problem_116, plant_116):
+    """A flat profile by time or by position reproduces the constant-voltage run.
+
+    The schedules are the same function, so only the integrator's error separates the runs: at
+    rtol 1e-9 the windows agree to 2e-7 s (at the problem's 1e-6, to 6e-5 s).
+    """
+    tight = problem_116.replace(**{"simulation.rtol": 1e-9, "simulation.atol": 1e-7})
+    constant = simulate_problem(tight, ConstantVoltage(1.95), plant=plant_116)
     for by, knots in (("time", (0.0, 3.0, 8.0)), ("position", (0.0, 1.0, 3.6))):
         prof = VoltageProfile(by=by, knots=knots, voltages_v=(1.95, 1.95, 1.95))
-        r = simulate_problem(problem_116, prof, plant=plant_116)
-        assert r.window.duration_s == pytest.approx(baseline_116.window.duration_s, abs=1e-6)
+        r = simulate_problem(tight, prof, plant=plant_116)
+        assert r.window.duration_s == pytest.approx(constant.window.duration_s, abs=1e-6)
 
 
 def test_simulator_reuse_with_new_values(problem_116, plant_116):
     """One built simulator serves new voltages; a higher voltage gives more thrust at speed.
 
-    At the gas velocity the motor's thrust is K (v_S - v/U): 2.1 V instead of 1.8 V adds
-    K v (1/1.8 - 1/2.1), which the gas takes up as a lower dp (less the share the leakage
-    carries, well under half here).
+    At the gas velocity the motor's thrust is eq. 16, alpha (c U - I_S)(v_S - v/U): 2.1 V
+    instead of 1.8 V adds the difference of the two, which the gas takes up as a lower dp (less
+    the share the leakage carries, well under half here).
     """
     sim = Simulator(plant_116, ConstantVoltage(1.95), SimulationOptions.from_problem(problem_116))
     slow = simulate_problem(problem_116, ConstantVoltage(1.8), simulator=sim)
     fast = simulate_problem(problem_116, ConstantVoltage(2.1), simulator=sim)
     m = problem_116.motor
-    k = m.alpha_n_s_v_per_m_a * (m.current_a - m.magnetizing_current_a)
     v_gas = float(slow.trajectory["gas_velocity_m_per_s"][0])
+
+    def thrust(u):
+        current = m.current_base_a + m.current_per_volt_a_per_v * u
+        return m.alpha_n_s_v_per_m_a * (current - m.magnetizing_current_a) * (m.sync_velocity_m_per_s_v - v_gas / u)
+
     area = np.pi / 4 * problem_116.cylinder.diameter_m ** 2
-    expected = k * v_gas * (1 / 1.8 - 1 / 2.1) / area
+    expected = (thrust(2.1) - thrust(1.8)) / area
 
     def mean_dp(res):
         t = res.trajectory.t_s
         return float(res.trajectory["dp_pa"][(t > 3.0) & (t < 4.0)].mean())
 
     assert 0.5 * expected < mean_dp(slow) - mean_dp(fast) < 1.05 * expected
+    assert fast.peak_velocity_m_per_s > slow.peak_velocity_m_per_s
 
 
 def _window(t, dp, s, v, **criteria):
@@ -221,8 +232,10 @@ def test_cli_simulate_profile_by_position_reproduces(tmp_path):
     """A profile CSV by position through the CLI gives the same window as a constant voltage."""
     prof = tmp_path / "flat.csv"
     prof.write_text("s_m,u_v\n0.0,1.95\n3.6,1.95\n", encoding="utf-8")
-    a = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "a"), "-q", "--voltage", str(prof)])
-    b = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "b"), "-q", "--constant-voltage", "1.95"])
+    # at rtol 1e-9 only the schedules' equality is tested, not the integrator's error
+    tight = ["--set", "simulation.rtol=1e-9", "--set", "simulation.atol=1e-7"]
+    a = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "a"), "-q", "--voltage", str(prof), *tight])
+    b = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "b"), "-q", "--constant-voltage", "1.95", *tight])
     assert a.exit_code == 0 and b.exit_code == 0
     ja = json.loads((tmp_path / "a" / "summary.json").read_text())
     jb = json.loads((tmp_path / "b" / "summary.json").read_text())

@@ -149,14 +149,15 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     """
     if method not in METHODS:
         raise OptionError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    from fcopt.design.collocation import CollocationSettings, check_options
+
     options = dict(options or {})
     if method == "shooting":
         budget = int(options.pop("max_simulations", 250))
         _refuse_unknown(options, "shooting")
+        settings = CollocationSettings()
     else:
-        from fcopt.design.collocation import check_options
-
-        check_options(options)
+        settings = check_options(options)
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
     runs = RigRuns(problem)
@@ -164,9 +165,9 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     baseline = runs.run(ConstantVoltage(problem.baseline.voltage_v))
     say("best-constant", {})
     # search on the coarse grid of the collocation model (the measuring time agrees with the
-    # problem's grid to ~1e-4, docs/verification.md), then report the best voltage simulated
+    # problem's grid to ~1e-3, docs/verification.md), then report the best voltage simulated
     # on the problem's grid
-    coarse = RigRuns(problem, cells_per_volume=2, cells_pipe=2)
+    coarse = RigRuns(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
     best_coarse = best_constant_voltage(coarse)
     best = replace(best_coarse, measuring_time_s=runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)))
     bound = kinematic_bound(runs)

@@ -122,19 +122,17 @@ def motor_log(problem: Problem, *, voltages_v: Sequence[float] = DEFAULT_MOTOR_V
               points_per_voltage: int = 8, with_current: bool = False, noise=None, rng=None) -> SyntheticLog:
     """Steady force-velocity points of the linear motor at several voltages (paper Fig. 5).
 
-    At each voltage U the slips 1 - v/(v_S U) span 2 % up to where eq. (16) reaches the
-    inverter's thrust limit (at most 85 %): beyond it the limit, not the law, sets the force, so
-    a bench measures the law only there. The force is eq. (16) with the current I = I_0 + c U.
+    At each voltage U the velocities span 15-85 % of the synchronous velocity v_S U; the force
+    is eq. (16) with the current I = I_0 + c U, as a bench measures the law itself (the
+    inverter's thrust limit lifted: in the rig it caps the thrust above ``max_force_n``).
     """
     if points_per_voltage < 1 or not voltages_v:
         raise InputError("motor_log: needs at least one voltage and one point per voltage")
     m = problem.motor
     u = np.repeat(np.asarray(voltages_v, dtype=float), points_per_voltage)
+    frac = np.tile(np.linspace(0.15, 0.85, points_per_voltage), len(voltages_v))
+    v = frac * m.sync_velocity_m_per_s_v * u
     current = np.asarray(motor.motor_current_a(u, m.current_base_a, m.current_per_volt_a_per_v), dtype=float)
-    thrust_per_slip = m.alpha_n_s_v_per_m_a * (current - m.magnetizing_current_a) * m.sync_velocity_m_per_s_v
-    max_slip = np.clip((m.max_force_n - m.friction_force_n) / thrust_per_slip, 0.05, 0.85)
-    slip = 0.02 + (max_slip - 0.02) * np.tile(np.linspace(0.0, 1.0, points_per_voltage), len(voltages_v))
-    v = (1.0 - slip) * m.sync_velocity_m_per_s_v * u
     force = motor.motor_force_n(v, u, m.alpha_n_s_v_per_m_a, current, m.magnetizing_current_a,
                                 m.sync_velocity_m_per_s_v, m.friction_force_n)
     columns = {"u_v": u, "v_m_per_s": v, "force_n": np.asarray(force, dtype=float)}

@@ -150,7 +150,7 @@ OUTPUTS: tuple[tuple[str, str, str], ...] = (
     ("nozzle_kg_per_s", "kg/s", "mass flow through the nozzle bank"),
     ("inflow_kg_per_s", "kg/s", "mass flow from the supply"),
     ("gas_mass_kg", "kg", "gas mass in pipe and cylinder"),
-    ("ramp_fraction", "-", "inverter current fraction"),
+    ("ramp_fraction", "-", "the inverter's output ramp after release (0 .. 1)"),
     ("cable_drag_n", "N", "cable drag"),
     ("rolling_resistance_n", "N", "rolling resistance"),
     ("sensor_v_m_per_s", "m/s", "flow-sensor velocity in the piston (inverse of eq. 5)"),
