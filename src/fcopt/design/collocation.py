@@ -48,9 +48,11 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 #: IPOPT settings that work on this problem: a monotone barrier from a good guess, a small
 #: initial mu and bound push so that the feasible guess is not pushed away. tol 1e-6: the
 #: measuring time is then within 2e-4 of its tol-1e-8 value (in about 70 instead of 180
-#: iterations), far inside what verification on the problem's grid resolves.
+#: iterations), far inside what verification on the problem's grid resolves. MUMPS with the AMD
+#: ordering (pivot order 0) factorises this KKT system in half the time of its automatic choice
+#: (8.5 s instead of 17 s for the default problem's first solve, about 100 iterations either way).
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
-                 "tol": 1e-6, "max_iter": 400}
+                 "tol": 1e-6, "max_iter": 400, "mumps_pivot_order": 0}
 
 #: Scale of constraints written in differential pressure (one unit = 100 Pa, the scale of the
 #: plant's states, so that they are O(1) like the states).
@@ -70,8 +72,13 @@ class CollocationSettings:
         values differ from the coarse nodes by a few Pa.
     validity_share : share of the valid-window limits (meter tolerance, leak budget, valve
         flow) the coarse problem may use; the rest is margin for the fine-grid verification.
-    intervals_release, intervals_accelerate, intervals_measure : mesh intervals per phase; the
-        start-up needs steps of ~0.03 s, the measuring phase is smooth.
+    intervals_release, intervals_accelerate : mesh intervals of the start-up phases (steps of
+        ~0.03 s: the motor ramp and the valve's closing).
+    measure_interval_s, intervals_measure_min : the measuring phase gets intervals of about
+        this length over the longest window the stroke allows (the usable stroke over the gas
+        velocity), at least ``intervals_measure_min``: a change of the dp level shifts gas between
+        the pipe and volume 1 and swings the meter flow for ~0.3 s, which coarser intervals miss
+        between their nodes.
     measure_start_fraction, measure_start_intervals : short intervals at the start of the
         measuring phase, where the piston settles on its gas springs (between-node dp errors
         concentrate there).
@@ -87,7 +94,8 @@ class CollocationSettings:
     validity_share: float = 0.8
     intervals_release: int = 16
     intervals_accelerate: int = 8
-    intervals_measure: int = 50
+    measure_interval_s: float = 0.1
+    intervals_measure_min: int = 50
     measure_start_fraction: float = 0.15
     measure_start_intervals: int = 20
     degree: int = 3
@@ -254,7 +262,7 @@ class MeasuringTimeOCP:
         measure_path = [valve_closed, motor_range] + self._window_path(problem, settings, sym, dp, n_p)
 
         # ---- phases -------------------------------------------------------------------------------
-        self.meshes = meshes if meshes is not None else self._default_meshes(settings)
+        self.meshes = meshes if meshes is not None else self.default_meshes(problem, settings)
         plant_states = [st.name for st in plant.states]
         phases = [
             ocp.Phase("release", ocp.Duration(0.02, 5.0, 0.6), self.meshes[0], dynamics=sym.f["open"],
@@ -305,10 +313,15 @@ class MeasuringTimeOCP:
         return build_plant(problem, cfg)
 
     @staticmethod
-    def _default_meshes(settings: CollocationSettings) -> list:
-        n_start = settings.measure_start_intervals
-        n_rest = settings.intervals_measure - n_start
+    def default_meshes(problem: Problem, settings: CollocationSettings) -> list:
+        """Interval fractions of the three phases (see :class:`CollocationSettings`)."""
+        area = np.pi / 4.0 * problem.cylinder.diameter_m ** 2
+        longest_s = (problem.cylinder.end_of_measurement_m - problem.cylinder.start_position_m) / (
+            problem.flow.flow_m3_per_h / 3600.0 / area)
         frac = settings.measure_start_fraction
+        n_start = settings.measure_start_intervals
+        n_rest = max(settings.intervals_measure_min - n_start,
+                     int(np.ceil((1.0 - frac) * longest_s / settings.measure_interval_s)))
         return [settings.intervals_release, settings.intervals_accelerate,
                 np.r_[np.full(n_start, frac / n_start), np.full(n_rest, (1 - frac) / n_rest)]]
 
