@@ -7,7 +7,8 @@ switched plant model as the simulator (no smoothed valve):
    the way, and the phase ends where dp reaches ``close_dp`` (the valve's closing event).
 2. ``accelerate``: valve closed; ``dp <= open_dp`` (it stays closed).
 3. ``measure``: the valid measuring window (:mod:`fcopt.simulate.metrics`), whose duration is
-   maximised: ``|dp| <= dp_max - margin``, ``s <= s_max``, the check valve shut, the meter
+   maximised: ``|dp| <= dp_max - margin``, ``s <= s_max``, the check valve shut (its plate's
+   open fraction low enough that even at dp_max it passes less than the window allows), the meter
    flow within its tolerance of its mean over the phase (the mean is an NLP variable tied to
    the meter volume integrated over the phase), the leaked volume within its share of the swept
    volume, and, if given, the start trigger passed.
@@ -72,6 +73,9 @@ class CollocationSettings:
         values differ from the coarse nodes by a few Pa.
     validity_share : share of the valid-window limits (meter tolerance, leak budget, valve
         flow) the coarse problem may use; the rest is margin for the fine-grid verification.
+    valve_margin_pa : after the valve closes, dp stays this far below its opening pressure: a
+        start-up that rides on the cracking pressure reopens the valve between the nodes
+        (seen at 50 bar), and a valve's cracking pressure is not known to a few Pa anyway.
     intervals_release, intervals_accelerate : mesh intervals of the start-up phases (steps of
         ~0.03 s: the motor ramp and the valve's closing).
     measure_interval_s, intervals_measure_min : the measuring phase gets intervals of about
@@ -92,6 +96,7 @@ class CollocationSettings:
     cells_pipe: int = 2
     margin_pa: float = 4.0
     validity_share: float = 0.8
+    valve_margin_pa: float = 20.0
     intervals_release: int = 16
     intervals_accelerate: int = 8
     measure_interval_s: float = 0.1
@@ -256,9 +261,9 @@ class MeasuringTimeOCP:
         valve_open = ocp.PathConstraint("valve open: dp >= close_dp",
                                         sym.function("valve_open_dp", (dp - p[self._i_close]) / _DP_SCALE_PA),
                                         lower=0.0, unit="100 Pa")
-        valve_closed = ocp.PathConstraint("valve closed: dp <= open_dp",
+        valve_closed = ocp.PathConstraint("valve closed: dp <= open_dp - valve margin",
                                           sym.function("valve_closed_dp", (dp - p[self._i_open]) / _DP_SCALE_PA),
-                                          upper=0.0, unit="100 Pa")
+                                          upper=-settings.valve_margin_pa / _DP_SCALE_PA, unit="100 Pa")
         measure_path = [valve_closed, motor_range] + self._window_path(problem, settings, sym, dp, n_p)
 
         # ---- phases -------------------------------------------------------------------------------
@@ -272,7 +277,7 @@ class MeasuringTimeOCP:
                       path=[valve_closed, motor_range]),
             ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
                       ocp.Duration(0.05, 60.0, 3.0), self.meshes[2], dynamics=sym.f["closed"], path_at_ends=True,
-                      path=measure_path),
+                      path=measure_path, bounds=self._valve_shut_bound(problem, settings)),
         ]
 
         # ---- parameters, boundary conditions, objective -------------------------------------------
@@ -342,11 +347,6 @@ class MeasuringTimeOCP:
         path = [ocp.PathConstraint("band", sym.function("band", ca.vertcat(dp / lim.dp_max_pa, s)),
                                    lower=[-self.dp_solve_pa / lim.dp_max_pa, -np.inf],
                                    upper=[self.dp_solve_pa / lim.dp_max_pa, s_max])]
-        if lim.max_valve_flow_fraction < 1.0:
-            valve_frac = sym.output("valve_kg_per_s") / (lim.max_valve_flow_fraction
-                                                         * self.plant.nominal_mass_flow_kg_per_s)
-            path.append(ocp.PathConstraint("check valve shut", sym.function("valve_shut", valve_frac),
-                                           upper=share, unit="of max_valve_flow_fraction"))
         if lim.meter_flow_tolerance < 1.0:
             # |Q / Q_n - q_mean| <= share x tolerance x q_mean, with q_mean the NLP variable
             # "meter_mean" (the last parameter), tied to the phase's meter volume by a boundary row
@@ -356,6 +356,23 @@ class MeasuringTimeOCP:
             path.append(ocp.PathConstraint("meter flow steady", sym.function("meter_steady", g), lower=-share,
                                            upper=share, unit="of meter_flow_tolerance"))
         return path
+
+    def _valve_shut_bound(self, problem, settings) -> dict:
+        """The check valve shut, as a bound on its open fraction in the measuring phase.
+
+        Its flow f A sqrt(2 rho max(dp, 0) / zeta) stays below ``max_valve_flow_fraction`` of the
+        nominal mass flow whenever |dp| <= dp_max if the open fraction f does at dp_max: a
+        sufficient condition, linear in a state. Since the closing plate's f decays
+        monotonically, holding it at the nodes holds it between them too (the flow itself, with
+        dp rising after the valve closes, can peak between nodes).
+        """
+        lim, valve = problem.limits, problem.check_valve
+        if lim.max_valve_flow_fraction >= 1.0 or self.relaxed:
+            return {}
+        rho = self.plant.nominal_mass_flow_kg_per_s / (problem.flow.flow_m3_per_h / 3600.0)
+        open_flow = valve.area_m2 * np.sqrt(2.0 * rho * lim.dp_max_pa / valve.zeta)
+        f_max = settings.validity_share * lim.max_valve_flow_fraction * self.plant.nominal_mass_flow_kg_per_s / open_flow
+        return {"valve": (None, min(f_max, 1.0))}
 
     def _valve_closes(self, n_p):
         plant, i_close = self.plant, self._i_close

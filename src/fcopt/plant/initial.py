@@ -67,7 +67,7 @@ def _solve(plant: Plant, p: np.ndarray, s0: float, v0: float, valve_open: float,
 
 
 def steady_initial_state(plant: Plant, p: np.ndarray | None = None, *, s0_m: float, u_v: float = 1.0,
-                         v0_m_per_s: float = 0.0, tolerance: float = 1e-6) -> InitialState:
+                         v0_m_per_s: float = 0.0, tolerance: float = 1e-5) -> InitialState:
     """Steady state of the gas with the piston held at ``s0_m`` (or moving at ``v0_m_per_s``).
 
     Parameters
@@ -78,8 +78,10 @@ def steady_initial_state(plant: Plant, p: np.ndarray | None = None, *, s0_m: flo
     u_v : voltage (irrelevant while the piston is held: it only enters the piston equation).
     v0_m_per_s : piston velocity; 0 for the held piston. A prescribed-velocity plant (tests)
         has no steady state, since its volumes change; the solve then fails loudly.
-    tolerance : largest scaled derivative accepted as steady (1e-6: 1e-4 Pa/s; at 50 bar the
-        rounding floor of the scaled right-hand side is ~1e-7).
+    tolerance : largest scaled derivative accepted as steady (1e-5: 1e-3 Pa/s, so the held
+        state drifts by 0.01 Pa over a 10 s run). It sits above the rounding floor of the
+        scaled right-hand side, which grows as the cells shorten: ~1e-7 at 50 bar on 8 cells,
+        1.5e-6 on 16, where Newton's method stalls.
     """
     p = plant.p_nominal if p is None else np.asarray(p, dtype=float)
     guess = np.zeros(plant.nx)
