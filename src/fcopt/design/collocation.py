@@ -73,6 +73,10 @@ class CollocationSettings:
         values differ from the coarse nodes by a few Pa.
     validity_share : share of the valid-window limits (meter tolerance, leak budget, valve
         flow) the coarse problem may use; the rest is margin for the fine-grid verification.
+    dp_weight_s : the objective is -T + dp_weight_s x the integral of (dp/dp_max)^2 over the
+        window: among profiles of nearly the same measuring time it takes the one with dp
+        nearest 0 (the leak correction and its uncertainty shrink with |dp|), giving up at most
+        about dp_weight_s x T x (rms dp / dp_max)^2 of measuring time for it.
     valve_margin_pa : after the valve closes, dp stays this far below its opening pressure: a
         start-up that rides on the cracking pressure reopens the valve between the nodes
         (seen at 50 bar), and a valve's cracking pressure is not known to a few Pa anyway.
@@ -97,6 +101,7 @@ class CollocationSettings:
     margin_pa: float = 4.0
     validity_share: float = 0.8
     valve_margin_pa: float = 20.0
+    dp_weight_s: float = 0.01
     intervals_release: int = 16
     intervals_accelerate: int = 8
     measure_interval_s: float = 0.1
@@ -277,7 +282,9 @@ class MeasuringTimeOCP:
                       path=[valve_closed, motor_range]),
             ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
                       ocp.Duration(0.05, 60.0, 3.0), self.meshes[2], dynamics=sym.f["closed"], path_at_ends=True,
-                      path=measure_path, bounds=self._valve_shut_bound(problem, settings)),
+                      path=measure_path, bounds=self._valve_shut_bound(problem, settings),
+                      lagrange=None if self.relaxed or settings.dp_weight_s <= 0 else
+                      sym.function("dp_weight", settings.dp_weight_s * (dp / lim.dp_max_pa) ** 2)),
         ]
 
         # ---- parameters, boundary conditions, objective -------------------------------------------
