@@ -56,7 +56,7 @@ def test_best_constant_and_bound(runs_116, baseline_116):
 
 def test_position_profile_reproduces_time_profile(runs_116):
     """Driving the inverter by piston position reproduces the run driven by time (0.2 %)."""
-    shape = PeakReturnRamp(2.6, 0.45, 0.55, 1.8, 0.04, 10.0).to_profile(8.0)
+    shape = PeakReturnRamp(2.436, 0.45, 0.55, 1.836, 0.04, 10.0).to_profile(8.0)
     by_time = runs_116.run(shape)
     by_pos = runs_116.run(position_profile(by_time))
     assert by_time.measuring_time_s > 3.0
@@ -151,10 +151,38 @@ def test_collocation_meets_targets(collocation_116, problem_116):
     assert np.max(np.abs(np.diff(u) / np.diff(t))) <= inv.slew_rate_v_per_s * (1 + 1e-6)
 
 
+def _objective(res) -> float:
+    """The collocation objective, -T + dp_weight x the integral of (dp/dp_max)^2 over the window,
+    evaluated on a verified simulation (trapezoid on its output samples), with the window judged
+    as the collocation problem judges it: the check valve counts as shut once its plate is closed
+    far enough that even at dp_max it would pass less than the window allows (a sufficient
+    condition; see design/collocation.py)."""
+    from fcopt.design.collocation import CollocationSettings
+    from fcopt.simulate import WindowCriteria, measuring_window
+
+    tr, prob = res.simulation.trajectory, res.problem
+    valve = prob.check_valve
+    from fcopt.plant import build_plant
+
+    plant = build_plant(prob)
+    rho = plant.nominal_mass_flow_kg_per_s / (prob.flow.flow_m3_per_h / 3600.0)
+    series = dict(tr.outputs)
+    series["valve_kg_per_s"] = (np.maximum(tr["valve_open"], 0.0) * valve.area_m2
+                                * np.sqrt(2.0 * rho * prob.limits.dp_max_pa / valve.zeta))
+    w = measuring_window(series, WindowCriteria.from_problem(prob, plant.nominal_mass_flow_kg_per_s))
+    t = tr.t_s
+    inside = (t >= w.start_s) & (t <= w.end_s)
+    q = (tr["dp_pa"][inside] / res.problem.limits.dp_max_pa) ** 2
+    return -w.duration_s + CollocationSettings().dp_weight_s * float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t[inside])))
+
+
 def test_collocation_not_below_shooting(collocation_116, problem_116):
-    """Collocation is never below the shape search (here a 60-simulation search)."""
+    """Collocation is never worse than the shape search (here a 60-simulation search), judged by
+    the objective both are after: the measuring time, less the small weight on dp^2 that makes
+    collocation prefer dp near 0 (1e-3 s: the verified figures are simulations at rtol 1e-6)."""
     shoot = optimize_problem(problem_116, method="shooting", options={"max_simulations": 60})
-    assert collocation_116.measuring_time_s >= shoot.measuring_time_s - 1e-3
+    assert _objective(collocation_116) <= _objective(shoot) + 1e-3
+    assert collocation_116.simulation.window.rms_dp_window_pa < shoot.simulation.window.rms_dp_window_pa
 
 
 def test_collocation_options_are_checked(problem_116):
@@ -203,18 +231,32 @@ def test_collocation_targets_other_problems(name):
         assert res.measuring_time_s >= 1.8 * res.best_constant.measuring_time_s
 
 
+#: A measuring phase meshed far too coarsely (intervals of ~1 s): its optimum breaks the window
+#: between the nodes, which the verify-refine loop must find and repair.
+COARSE_MESH = {"measure_interval_s": 1.0, "intervals_measure_min": 8, "measure_start_intervals": 3,
+               "margin_pa": 0.0, "dp_weight_s": 0.0}
+
+
 def test_refinement_repairs_a_failed_verification(problem_116):
-    """Without a margin the first optimum breaches the band between nodes and in simulation;
-    the verify-refine loop splits intervals, widens the margin and ends verified."""
-    res = optimize_problem(problem_116, method="collocation", options={"margin_pa": 0.0})
+    """With a far too coarse mesh the first optimum breaks the window between nodes and in
+    simulation; the verify-refine loop splits intervals, widens the margin and ends verified."""
+    res = optimize_problem(problem_116, method="collocation", options={**COARSE_MESH, "max_refinements": 4})
     history = res.solver["history"]
     assert len(history) >= 2 and history[1]["reason"]          # the first solve failed verification
     assert res.verified, res.verification.message
     assert history[-1]["intervals"][2] > history[0]["intervals"][2]
 
 
-def test_unverified_result_exits_3_and_keeps_results(tmp_path):
-    """No margin and no refinement: reported as unverified, exit code 3, results written."""
+def test_unverified_result_exits_3_and_keeps_results(tmp_path, monkeypatch):
+    """A far too coarse mesh, no margin, no weight on dp and no refinement: reported as
+    unverified, exit code 3, results written."""
+    from dataclasses import replace
+
+    from fcopt.design import collocation
+
+    coarse = replace(collocation.CollocationSettings(), **COARSE_MESH)
+    monkeypatch.setattr(collocation.CollocationSettings, "from_options",
+                        classmethod(lambda cls, options: replace(coarse, **(options or {}))))
     out = tmp_path / "unverified"
     res = CliRunner().invoke(app, ["optimize", P116, "--margin-pa", "0", "--max-refinements", "0",
                                    "--out", str(out), "-q"])

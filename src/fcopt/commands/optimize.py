@@ -13,7 +13,12 @@ from rich.table import Table
 from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, check_output_size,
                                     claim_folder, console, err_console, figures_table, handle_errors, load, print_json,
                                     result_line)
+from fcopt.design.collocation import CollocationSettings
+from fcopt.design.shooting import SHOOTING_BUDGET
 from fcopt.errors import VerificationError
+
+
+_SETTINGS = CollocationSettings()
 
 
 class Method(str, Enum):
@@ -87,16 +92,20 @@ def optimize(
     out: OutOpt = None,
     method: Annotated[Method, typer.Option("--method", help="collocation (direct collocation + IPOPT) or shooting "
                                            "(the paper's peak-return-ramp shape tuned by simulations)")] = Method.collocation,
-    shooting_budget: Annotated[int, typer.Option("--shooting-budget", min=10, help="Simulations the shooting "
-                                                 "search may run (--method shooting)")] = 250,
+    shooting_budget: Annotated[Optional[int], typer.Option("--shooting-budget", min=10, help="Simulations the "
+                                                           "shooting search may run (--method shooting; default "
+                                                           f"{SHOOTING_BUDGET})")] = None,
     jit: Annotated[bool, typer.Option("--jit", help="Compile the NLP with gcc and cache it (~/.cache/fcopt; "
                                       "first build of a structure takes minutes, later builds ~0 s)")] = False,
     linear_solver: Annotated[str, typer.Option("--linear-solver", help="IPOPT linear solver: mumps or spral "
                                                "(pardiso and HSL are refused)")] = "mumps",
-    margin_pa: Annotated[float, typer.Option("--margin-pa", help="Collocation solves with |dp| <= dp_max - margin "
-                                             "and verifies at dp_max")] = 4.0,
-    max_refinements: Annotated[int, typer.Option("--max-refinements", min=0, help="Re-solves on a refined mesh "
-                                                 "(and a 1 Pa wider margin) while verification fails")] = 2,
+    margin_pa: Annotated[Optional[float], typer.Option("--margin-pa", help="Collocation solves with |dp| <= "
+                                                       "dp_max - margin and verifies at dp_max (default "
+                                                       f"{_SETTINGS.margin_pa:g})")] = None,
+    max_refinements: Annotated[Optional[int], typer.Option("--max-refinements", min=0, help="Re-solves on a "
+                                                           "refined mesh (and a 1 Pa wider margin) while "
+                                                           "verification fails (default "
+                                                           f"{_SETTINGS.max_refinements})")] = None,
     set_: SetOpt = None,
     params: ParamsOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also print the verification runs and the "
@@ -111,9 +120,9 @@ def optimize(
     from fcopt.simulate import CSV_COLUMNS
 
     prob = load(problem, set_, params)
-    options = ({"max_simulations": shooting_budget} if method is Method.shooting else
-               {"jit": jit, "linear_solver": linear_solver, "margin_pa": margin_pa,
-                "max_refinements": max_refinements})
+    given = {"margin_pa": margin_pa, "max_refinements": max_refinements}
+    options = ({"max_simulations": shooting_budget or SHOOTING_BUDGET} if method is Method.shooting else
+               {"jit": jit, "linear_solver": linear_solver, **{k: v for k, v in given.items() if v is not None}})
     if method is Method.collocation:
         check_options(options)
     check_output_size(prob, columns=len(CSV_COLUMNS), files="trajectory.csv and baseline.csv each")

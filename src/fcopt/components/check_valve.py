@@ -16,7 +16,10 @@ def check_valve_mass_flow(dp_pa, rho, open_fraction, area_m2, zeta, dp_width_pa:
     ``close_dp``). The square root is smoothed over ``dp_width_pa`` (see
     :func:`~fcopt.components.smooth.smooth_one_sided_sqrt`), which keeps it >= 0 everywhere.
     """
-    return open_fraction * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_one_sided_sqrt(dp_pa, dp_width_pa)
+    # the plate's open fraction decays towards 0 when it closes; an integrator can step a hair
+    # below 0, which must not turn into a backward flow
+    return ca.fmax(open_fraction, 0.0) * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_one_sided_sqrt(dp_pa,
+                                                                                                   dp_width_pa)
 
 
 def smooth_open_fraction(dp_pa, close_dp_pa, valve_width_pa: float):

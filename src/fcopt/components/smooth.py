@@ -69,7 +69,11 @@ def smooth_relu(x, width: float):
     """
     if _is_zero(width):
         return ca.fmax(x, 0.0)
-    return 0.5 * (x + ca.sqrt(x * x + width * width))
+    r = ca.sqrt(x * x + width * width)
+    # the same function in two forms: for x < 0 the sum x + r would cancel to rounding (and to
+    # a tiny negative value); width^2 / (2 (r + |x|)) keeps it positive to the last digit. Both
+    # branches stay finite everywhere, so neither poisons the derivatives of the other.
+    return ca.if_else(x >= 0, 0.5 * (x + r), 0.5 * width * width / (r + ca.fabs(x)))
 
 
 def smooth_one_sided_sqrt(x, width: float):

@@ -354,6 +354,7 @@ class MeasuringTimeOCP:
         path = [ocp.PathConstraint("band", sym.function("band", ca.vertcat(dp / lim.dp_max_pa, s)),
                                    lower=[-self.dp_solve_pa / lim.dp_max_pa, -np.inf],
                                    upper=[self.dp_solve_pa / lim.dp_max_pa, s_max])]
+
         if lim.meter_flow_tolerance < 1.0:
             # |Q / Q_n - q_mean| <= share x tolerance x q_mean, with q_mean the NLP variable
             # "meter_mean" (the last parameter), tied to the phase's meter volume by a boundary row
@@ -597,9 +598,18 @@ class CollocationSession:
         self.say("collocation", {"message": f"solving (guess: {described}, {guess_time:.3f} s)"})
         self.sol = self._solve(self.mt, guess)
         if not self.sol.stats.success:
-            why = (f"IPOPT did not converge ({self.sol.stats.status}); most violated: "
+            why = (f"IPOPT did not converge from {described} ({self.sol.stats.status}); most violated: "
                    f"{'; '.join(str(r) for r in self.sol.violations(3))}")
-            raise InfeasibleError(self.relaxed(why, best_u)[1])
+            relaxed, message = self.relaxed(why, best_u)
+            if relaxed is None:
+                raise InfeasibleError(message)
+            # the relaxed problem found a start inside the band: solve again from it
+            self.guess_info = {"guess": f"relaxed problem (band half-width {relaxed.parameters['band_pa']:.2f} Pa) "
+                                        f"after: {why}", "guess_measuring_time_s": float(relaxed.durations[2])}
+            self.sol = self._solve(self.mt, relaxed)
+            if not self.sol.stats.success:
+                raise InfeasibleError(f"{prob.name}: {why}; and again from the relaxed problem's start "
+                                      f"({self.sol.stats.status})")
         return self._result()
 
     def can_refine(self) -> bool:

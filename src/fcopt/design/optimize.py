@@ -17,7 +17,7 @@ import numpy as np
 
 from fcopt.design.baselines import BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound
 from fcopt.design.runs import RigRuns
-from fcopt.design.shooting import ShootingResult, shooting_search
+from fcopt.design.shooting import SHOOTING_BUDGET, ShootingResult, shooting_search
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import OptionError
 from fcopt.problem import Problem
@@ -153,7 +153,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
 
     options = dict(options or {})
     if method == "shooting":
-        budget = int(options.pop("max_simulations", 250))
+        budget = int(options.pop("max_simulations", SHOOTING_BUDGET))
         _refuse_unknown(options, "shooting")
         settings = CollocationSettings()
     else:

@@ -58,7 +58,11 @@ def _bounds(runs: RigRuns) -> list[tuple[float, float]]:
             (inv.min_voltage_v, inv.max_voltage_v), (-0.3, 0.3)]
 
 
-def shooting_search(runs: RigRuns, *, start: PeakReturnRamp | None = None, max_simulations: int = 250,
+#: Simulations the shooting search may run by default (about 25 s on the problem's grid).
+SHOOTING_BUDGET = 250
+
+
+def shooting_search(runs: RigRuns, *, start: PeakReturnRamp | None = None, max_simulations: int = SHOOTING_BUDGET,
                     restarts: int = 2, progress: Callable[[int, float], None] | None = None) -> ShootingResult:
     """Maximise the simulated measuring time over the peak-return-ramp shape.
 
@@ -112,4 +116,4 @@ def shooting_search(runs: RigRuns, *, start: PeakReturnRamp | None = None, max_s
                           history=tuple(history))
 
 
-__all__ = ["ShootingResult", "paper_shape", "shooting_search", "PARAMETERS"]
+__all__ = ["ShootingResult", "paper_shape", "shooting_search", "PARAMETERS", "SHOOTING_BUDGET"]
