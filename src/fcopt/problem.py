@@ -275,6 +275,108 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+#: Sections whose float keys are rig coefficients that may carry a standard uncertainty; the
+#: others are design choices or numerical settings (the baseline, the limits, the grid).
+UNCERTAIN_SECTIONS: tuple[str, ...] = ("gas", "flow", "upstream", "cylinder", "piston", "cable", "motor",
+                                       "leakage", "check_valve", "turbine", "inverter")
+
+
+@dataclass(frozen=True)
+class StandardUncertainty:
+    """The standard uncertainty of one rig coefficient, absolute or relative to its value.
+
+    Attributes
+    ----------
+    key : the problem key (``"piston.rolling_coefficient"``).
+    standard : absolute standard uncertainty in the key's unit (or None).
+    relative : standard uncertainty relative to the key's value (or None); exactly one of
+        ``standard`` and ``relative`` is set.
+    reason : where the figure comes from.
+    """
+
+    key: str
+    standard: float | None = None
+    relative: float | None = None
+    reason: str = ""
+
+    def value(self, problem: "Problem") -> float:
+        """The absolute standard uncertainty at ``problem``'s value of the key."""
+        if self.standard is not None:
+            return self.standard
+        return self.relative * abs(float(problem.get(self.key)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """TOML-/JSON-safe fields (``None`` omitted)."""
+        out = {"standard": self.standard, "relative": self.relative, "reason": self.reason}
+        return {k: v for k, v in out.items() if v not in (None, "")}
+
+
+@dataclass(frozen=True)
+class Correlation:
+    """The correlation coefficient of two uncertain coefficients."""
+
+    keys: tuple[str, str]
+    coefficient: float
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class UncertaintySection:
+    """Standard uncertainties and correlations of rig coefficients (``[uncertainty]``).
+
+    Keys are problem keys in quotes, each a float key of a rig section; values are
+    ``{standard = U}`` (absolute, the key's unit), ``{relative = R}`` (of the key's value)
+    or a bare number (absolute), each with an optional ``reason``. Correlations go into
+    ``[[uncertainty.correlation]]`` tables with ``keys = [A, B]`` and ``coefficient``.
+    """
+
+    entries: tuple[StandardUncertainty, ...] = ()
+    correlations: tuple[Correlation, ...] = ()
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The uncertain keys, in file order."""
+        return tuple(e.key for e in self.entries)
+
+    def get(self, key: str) -> StandardUncertainty:
+        """The entry of ``key`` (``KeyError`` if it has none)."""
+        for e in self.entries:
+            if e.key == key:
+                return e
+        raise KeyError(key)
+
+    def standard_uncertainties(self, problem: "Problem", keys: Sequence[str] | None = None) -> dict[str, float]:
+        """Absolute standard uncertainties at ``problem``'s values."""
+        return {k: self.get(k).value(problem) for k in (self.keys if keys is None else keys)}
+
+    def correlation_matrix(self, keys: Sequence[str] | None = None):
+        """Correlation matrix (numpy) of ``keys`` (default: all, in file order)."""
+        import numpy as np
+
+        keys = list(self.keys if keys is None else keys)
+        r = np.eye(len(keys))
+        pos = {k: i for i, k in enumerate(keys)}
+        for c in self.correlations:
+            a, b = c.keys
+            if a in pos and b in pos:
+                r[pos[a], pos[b]] = r[pos[b], pos[a]] = c.coefficient
+        return r
+
+    def merged(self, other: "UncertaintySection") -> "UncertaintySection":
+        """``other`` on top of this: its entries replace those of the same keys, and the
+        correlations of replaced keys are replaced by ``other``'s."""
+        replaced = set(other.keys)
+        entries = tuple(e for e in self.entries if e.key not in replaced) + other.entries
+        kept = tuple(c for c in self.correlations if not replaced.intersection(c.keys))
+        return UncertaintySection(entries=entries, correlations=kept + other.correlations)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form for summaries."""
+        return {"entries": {e.key: e.to_dict() for e in self.entries},
+                "correlations": [{"keys": list(c.keys), "coefficient": c.coefficient, "reason": c.reason}
+                                 for c in self.correlations]}
+
+
 @dataclass(frozen=True)
 class Problem:
     """A validated problem: one frozen section per component, plus where it came from."""
@@ -296,6 +398,7 @@ class Problem:
     grid: GridSection
     simulation: SimulationSection
     smoothing: SmoothingSection
+    uncertainty: UncertaintySection = UncertaintySection()
     source: str = ""
     sha256: str = ""
     overrides: tuple[str, ...] = ()
@@ -429,6 +532,114 @@ def _cross_check(s: Mapping[str, Any], origin: str) -> None:
                                f"[{inv.min_voltage_v:g}, {inv.max_voltage_v:g}] V, got {u0:g}")
 
 
+def check_uncertain_key(key: Any, where: str) -> str:
+    """Check that ``key`` names a float key of a rig section."""
+    if not isinstance(key, str) or "." not in key:
+        raise ProblemFileError(f"{where} {key!r}: expected a quoted problem key 'section.key', "
+                               f"e.g. \"piston.rolling_coefficient\"")
+    section, name = _split_key(key, where)
+    f = next(f for f in dataclasses.fields(_SECTIONS[section]) if f.name == name)
+    kind = f.type if isinstance(f.type, str) else f.type.__name__
+    if section not in UNCERTAIN_SECTIONS or kind != "float":
+        raise ProblemFileError(f"{where} {key!r}: expected a numeric rig coefficient (a float key of "
+                               f"[{'], ['.join(UNCERTAIN_SECTIONS)}]), got a{'n' if kind == 'int' else ''} "
+                               f"{kind} key of [{section}]")
+    return key
+
+
+def _positive(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ProblemFileError(f"{where}: expected a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _build_uncertainty(raw: Any, sections: Mapping[str, Any], origin: str) -> UncertaintySection:
+    """Validate an ``[uncertainty]`` table against the built sections."""
+    where = f"{origin}: [uncertainty]"
+    if raw is None:
+        return UncertaintySection()
+    if not isinstance(raw, dict):
+        raise ProblemFileError(f"{where} must be a table of keys, got {raw!r}")
+    entries: list[StandardUncertainty] = []
+    for key, spec in raw.items():
+        if key == "correlation":
+            continue
+        key = check_uncertain_key(key, where)
+        here = f"{where} {key!r}"
+        if isinstance(spec, (int, float)) and not isinstance(spec, bool):
+            spec = {"standard": spec}
+        if not isinstance(spec, dict):
+            raise ProblemFileError(f"{here}: expected a number or a table {{standard = U}} or {{relative = R}}, "
+                                   f"got {spec!r}")
+        unknown = set(spec) - {"standard", "relative", "reason"}
+        if unknown:
+            word = sorted(unknown)[0]
+            raise ProblemFileError(f"{here}: unknown field {word!r}{_suggest(word, ('standard', 'relative', 'reason'))}"
+                                   f"; expected standard, relative and an optional reason")
+        if ("standard" in spec) == ("relative" in spec):
+            raise ProblemFileError(f"{here}: expected exactly one of 'standard' (absolute, in the key's unit) and "
+                                   f"'relative' (of the key's value)")
+        reason = spec.get("reason", "")
+        if not isinstance(reason, str):
+            raise ProblemFileError(f"{here}: reason: expected a string, got {reason!r}")
+        section, name = key.split(".")
+        value = getattr(sections[section], name)
+        if "relative" in spec:
+            relative = _positive(spec["relative"], f"{here}: relative")
+            if value == 0:
+                raise ProblemFileError(f"{here}: relative: the key's value is 0, so a relative uncertainty is 0; "
+                                       f"give an absolute 'standard' instead")
+            entries.append(StandardUncertainty(key, relative=relative, reason=reason))
+        else:
+            entries.append(StandardUncertainty(key, standard=_positive(spec["standard"], f"{here}: standard"),
+                                               reason=reason))
+    known = {e.key for e in entries}
+    raw_corr = raw.get("correlation", [])
+    if not isinstance(raw_corr, list):
+        raise ProblemFileError(f"{where} correlation: expected [[uncertainty.correlation]] tables with keys = "
+                               f"[A, B] and coefficient = r")
+    correlations: list[Correlation] = []
+    seen: set[frozenset] = set()
+    for i, c in enumerate(raw_corr, start=1):
+        here = f"{where} correlation {i}"
+        if not isinstance(c, dict) or set(c) - {"keys", "coefficient", "reason"} or not {"keys", "coefficient"} <= set(c):
+            raise ProblemFileError(f"{here}: expected a table with keys = [A, B], coefficient = r and an optional "
+                                   f"reason, got {c!r}")
+        keys = c["keys"]
+        if not isinstance(keys, list) or len(keys) != 2 or keys[0] == keys[1]:
+            raise ProblemFileError(f"{here}: keys: expected two different problem keys, got {keys!r}")
+        for key in keys:
+            if key not in known:
+                raise ProblemFileError(f"{here}: keys: {key!r} has no standard uncertainty in [uncertainty]")
+        r = c["coefficient"]
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not -1.0 <= r <= 1.0:
+            raise ProblemFileError(f"{here}: coefficient: expected a number in [-1, 1], got {r!r}")
+        pair = frozenset(keys)
+        if pair in seen:
+            raise ProblemFileError(f"{here}: keys: the pair {keys[0]}, {keys[1]} is correlated twice")
+        seen.add(pair)
+        reason = c.get("reason", "")
+        if not isinstance(reason, str):
+            raise ProblemFileError(f"{here}: reason: expected a string, got {reason!r}")
+        correlations.append(Correlation((keys[0], keys[1]), float(r), reason))
+    section = UncertaintySection(entries=tuple(entries), correlations=tuple(correlations))
+    _check_correlations(section, where)
+    return section
+
+
+def _check_correlations(section: UncertaintySection, where: str) -> None:
+    """The correlation matrix must be positive semi-definite (a covariance can be drawn from it)."""
+    if not section.correlations:
+        return
+    import numpy as np
+
+    keys = sorted({k for c in section.correlations for k in c.keys})
+    eig = np.linalg.eigvalsh(section.correlation_matrix(keys))
+    if eig[0] < -1e-10:   # rounding of coefficients given to a few digits stays far above this
+        raise ProblemFileError(f"{where} correlation: the coefficients of {', '.join(keys)} do not form a valid "
+                               f"correlation matrix (smallest eigenvalue {eig[0]:.3g} < 0)")
+
+
 def _parse_toml(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
@@ -476,9 +687,12 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
     """
     path = Path(path)
     raw = _parse_toml(path)
+    uncertainty_tables = [(raw.pop("uncertainty", None), str(path))]
     for frag in params_files:
         frag_path = Path(frag)
         frag_raw = _parse_toml(frag_path)
+        if "uncertainty" in frag_raw:
+            uncertainty_tables.append((frag_raw.pop("uncertainty"), str(frag_path)))
         flat = {}
         for section, table in frag_raw.items():
             if not isinstance(table, dict):
@@ -494,8 +708,13 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
     origin = str(path)
     sections = _build(raw, origin)
     _cross_check(sections, origin)
+    uncertainty = UncertaintySection()
+    for table, where in uncertainty_tables:
+        uncertainty = uncertainty.merged(_build_uncertainty(table, sections, where))
+    _check_correlations(uncertainty, f"{origin}: [uncertainty]")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return Problem(**sections, source=str(path), sha256=digest, overrides=tuple(overrides))
+    return Problem(**sections, uncertainty=uncertainty, source=str(path), sha256=digest,
+                   overrides=tuple(overrides))
 
 
 def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str = "override") -> Problem:
@@ -504,7 +723,8 @@ def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str 
     sections = _build(raw, origin)
     _cross_check(sections, origin)
     extra = tuple(f"{k}={v!r}" for k, v in dotted_values.items())
-    return Problem(**sections, source=problem.source, sha256=problem.sha256, overrides=problem.overrides + extra)
+    return Problem(**sections, uncertainty=problem.uncertainty, source=problem.source, sha256=problem.sha256,
+                   overrides=problem.overrides + extra)
 
 
 def schema_markdown() -> str:
@@ -533,6 +753,29 @@ def schema_markdown() -> str:
             ftype = f.type if isinstance(f.type, str) else f.type.__name__
             lines.append(f"| `{f.name}` | {meta['unit']} | {default} | {ftype} {allowed} | {meta['description']} |")
         lines.append("")
+    lines += ["## [uncertainty]", "",
+              "Standard uncertainties and correlations of rig coefficients. Keys are problem keys in quotes; "
+              "values are `{standard = U}` (absolute, in the key's unit), `{relative = R}` (of the key's value) "
+              "or a bare number (absolute), each with an optional `reason`. Correlations are "
+              "`[[uncertainty.correlation]]` tables with `keys = [A, B]`, `coefficient` and an optional `reason`.",
+              "",
+              "```toml",
+              "[uncertainty]",
+              '"motor.sync_velocity_m_per_s_v" = { relative = 0.005, reason = "inverter V/f scaling" }',
+              '"piston.rolling_coefficient" = { standard = 0.005 }',
+              '"leakage.a_m3_per_s_sqrt_pa" = { relative = 0.2 }',
+              '"leakage.b_m3_per_s" = { relative = 0.3 }',
+              "",
+              "[[uncertainty.correlation]]",
+              'keys = ["leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s"]',
+              "coefficient = -0.8",
+              'reason = "one fit of a sqrt(dp) + b"',
+              "```", "",
+              "A key may be any float key of " + ", ".join(f"[{s}]" for s in UNCERTAIN_SECTIONS) + "; every "
+              "correlated key needs a standard uncertainty, the coefficients must form a positive "
+              "semi-definite matrix, and a relative uncertainty needs a non-zero value. An `[uncertainty]` table "
+              "in a `--params` fragment replaces the entries (and correlations) of the keys it names. The section "
+              "is used by `fcopt sensitivity` and the studies; it does not change a simulation.", ""]
     lines += ["Cross-checks: `start_position_m < end_of_measurement_m <= stroke_m`, "
               "`magnetizing_current_a < current_a`, `close_dp_pa < open_dp_pa`, "
               "`min_voltage_v < max_voltage_v`, and the baseline voltage inside the inverter range.", ""]

@@ -1,0 +1,150 @@
+"""`fcopt sensitivity`: which rig coefficients a profile's measuring time depends on."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from fcopt.commands._common import ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, handle_errors, load
+from fcopt.commands._study import (RetryOpt, SchedulerOpt, SeedOpt, StudyOutOpt, StudyProgressView, WorkersOpt,
+                                   command_line, study_folder)
+from fcopt.commands.sweep import schedule_from_options
+from fcopt.errors import OptionError
+
+
+class GlobalMethod(str, Enum):
+    """Global sensitivity methods."""
+
+    none = "none"
+    morris = "morris"
+    sobol = "sobol"
+
+
+def _split(values: list[str] | None) -> list[str]:
+    return [v.strip() for text in values or () for v in text.split(",") if v.strip()]
+
+
+@handle_errors
+def sensitivity(
+    problem: ProblemArg,
+    profile: Annotated[Optional[Path], typer.Option("--profile", help="Voltage profile CSV (t_s,u_v by time or "
+                                                    "s_m,u_v by piston position, as fcopt optimize writes)")] = None,
+    constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="A constant control "
+                                                              "voltage in V (default, without --profile: the "
+                                                              "[baseline] voltage)")] = None,
+    keys: Annotated[Optional[list[str]], typer.Option("--keys", help="Coefficients to study, comma-separated or "
+                                                      "repeated (default: every key of [uncertainty])")] = None,
+    multiples: Annotated[str, typer.Option("--multiples", help="Multiples of the standard uncertainty, each "
+                                           "simulated both ways")] = "1,2,3",
+    loss: Annotated[float, typer.Option("--loss", help="Share of the measuring time whose loss defines a "
+                                        "coefficient's tolerance")] = 0.1,
+    local: Annotated[bool, typer.Option("--local/--no-local", help="One-at-a-time analysis: T at the multiples "
+                                        "and the tolerances")] = True,
+    global_: Annotated[GlobalMethod, typer.Option("--global", help="Global indices with SALib over the joint "
+                                                  "uncertainty: morris (N (G+1) runs) or sobol (N (G+2) runs)")]
+    = GlobalMethod.none,
+    samples: Annotated[Optional[int], typer.Option("--samples", min=2, help="N of the global design (default: "
+                                                   "10 Morris trajectories, 64 Sobol' base points)")] = None,
+    seed: SeedOpt = 0,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    retry_failed: RetryOpt = False,
+    out: StudyOutOpt = None,
+    set_: SetOpt = None,
+    params: ParamsOpt = None,
+    quiet: QuietOpt = False,
+):
+    """Sensitivity of a fixed profile's measuring time to the rig coefficients.
+
+    One at a time: T at +-1, 2, 3 standard uncertainties and each coefficient's tolerance (the
+    smallest change each way that costs --loss of T), tornado plot, table sorted by tolerance.
+    With --global: Sobol' or Morris indices over the [uncertainty] section or a fit's
+    covariance (--params fitted.toml with its fit.json). Writes sensitivity.json,
+    sensitivity.md, sensitivity.csv, cases.csv/.parquet, plots and study.sqlite (resumable).
+    """
+    from fcopt.plots_studies import save_sensitivity_plots
+    from fcopt.results import provenance
+    from fcopt.studies.engine import StudyEngine
+    from fcopt.studies.export import study_table, write_json_file, write_table_csv, write_table_parquet, write_text
+    from fcopt.studies.sensitivity import global_sensitivity, local_sensitivity
+    from fcopt.studies.store import STORE_NAME
+    from fcopt.studies.uncertainty import uncertain_inputs, with_fit_uncertainty
+
+    if profile is not None and constant_voltage is not None:
+        raise OptionError("--profile and --constant-voltage: give one of them, not both")
+    if not local and global_ is GlobalMethod.none:
+        raise OptionError("--no-local without --global: nothing to do")
+    try:
+        mults = [float(m) for m in multiples.split(",") if m.strip()]
+    except ValueError:
+        raise OptionError(f"--multiples {multiples!r}: expected numbers, e.g. 1,2,3") from None
+    if not mults or any(m <= 0 for m in mults):
+        raise OptionError(f"--multiples {multiples!r}: expected positive multiples of u, e.g. 1,2,3")
+    prob = with_fit_uncertainty(load(problem, set_, params), params or ())
+    key_list = _split(keys) or None
+    uncertain_inputs(prob, key_list)          # every key has a standard uncertainty, before any work
+    schedule = schedule_from_options(prob, profile, constant_voltage)
+    n_global = samples if samples is not None else (64 if global_ is GlobalMethod.sobol else 10)
+    folder = study_folder(out, prob.name, "sensitivity")
+    command = command_line()
+    local_result = glob = None
+    with StudyProgressView(f"sensitivity {prob.name}", quiet) as view, StudyEngine(
+            folder / STORE_NAME, workers=workers, scheduler=scheduler, progress=view,
+            retry_failed=retry_failed) as engine:
+        def stage(name: str) -> None:
+            view.label = f"sensitivity {prob.name}: {name}"
+
+        if local:
+            local_result = local_sensitivity(prob, engine, schedule=schedule, keys=key_list, multiples=mults,
+                                             loss=loss, command=command, stage=stage)
+        if global_ is not GlobalMethod.none:
+            glob = global_sensitivity(prob, engine, method=global_.value, n=n_global, seed=seed, schedule=schedule,
+                                      keys=key_list, command=command, stage=stage)
+    summary = {"command": "sensitivity", "problem": prob.name,
+               "uncertainty": prob.uncertainty.to_dict(),
+               "local": None if local_result is None else local_result.summary(),
+               "global": None if glob is None else glob.summary(),
+               "store": STORE_NAME, "provenance": provenance(prob)}
+    md = [f"# fcopt sensitivity {prob.name}", ""]
+    if local_result is not None:
+        md += ["## One coefficient at a time", "", local_result.markdown()]
+        write_table_csv(local_result.table(), folder / "sensitivity.csv")
+    if glob is not None:
+        md += ["## Global", "", glob.markdown()]
+    studies = list(local_result.studies if local_result else ()) + ([glob.study] if glob else [])
+    rows = [row for s in studies for row in study_table(s)]
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    rows = [{k: row.get(k) for k in columns} for row in rows]
+    write_table_csv(rows, folder / "cases.csv")
+    write_table_parquet(rows, folder / "cases.parquet")
+    write_json_file(folder / "sensitivity.json", summary)
+    write_text(folder / "sensitivity.md", "\n".join(md))
+    save_sensitivity_plots(local_result, glob, folder)
+    if not quiet and local_result is not None:
+        table = Table(title=f"fcopt sensitivity {prob.name}: T0 = {local_result.nominal_measuring_time_s:.3f} s, "
+                            f"tolerance = change that costs {100 * loss:g} % of T", title_justify="left")
+        for col in ("key", "u", "T(−u) / s", "T(+u) / s", "tolerance down", "tolerance up"):
+            table.add_column(col, justify="left" if col == "key" else "right", no_wrap=True)
+        from fcopt.studies.sensitivity import format_tolerance
+
+        for k in local_result.by_tolerance():
+            table.add_row(k.key, f"{k.standard_uncertainty:.3g}", f"{k.at(-1.0):.3f}", f"{k.at(1.0):.3f}",
+                          format_tolerance(k.down, reason=False), format_tolerance(k.up, reason=False))
+        table.caption = ("'>': no such loss up to the search's limit (100 % of the value) or the end of the "
+                         "key's valid range; sensitivity.md gives which")
+        console.print(table)
+    if not quiet and glob is not None:
+        console.print(glob.markdown(), highlight=False, soft_wrap=True)
+    n_sim = (local_result.n_simulations if local_result else 0) + (glob.n_cases + 1 if glob else 0)
+    tightest = local_result.by_tolerance()[0] if local_result and local_result.keys else None
+    extra = f" tightest={tightest.key}" if tightest is not None else ""
+    console.print(f"simulations={n_sim}{extra} results={folder}", highlight=False, soft_wrap=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the command to the app."""
+    app.command()(sensitivity)

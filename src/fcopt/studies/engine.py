@@ -1,0 +1,402 @@
+"""The studies engine: many cases of one task on a Dask cluster, with a transactional store.
+
+::
+
+    with StudyEngine("out/study.sqlite", workers=2) as engine:
+        result = engine.run(problem, cases, SimulateTask(), command="fcopt sweep ...")
+
+* Cases are resolved and keyed on the client; those already in the store are not computed
+  again (a case that failed stays failed unless ``retry_failed``).
+* The rest go to a Dask ``distributed`` cluster: a ``LocalCluster`` of one single-threaded
+  worker process per core (``workers``) started on the loopback interface, or an existing
+  cluster (``scheduler="tcp://HOST:PORT"``). The cluster is started only if something is left
+  to compute.
+* Each finished case is written by the client in its own transaction, so a kill loses at
+  most the cases in flight. A worker killed mid-case is replaced by its nanny and its case
+  rescheduled; a case that kills three workers is stored as "crashed".
+* A task's failure is a result: integrator failures ("failed"), infeasible problems
+  ("infeasible"), failed verifications ("unverified"), invalid values ("invalid") and any other
+  exception ("error", with its type) are stored with their message and the study goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+from fcopt.errors import FcoptError, InfeasibleError, InputError, OptionError, SolverError, VerificationError
+from fcopt.problem import Problem
+from fcopt.studies.cases import Case, case_key, code_fingerprint
+from fcopt.studies.store import StoredCase, StudyStore
+from fcopt.studies.tasks import pack_series, unpack_series
+
+#: Statuses of a stored case. "ok" and "unverified" carry figures.
+STATUSES = ("ok", "unverified", "failed", "infeasible", "invalid", "error", "crashed")
+#: Statuses that count as failures in the progress and the summaries.
+FAILED = ("failed", "infeasible", "invalid", "error", "crashed")
+
+
+@dataclass(frozen=True)
+class CaseOutcome:
+    """What a worker returns for one case."""
+
+    status: str
+    message: str
+    figures: Mapping[str, Any]
+    series: bytes | None
+    wall_time_s: float
+    worker: str
+
+
+def execute_case(task, problem: Problem) -> CaseOutcome:
+    """Run ``task(problem)`` and turn any failure into a status (runs on a worker)."""
+    t0 = time.perf_counter()
+    figures: Mapping[str, Any] = {}
+    series = None
+    try:
+        out = task(problem)
+        status, message, figures, series = out.status, out.message, dict(out.figures), pack_series(out.series)
+    except SolverError as exc:
+        status, message = "failed", str(exc)
+    except InfeasibleError as exc:
+        status, message = "infeasible", str(exc)
+    except VerificationError as exc:
+        status, message = "unverified", str(exc)
+    except InputError as exc:
+        status, message = "invalid", str(exc)
+    except FcoptError as exc:
+        status, message = "error", f"{type(exc).__name__}: {exc}"
+    except Exception as exc:    # a study goes on: the case records what went wrong and where
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        status = "error"
+        message = f"{type(exc).__name__}: {exc} (at {Path(where.filename).name}:{where.lineno})"
+    return CaseOutcome(status, message, figures, series, time.perf_counter() - t0, _worker_name())
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().name)
+    except (ImportError, ValueError):
+        return f"local-{os.getpid()}"
+
+
+def _worker_fingerprint() -> str:
+    return code_fingerprint()
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One case of a study with its stored result.
+
+    Attributes
+    ----------
+    case : the case (overrides and labels).
+    key : its key in the store.
+    status, message, figures : the stored result.
+    wall_time_s, worker, run_id : where and when it was computed.
+    reused : True if it was in the store before this run.
+    """
+
+    case: Case
+    key: str
+    status: str
+    message: str
+    figures: Mapping[str, Any]
+    wall_time_s: float | None
+    worker: str | None
+    run_id: int | None
+    reused: bool
+    _series: bytes | None = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """The case has figures (status "ok" or "unverified")."""
+        return self.status in ("ok", "unverified")
+
+    def figure(self, name: str, default: Any = float("nan")) -> Any:
+        """One figure (``default`` when the case has none)."""
+        value = self.figures.get(name)
+        return default if value is None else value
+
+    def series(self) -> dict:
+        """The stored arrays (empty if none)."""
+        return unpack_series(self._series)
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """The cases of one engine run, in the order given.
+
+    Attributes
+    ----------
+    cases : one :class:`CaseResult` per case.
+    task : the task's description.
+    run_id : this run's id in the store.
+    n_computed, n_reused : cases computed now and found in the store.
+    wall_time_s : the run, including the cluster's start.
+    workers : number of worker threads used (0 if nothing was computed).
+    store : the store's path.
+    """
+
+    cases: tuple[CaseResult, ...]
+    task: Mapping[str, Any]
+    run_id: int
+    n_computed: int
+    n_reused: int
+    wall_time_s: float
+    workers: int
+    store: Path
+
+    @property
+    def n_failed(self) -> int:
+        """Cases without figures."""
+        return sum(c.status in FAILED for c in self.cases)
+
+    def figure(self, name: str):
+        """One figure over all cases (numpy array, nan where a case has none)."""
+        import numpy as np
+
+        return np.array([c.figure(name) if isinstance(c.figure(name), (int, float)) else float("nan")
+                         for c in self.cases], dtype=float)
+
+    def statuses(self) -> dict[str, int]:
+        """Count of cases per status."""
+        out: dict[str, int] = {}
+        for c in self.cases:
+            out[c.status] = out.get(c.status, 0) + 1
+        return out
+
+
+@dataclass(frozen=True)
+class StudyProgress:
+    """A snapshot of a running study (for progress displays).
+
+    Attributes
+    ----------
+    total : cases of this run.
+    reused : found in the store.
+    done : finished in this run (failures included).
+    failed : of those, without figures.
+    running : cases on workers now.
+    elapsed_s : since the first submission.
+    rate_per_s : finished cases per second in this run.
+    eta_s : estimated time to the end (nan before the first case finishes).
+    last : label of the last finished case.
+    """
+
+    total: int
+    reused: int
+    done: int
+    failed: int
+    running: int
+    elapsed_s: float
+    rate_per_s: float
+    eta_s: float
+    last: str = ""
+
+    @property
+    def remaining(self) -> int:
+        """Cases still to compute."""
+        return self.total - self.reused - self.done
+
+
+Progress = Callable[[StudyProgress], None]
+
+
+def default_workers() -> int:
+    """Worker processes of a local cluster: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class StudyEngine:
+    """Runs cases of a task on a Dask cluster and keeps their results in a store.
+
+    Parameters
+    ----------
+    store : the :class:`StudyStore` or its path.
+    workers : worker processes of the local cluster (default: the cores available).
+    scheduler : address of an existing Dask scheduler (``tcp://HOST:PORT``) instead of a local
+        cluster; its workers must run the same fcopt (checked by a source fingerprint).
+    progress : called with a :class:`StudyProgress` as cases finish.
+    retry_failed : compute stored cases without figures again.
+    """
+
+    def __init__(self, store: StudyStore | str | Path, *, workers: int | None = None, scheduler: str | None = None,
+                 progress: Progress | None = None, retry_failed: bool = False):
+        if workers is not None and scheduler is not None:
+            raise OptionError("--workers and --scheduler: give one of them (the cluster's workers are its own)")
+        if workers is not None and workers < 1:
+            raise OptionError(f"--workers {workers}: expected at least 1")
+        self.store = store if isinstance(store, StudyStore) else StudyStore(store)
+        self._own_store = not isinstance(store, StudyStore)
+        self.workers = workers
+        self.scheduler = scheduler
+        self.progress = progress
+        self.retry_failed = retry_failed
+        self._cluster = None
+        self._client = None
+
+    # ---- cluster ---------------------------------------------------------------------------
+    def client(self):
+        """The Dask client (the cluster starts on first use)."""
+        if self._client is None:
+            from distributed import Client, LocalCluster
+
+            if self.scheduler is not None:
+                try:
+                    self._client = Client(self.scheduler, timeout="10s")
+                except (OSError, TimeoutError) as exc:
+                    raise OptionError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
+            else:
+                n = self.workers or default_workers()
+                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                             dashboard_address=None, silence_logs=logging.ERROR)
+                self._client = Client(self._cluster)
+            self._check_workers()
+        return self._client
+
+    def _check_workers(self) -> None:
+        client = self._client
+        if not client.nthreads():
+            client.wait_for_workers(1, timeout=60)
+        mine = code_fingerprint()
+        theirs = client.run(_worker_fingerprint)
+        wrong = sorted(w for w, fp in theirs.items() if fp != mine)
+        if wrong:
+            raise OptionError(f"--scheduler {self.scheduler}: worker {wrong[0]} runs a different fcopt (its source "
+                              f"fingerprint differs); install this version on the cluster")
+
+    def n_threads(self) -> int:
+        """Worker threads of the cluster (0 before it starts)."""
+        return sum(self._client.nthreads().values()) if self._client is not None else 0
+
+    def close(self) -> None:
+        """Stop the local cluster (an external one is left running) and close the store."""
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+        if self._own_store:
+            self.store.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # ---- running -------------------------------------------------------------------------------
+    def run(self, problem: Problem, cases: Sequence[Case], task, *, command: str = "",
+            definition: Mapping[str, Any] | None = None) -> StudyResult:
+        """Compute the cases not yet stored and return every case's result.
+
+        Parameters
+        ----------
+        problem : the base problem; each case's overrides apply to it.
+        cases : the cases, in the order of the result.
+        task : a task (:mod:`fcopt.studies.tasks`).
+        command : the command line, for the store's record of runs.
+        definition : the study's definition (JSON-safe), for the record.
+        """
+        from fcopt.results import provenance
+
+        t0 = time.perf_counter()
+        spec = task.spec()
+        resolved: dict[str, tuple[Case, Problem | None, str]] = {}
+        keys: list[str] = []
+        for case in cases:
+            try:
+                case_problem, error = case.resolve(problem, origin=f"case {case.label()}"), ""
+                key = case_key(case_problem, spec)
+            except InputError as exc:
+                case_problem, error = None, str(exc)
+                # an invalid case has no resolved values: key it by its overrides
+                key = case_key(problem, {"invalid-overrides": [[k, repr(v)] for k, v in case.overrides], **spec})
+            keys.append(key)
+            resolved.setdefault(key, (case, case_problem, error))
+        prov = provenance(problem)
+        prov["dask_version"] = _dask_version()
+        run_id = self.store.begin_run(command, {"task": spec, "n_cases": len(cases), **dict(definition or {})}, prov)
+        stored = self.store.get(resolved, with_series=False)
+        redo = set() if not self.retry_failed else {k for k, row in stored.items() if row.status in FAILED}
+        reused = {k for k in stored if k not in redo}
+        pending = [k for k in resolved if k not in reused]
+        invalid = [k for k in pending if resolved[k][1] is None]
+        todo = [k for k in pending if resolved[k][1] is not None]
+        for k in invalid:
+            case = resolved[k][0]
+            self.store.write(k, task=task.name, status="invalid", message=resolved[k][2], overrides=dict(case.overrides),
+                             figures={}, run_id=run_id)
+        n_failed = len(invalid)
+        done = len(invalid)
+        total = len(resolved)
+        threads = 0
+        say = self.progress or (lambda snapshot: None)
+        say(StudyProgress(total, len(reused), done, n_failed, 0, 0.0, 0.0, float("nan")))
+        if todo:
+            client = self.client()
+            threads = self.n_threads()
+            from distributed import as_completed
+
+            t_submit = time.perf_counter()
+            futures = {}
+            for k in todo:
+                fut = client.submit(execute_case, task, resolved[k][1], key=f"fcopt-case-{k}-{run_id}", pure=False)
+                futures[fut] = k
+            computed = 0
+            for fut in as_completed(list(futures)):
+                k = futures.pop(fut)
+                case = resolved[k][0]
+                if fut.status == "error":
+                    exc = fut.exception()
+                    outcome = CaseOutcome("crashed", f"{type(exc).__name__}: {exc}", {}, None, float("nan"), "")
+                elif fut.status == "cancelled":  # pragma: no cover - only if the cluster goes away
+                    raise SolverError(f"dask: case {case.label()} was cancelled (did the scheduler stop?)")
+                else:
+                    outcome = fut.result()
+                fut.release()
+                self.store.write(k, task=task.name, status=outcome.status, message=outcome.message,
+                                 overrides=dict(case.overrides), figures=outcome.figures, series=outcome.series,
+                                 wall_time_s=outcome.wall_time_s, worker=outcome.worker, run_id=run_id)
+                computed += 1
+                done += 1
+                n_failed += outcome.status in FAILED
+                elapsed = time.perf_counter() - t_submit
+                rate = computed / elapsed if elapsed > 0 else 0.0
+                remaining = total - len(reused) - done
+                say(StudyProgress(total, len(reused), done, n_failed, min(remaining, threads), elapsed, rate,
+                                  remaining / rate if rate > 0 else float("nan"), case.label()))
+        rows = self.store.get(resolved)
+        results = []
+        for case, k in zip(cases, keys):
+            row: StoredCase = rows[k]
+            results.append(CaseResult(case=case, key=k, status=row.status, message=row.message, figures=row.figures,
+                                      wall_time_s=row.wall_time_s, worker=row.worker, run_id=row.run_id,
+                                      reused=k in reused, _series=row.series))
+        self.store.end_run(run_id, n_cases=len(cases), n_reused=len(reused), n_computed=len(pending))
+        return StudyResult(cases=tuple(results), task=spec, run_id=run_id, n_computed=len(pending),
+                           n_reused=len(reused), wall_time_s=time.perf_counter() - t0, workers=threads,
+                           store=self.store.path)
+
+
+def _dask_version() -> str:
+    import dask
+
+    return dask.__version__
+
+
+__all__ = ["CaseOutcome", "CaseResult", "FAILED", "STATUSES", "StudyEngine", "StudyProgress", "StudyResult",
+           "default_workers", "execute_case"]
