@@ -218,6 +218,17 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def local_cluster_options(n_workers: int) -> dict:
+    """Options of the engine's ``LocalCluster``: single-threaded worker processes on loopback.
+
+    No dashboard; the scheduler's small HTTP server (health and metrics routes) takes a free
+    port, so that several studies (or another cluster on port 8787) can run side by side.
+    """
+    return {"n_workers": n_workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
+            "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"},
+            "silence_logs": logging.ERROR}
+
+
 class StudyEngine:
     """Runs cases of a task on a Dask cluster and keeps their results in a store.
 
@@ -259,8 +270,7 @@ class StudyEngine:
                     raise OptionError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
             else:
                 n = self.workers or default_workers()
-                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                             dashboard_address=None, silence_logs=logging.ERROR)
+                self._cluster = LocalCluster(**local_cluster_options(n))
                 self._client = Client(self._cluster)
             self._check_workers()
         return self._client
@@ -399,4 +409,4 @@ def _dask_version() -> str:
 
 
 __all__ = ["CaseOutcome", "CaseResult", "FAILED", "STATUSES", "StudyEngine", "StudyProgress", "StudyResult",
-           "default_workers", "execute_case"]
+           "default_workers", "execute_case", "local_cluster_options"]

@@ -383,12 +383,12 @@ def _advance(s: _Search, threshold: float, precision: float = 0.02) -> None:
     limit = _search_limit(s)
     if s.lo >= limit * (1 - 1e-6):
         s.done, s.censored, s.limit = True, True, s.lo
-        s.limit_reason = "limit of the search" if s.max_change < s.range_limit else "end of the key's valid range"
+        s.limit_reason = "limit of the search" if s.max_change <= s.range_limit else "end of the key's valid range"
 
 
 def _search_limit(s: _Search) -> float:
     """The largest change the search tries: its bound, or just inside the key's valid range."""
-    return s.max_change if s.max_change < s.range_limit else s.range_limit * (1 - 1e-9)
+    return s.max_change if s.max_change <= s.range_limit else s.range_limit * (1 - 1e-9)
 
 
 def _next_change(s: _Search, precision: float) -> float:

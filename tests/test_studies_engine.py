@@ -1,0 +1,302 @@
+"""The studies engine: a real Dask LocalCluster on loopback, the SQLite store, failures as
+results, kill -9 of a worker and of the command with a resume that recomputes nothing, and the
+per-worker cache of built plants (a cached build gives exactly the result of a fresh one)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cloudpickle
+import numpy as np
+import pytest
+
+from fcopt.errors import InfeasibleError, SolverError
+from fcopt.plant import PARAMETER_KEYS, build_plant, steady_initial_state
+from fcopt.problem import load_problem, with_values
+from fcopt.simulate import ConstantVoltage, simulate_problem
+from fcopt.studies.cases import Case, case_key
+from fcopt.studies.engine import StudyEngine, execute_case, local_cluster_options
+from fcopt.studies.store import StudyStore
+from fcopt.studies.tasks import BUILD_REFERENCE_KEYS, RigCache, SimulateTask, TaskOutput, plant_signature
+
+ROOT = Path(__file__).resolve().parents[1]
+P116 = ROOT / "problems" / "prototype-116.toml"
+#: A small rig: 2 cells per volume and in the pipe (a simulation takes ~0.05 s).
+SMALL = ("grid.cells_per_volume=2", "grid.cells_pipe=2")
+
+# the test tasks below are sent to the workers by value (the workers cannot import this file)
+cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+
+@pytest.fixture(scope="module")
+def small():
+    return load_problem(P116, overrides=SMALL)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster on loopback for the module's tests (2 single-threaded workers)."""
+    from distributed import LocalCluster
+
+    with LocalCluster(**local_cluster_options(2)) as c:
+        yield c
+
+
+@dataclass(frozen=True)
+class SlowLoggedTask:
+    """Sleeps, appends the case's mass and its process id to a log, returns the mass."""
+
+    log: str
+    sleep_s: float = 0.3
+    name: str = "slow-logged"
+
+    def spec(self):
+        return {"task": self.name, "sleep_s": self.sleep_s}
+
+    def __call__(self, problem):
+        time.sleep(self.sleep_s)
+        with open(self.log, "a", encoding="utf-8") as fh:
+            fh.write(f"{problem.piston.mass_kg!r} {os.getpid()}\n")
+        return TaskOutput({"mass_kg": problem.piston.mass_kg})
+
+
+@dataclass(frozen=True)
+class FailingTask:
+    """Fails by the case's piston mass: 31 integrator, 32 infeasible, 33 a plain exception."""
+
+    name: str = "failing"
+
+    def spec(self):
+        return {"task": self.name}
+
+    def __call__(self, problem):
+        m = problem.piston.mass_kg
+        if m == 31.0:
+            raise SolverError("simulation: CVODES failed (test)")
+        if m == 32.0:
+            raise InfeasibleError("no profile keeps the band (test)")
+        if m == 33.0:
+            return {}["missing"]
+        return TaskOutput({"mass_kg": m})
+
+
+def _masses(values):
+    return [Case.of({"piston.mass_kg": float(m)}) for m in values]
+
+
+# ---- the cache of built plants --------------------------------------------------------------
+
+def _perturbed(problem, key):
+    value = problem.get(key)
+    for candidate in ((value * 1.07, value * 0.93) if value else (0.1, 1.0)):
+        try:
+            return with_values(problem, {key: candidate})
+        except Exception:
+            continue
+    pytest.fail(f"no valid perturbation of {key}")
+
+
+def test_a_cached_plant_is_the_plant_a_fresh_build_gives(small):
+    """For every runtime parameter outside the signature, a plant built from the nominal problem
+    and one built from the changed problem are the same Functions: evaluated at the changed
+    parameters they agree to rounding (1e-12 relative, the same expression graph). Keys the build
+    reads as constants are in the signature."""
+    nominal = build_plant(small)
+    p0 = nominal.parameters(small)
+    x0 = steady_initial_state(nominal, p0, s0_m=small.cylinder.start_position_m).x
+    rng = np.random.default_rng(0)
+    x = x0 + 0.05 * rng.standard_normal(x0.size)
+    checked = 0
+    for key in PARAMETER_KEYS:
+        changed = _perturbed(small, key)
+        if key in BUILD_REFERENCE_KEYS:
+            assert plant_signature(changed) != plant_signature(small), key
+            continue
+        assert plant_signature(changed) == plant_signature(small), key
+        fresh = build_plant(changed)
+        p = fresh.parameters(changed)
+        for valve in (0.0, 1.0):
+            a = np.array(nominal.f(x, 1.9, p, valve)).ravel()
+            b = np.array(fresh.f(x, 1.9, p, valve)).ravel()
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max(), err_msg=key)
+            a = np.array(nominal.outputs(x, 1.9, p, valve)).ravel()
+            b = np.array(fresh.outputs(x, 1.9, p, valve)).ravel()
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9, err_msg=key)
+        checked += 1
+    assert checked == len(PARAMETER_KEYS) - len(BUILD_REFERENCE_KEYS)
+    # a structural change (the grid) is a new signature
+    assert plant_signature(with_values(small, {"grid.cells_per_volume": 3})) != plant_signature(small)
+
+
+def test_the_rig_cache_reuses_builds_and_gives_fresh_results(small):
+    cache = RigCache()
+    sched = ConstantVoltage(1.95)
+    a = cache.simulate(small.replace(**{"piston.mass_kg": 28.0}), sched)
+    b_problem = small.replace(**{"piston.mass_kg": 33.0})
+    b = cache.simulate(b_problem, sched)
+    assert (cache.builds, cache.hits) == (1, 1)
+    fresh = simulate_problem(b_problem, sched)
+    assert b.measuring_time_s == fresh.measuring_time_s                 # the same build: the same numbers
+    np.testing.assert_array_equal(b.trajectory["dp_pa"], fresh.trajectory["dp_pa"])
+    assert a.measuring_time_s != b.measuring_time_s
+    cache.simulate(with_values(small, {"grid.cells_per_volume": 3}), sched)
+    assert cache.builds == 2
+
+
+# ---- the engine on a cluster -------------------------------------------------------------
+
+def test_study_on_a_local_cluster_matches_direct_calls_and_resumes(tmp_path, small, cluster):
+    """Cases computed on the cluster equal the task called directly; a second run with the same
+    store computes nothing and starts no cluster."""
+    task = SimulateTask(series_step_s=0.05)
+    cases = _masses([27, 30, 33]) + [Case.of({"baseline.voltage_v": 2.0})]
+    store = tmp_path / "study.sqlite"
+    with StudyEngine(store, scheduler=cluster.scheduler_address) as engine:
+        first = engine.run(small, cases, task, command="test")
+    assert first.n_computed == 4 and first.n_reused == 0 and first.statuses() == {"ok": 4}
+    workers = {c.worker for c in first.cases}
+    assert all(w and not w.startswith("local") for w in workers)         # computed on Dask workers
+    for case, res in zip(cases, first.cases):
+        direct = execute_case(task, case.resolve(small))
+        assert res.figures == direct.figures
+        assert res.key == case_key(case.resolve(small), task.spec())
+    assert set(first.cases[0].series()) == {"t_s", "s_m", "v_m_per_s", "dp_pa", "u_v"}
+    with StudyEngine(store, scheduler=cluster.scheduler_address) as engine:
+        again = engine.run(small, cases, task, command="test")
+        assert engine._client is None                                   # nothing to compute: no cluster
+    assert again.n_computed == 0 and again.n_reused == 4
+    assert [c.figures for c in again.cases] == [c.figures for c in first.cases]
+    assert [c.run_id for c in again.cases] == [first.run_id] * 4
+    with StudyStore(store) as s:
+        runs = s.runs()
+    assert [(r["n_computed"], r["n_reused"]) for r in runs] == [(4, 0), (0, 4)]
+
+
+def test_failing_cases_are_stored_and_the_rest_go_on(tmp_path, small, cluster):
+    cases = _masses([30, 31, 32, 33, 34]) + [Case.of({"piston.mass_kg": -1.0})]
+    store = tmp_path / "study.sqlite"
+    with StudyEngine(store, scheduler=cluster.scheduler_address) as engine:
+        res = engine.run(small, cases, FailingTask())
+    status = [c.status for c in res.cases]
+    assert status == ["ok", "failed", "infeasible", "error", "ok", "invalid"]
+    assert "CVODES failed" in res.cases[1].message
+    assert res.cases[3].message.startswith("KeyError: 'missing'") and "test_studies_engine.py" in res.cases[3].message
+    assert "[piston] mass_kg" in res.cases[5].message
+    assert res.cases[4].figures == {"mass_kg": 34.0}
+    assert res.n_failed == 4
+    with StudyEngine(store, scheduler=cluster.scheduler_address) as engine:
+        kept = engine.run(small, cases, FailingTask())
+    assert kept.n_computed == 0                          # a failure is a result: not computed again
+    with StudyEngine(store, scheduler=cluster.scheduler_address, retry_failed=True) as engine:
+        retried = engine.run(small, cases, FailingTask())
+    assert retried.n_computed == 4 and [c.status for c in retried.cases] == status
+
+
+def test_the_engine_starts_its_own_local_cluster(tmp_path, small):
+    with StudyEngine(tmp_path / "s.sqlite", workers=2) as engine:
+        res = engine.run(small, _masses([29, 31]), SimulateTask(series_step_s=0))
+        assert engine.n_threads() == 2
+        assert engine._cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+    assert res.statuses() == {"ok": 2}
+
+
+def _log_lines(path: Path) -> list[str]:
+    return path.read_text(encoding="utf-8").splitlines() if path.exists() else []
+
+
+def test_kill_9_of_a_worker_mid_study_then_resume_recomputes_nothing(tmp_path, small):
+    """A worker killed while it computes is replaced, its case rescheduled; every case finishes;
+    a second run computes none (the task's log of executions does not grow)."""
+    log = tmp_path / "executions.log"
+    task = SlowLoggedTask(str(log))
+    cases = _masses(range(20, 34))
+    store = tmp_path / "study.sqlite"
+    killed = {}
+
+    def kill_one_when_busy(victim):
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(_log_lines(log)) < 3:
+            time.sleep(0.02)
+        killed["pid"] = victim
+        os.kill(victim, signal.SIGKILL)
+
+    with StudyEngine(store, workers=2) as engine:
+        victim = sorted(engine.client().run(os.getpid).values())[0]
+        killer = threading.Thread(target=kill_one_when_busy, args=(victim,))
+        killer.start()
+        res = engine.run(small, cases, task)
+        killer.join()
+        assert victim not in engine.client().run(os.getpid).values()     # the nanny started a new worker
+    assert killed["pid"] == victim
+    assert res.statuses() == {"ok": len(cases)}
+    assert sorted(c.figures["mass_kg"] for c in res.cases) == [float(m) for m in range(20, 34)]
+    executions = len(_log_lines(log))
+    assert executions >= len(cases)             # the killed worker's case ran again (>=: it may have logged)
+    with StudyEngine(store, workers=2) as engine:
+        again = engine.run(small, cases, task)
+    assert again.n_computed == 0 and again.n_reused == len(cases)
+    assert len(_log_lines(log)) == executions
+
+
+def _stored(store: Path) -> dict[str, tuple]:
+    with sqlite3.connect(store, timeout=30) as db:
+        return {k: (f, r) for k, f, r in db.execute("SELECT case_key, finished_utc, run_id FROM cases")}
+
+
+def test_kill_9_of_the_command_mid_study_then_resume_recomputes_nothing(tmp_path):
+    """SIGKILL of `fcopt sweep` loses at most the cases in flight: the stored cases survive
+    unchanged (same time stamp, same run), and the same command with the same --out computes
+    exactly the missing ones."""
+    import psutil
+
+    out = tmp_path / "sweep"
+    n_cases = 40
+    cmd = [sys.executable, "-m", "fcopt.cli", "sweep", str(P116), "--vary", f"piston.mass_kg=20:40:{n_cases}",
+           "--set", "grid.cells_per_volume=8", "--workers", "2", "--out", str(out), "--quiet"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    store = out / "study.sqlite"
+    children: list = []
+    try:
+        deadline = time.monotonic() + 120
+        count = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if store.exists():
+                try:
+                    count = len(_stored(store))
+                except sqlite3.OperationalError:     # the store is being created
+                    count = 0
+                if count >= 3:
+                    break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        children = psutil.Process(proc.pid).children(recursive=True)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+        proc.stderr.close()
+    # the cluster's processes notice their parent is gone and exit
+    _, alive = psutil.wait_procs(children, timeout=30)
+    for p in alive:                                   # pragma: no cover - only if they hang
+        p.kill()
+    assert not alive, f"worker processes outlived the killed command: {[p.pid for p in alive]}"
+    before = _stored(store)
+    assert 3 <= len(before) < n_cases
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"cases={n_cases} computed={n_cases - len(before)} reused={len(before)} failed=0" in res.stdout
+    after = _stored(store)
+    assert len(after) == n_cases
+    assert all(after[k] == v for k, v in before.items())     # not one stored case written again
+    assert (out / "results.csv").read_text().count("\n") == n_cases + 1
