@@ -175,7 +175,7 @@ def test_study_on_a_local_cluster_matches_direct_calls_and_resumes(tmp_path, sma
     assert again.n_computed == 0 and again.n_reused == 4
     assert [c.figures for c in again.cases] == [c.figures for c in first.cases]
     assert [c.run_id for c in again.cases] == [first.run_id] * 4
-    with StudyStore(store) as s:
+    with StudyStore(store, exclusive=False) as s:
         runs = s.runs()
     assert [(r["n_computed"], r["n_reused"]) for r in runs] == [(4, 0), (0, 4)]
 
@@ -198,6 +198,18 @@ def test_failing_cases_are_stored_and_the_rest_go_on(tmp_path, small, cluster):
     with StudyEngine(store, scheduler=cluster.scheduler_address, retry_failed=True) as engine:
         retried = engine.run(small, cases, FailingTask())
     assert retried.n_computed == 4 and [c.status for c in retried.cases] == status
+
+
+def test_a_study_runs_once_at_a_time(tmp_path, small):
+    from fcopt.errors import InputError
+
+    with StudyEngine(tmp_path / "study.sqlite", workers=1):
+        with pytest.raises(InputError, match=f"the study is running in process {os.getpid()}"):
+            StudyEngine(tmp_path / "study.sqlite", workers=1)
+        with StudyStore(tmp_path / "study.sqlite", exclusive=False) as reader:     # reading is allowed
+            assert reader.count() == 0
+    with StudyEngine(tmp_path / "study.sqlite", workers=1):                        # released on close
+        pass
 
 
 def test_the_engine_starts_its_own_local_cluster(tmp_path, small):

@@ -7,6 +7,7 @@ engine is checked against direct simulations of the values it reports.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -18,7 +19,7 @@ from typer.testing import CliRunner
 
 from fcopt.cli import app
 from fcopt.errors import InputError, OptionError, ProblemFileError
-from fcopt.problem import load_problem
+from fcopt.problem import StandardUncertainty, UncertaintySection, load_problem
 from fcopt.simulate import simulate_problem
 from fcopt.studies.engine import CaseResult, StudyEngine, StudyResult
 from fcopt.studies.sensitivity import global_design, global_sensitivity, local_sensitivity
@@ -351,3 +352,20 @@ def test_sensitivity_bad_input_exits_2(tmp_path, extra, message):
     res = runner.invoke(app, ["sensitivity", str(P116), "--set", SMALL[0], *extra, "--out", str(tmp_path / "s")])
     assert res.exit_code == 2, res.output
     assert message in res.output and "Traceback" not in res.output
+
+
+def test_draws_outside_a_keys_range_are_clipped_and_cross_checks_refused(problem):
+    """Morris over +-3 u with leakage b at 30 % and correlated with a reaches b < 0: those draws
+    are clipped to 0 (the end of b's range) and counted; a draw that breaks a cross-check
+    (I_S above the current at the lowest voltage) is an error before any simulation."""
+    from fcopt.studies.sensitivity import global_cases
+
+    inputs = uncertain_inputs(problem, ["leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s"])
+    design = global_cases(problem, inputs, "morris", 10, seed=0)
+    b = np.array([dict(c.overrides)["leakage.b_m3_per_s"] for c in design.cases])
+    assert design.clipped.get("leakage.b_m3_per_s", 0) == int(np.sum(b == 0.0)) > 0
+    assert b.min() == 0.0
+    wider = UncertaintySection((StandardUncertainty("motor.magnetizing_current_a", relative=0.2),))
+    wide = dataclasses.replace(problem, uncertainty=problem.uncertainty.merged(wider))
+    with pytest.raises(OptionError, match="break a cross-check"):
+        global_cases(wide, uncertain_inputs(wide, ["motor.magnetizing_current_a"]), "morris", 4, seed=0)

@@ -129,6 +129,26 @@ def test_sweep_command_writes_results_and_resumes(tmp_path):
     assert "cases=4 computed=1 reused=3" in more.output, more.output
 
 
+def test_sweep_on_an_existing_cluster(tmp_path, monkeypatch):
+    """--scheduler ADDR runs the study on a cluster that outlives the command."""
+    from distributed import Client, LocalCluster
+
+    from fcopt.studies import engine
+    from fcopt.studies.engine import local_cluster_options
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 2)        # for the unreachable address below
+    with LocalCluster(**local_cluster_options(1)) as cluster:
+        res = runner.invoke(app, ["sweep", P116, "--vary", "cable.mass_kg=2.4,2.6", *SMALL, "--scheduler",
+                                  cluster.scheduler_address, "--out", str(tmp_path / "s")])
+        assert res.exit_code == 0, res.output
+        assert "cases=2 computed=2" in res.output and "Dask scheduler tcp://127.0.0.1" in res.output
+        with Client(cluster.scheduler_address) as client:
+            assert len(client.nthreads()) == 1                   # still running, its worker still there
+    bad = runner.invoke(app, ["sweep", P116, "--vary", "cable.mass_kg=2.4", *SMALL, "--scheduler",
+                              "tcp://127.0.0.1:9", "--out", str(tmp_path / "t")])
+    assert bad.exit_code == 2 and "--scheduler tcp://127.0.0.1:9: cannot connect" in bad.output
+
+
 def test_sweep_refuses_invalid_grid_values_before_any_work(tmp_path):
     """A grid value that breaks a cross-check (close_dp < open_dp) is the user's error: exit 2
     before any case runs, nothing written."""

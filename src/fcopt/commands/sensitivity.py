@@ -70,7 +70,7 @@ def sensitivity(
     from fcopt.results import provenance
     from fcopt.studies.engine import StudyEngine
     from fcopt.studies.export import study_table, write_json_file, write_table_csv, write_table_parquet, write_text
-    from fcopt.studies.sensitivity import global_design, global_sensitivity, local_sensitivity
+    from fcopt.studies.sensitivity import global_cases, global_sensitivity, local_sensitivity
     from fcopt.studies.store import STORE_NAME
     from fcopt.studies.uncertainty import uncertain_inputs, with_fit_uncertainty
 
@@ -90,7 +90,7 @@ def sensitivity(
     schedule = schedule_from_options(prob, profile, constant_voltage)
     n_global = samples if samples is not None else (64 if global_ is GlobalMethod.sobol else 10)
     if global_ is not GlobalMethod.none:
-        global_design(inputs, global_.value, n_global, seed)      # a bad N is an error before any work
+        global_cases(prob, inputs, global_.value, n_global, seed)    # a bad N or draw: an error before any work
     folder = study_folder(out, prob.name, "sensitivity")
     command = command_line()
     local_result = glob = None

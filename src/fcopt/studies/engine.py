@@ -37,6 +37,8 @@ from fcopt.studies.tasks import pack_series, unpack_series
 
 #: Statuses of a stored case. "ok" and "unverified" carry figures.
 STATUSES = ("ok", "unverified", "failed", "infeasible", "invalid", "error", "crashed")
+#: Seconds to wait for an existing scheduler (--scheduler) to answer.
+CONNECT_TIMEOUT_S = 10
 #: Statuses that count as failures in the progress and the summaries.
 FAILED = ("failed", "infeasible", "invalid", "error", "crashed")
 
@@ -117,8 +119,8 @@ class CaseResult:
 
     @property
     def ok(self) -> bool:
-        """The case has figures (status "ok" or "unverified")."""
-        return self.status in ("ok", "unverified")
+        """The case has figures (status "ok", or "unverified" with the result's figures)."""
+        return self.status in ("ok", "unverified") and bool(self.figures)
 
     def figure(self, name: str, default: Any = float("nan")) -> Any:
         """One figure (``default`` when the case has none)."""
@@ -265,7 +267,7 @@ class StudyEngine:
 
             if self.scheduler is not None:
                 try:
-                    self._client = Client(self.scheduler, timeout="10s")
+                    self._client = Client(self.scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
                 except (OSError, TimeoutError) as exc:
                     raise OptionError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
             else:
@@ -282,9 +284,12 @@ class StudyEngine:
         mine = code_fingerprint()
         theirs = client.run(_worker_fingerprint)
         wrong = sorted(w for w, fp in theirs.items() if fp != mine)
-        if wrong:
+        if wrong and self.scheduler is not None:
             raise OptionError(f"--scheduler {self.scheduler}: worker {wrong[0]} runs a different fcopt (its source "
                               f"fingerprint differs); install this version on the cluster")
+        if wrong:
+            raise OptionError(f"worker {wrong[0]} of the local cluster runs a different fcopt source than this "
+                              f"process: the source changed while the study started; run it again")
 
     def n_threads(self) -> int:
         """Worker threads of the cluster (0 before it starts)."""

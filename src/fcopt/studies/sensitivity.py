@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from fcopt.errors import InfeasibleError, OptionError
+from fcopt.errors import InfeasibleError, OptionError, ProblemFileError
 from fcopt.problem import Problem
 from fcopt.studies.cases import Case
 from fcopt.studies.engine import StudyEngine, StudyResult
@@ -434,6 +434,7 @@ class GlobalSensitivity:
     mean_measuring_time_s, sd_measuring_time_s : over the design's cases.
     inputs : the distribution sampled.
     study : the engine's result.
+    clipped : per key, the draws clipped to the end of its valid range.
     """
 
     method: str
@@ -448,6 +449,7 @@ class GlobalSensitivity:
     sd_measuring_time_s: float
     inputs: UncertainInputs
     study: StudyResult
+    clipped: dict = dataclasses.field(default_factory=dict)
 
     def ranking(self) -> tuple[str, ...]:
         """Groups from the most influential (total index, or mu*) down."""
@@ -459,6 +461,7 @@ class GlobalSensitivity:
         return {"method": self.method, "n_base": self.n_base, "seed": self.seed, "n_cases": self.n_cases,
                 "n_failed": self.n_failed, "nominal_measuring_time_s": self.nominal_measuring_time_s,
                 "mean_measuring_time_s": self.mean_measuring_time_s, "sd_measuring_time_s": self.sd_measuring_time_s,
+                "clipped": dict(self.clipped),
                 "indices": {g: self.indices[g] for g in self.ranking()},
                 "inputs": {"keys": list(self.inputs.keys), "nominal": self.inputs.nominal.tolist(),
                            "standard": self.inputs.standard.tolist(),
@@ -475,7 +478,9 @@ class GlobalSensitivity:
         lines = [f"{self.method.capitalize()} indices of the measuring time over {self.n_cases} simulations "
                  f"(N = {self.n_base}, seed {self.seed}); T = {self.mean_measuring_time_s:.3f} ± "
                  f"{self.sd_measuring_time_s:.3f} s over the design, {self.nominal_measuring_time_s:.3f} s nominal"
-                 + (f"; {self.n_failed} failed runs counted as T = 0" if self.n_failed else "") + ".", "",
+                 + (f"; {self.n_failed} failed runs counted as T = 0" if self.n_failed else "")
+                 + ("; draws clipped to the end of a key's valid range: " + ", ".join(
+                     f"{k} {v}" for k, v in self.clipped.items()) if self.clipped else "") + ".", "",
                  "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
         for g in self.ranking():
             idx = self.indices[g]
@@ -521,6 +526,66 @@ def global_design(inputs: UncertainInputs, method: str, n: int, seed: int | None
     return salib, np.asarray(z, dtype=float)
 
 
+@dataclass(frozen=True)
+class GlobalCases:
+    """The cases of a global design, checked before any simulation.
+
+    Attributes
+    ----------
+    salib : the SALib problem.
+    z : the design in independent standard normals (rows: cases).
+    cases : one case per row, its keys' values ``nominal + u L z`` clipped to each key's range.
+    clipped : per key, the draws clipped to the end of its valid range.
+    """
+
+    salib: dict
+    z: np.ndarray
+    cases: tuple[Case, ...]
+    clipped: dict
+
+
+def global_cases(problem: Problem, inputs: UncertainInputs, method: str, n: int, seed: int | None) -> GlobalCases:
+    """The design's cases; a draw outside a key's valid range is clipped to it (a normal
+    distribution of a positive coefficient is an approximation that ends there), and a draw that
+    still breaks a cross-check is an error, raised before any work."""
+    salib, z = global_design(inputs, method, n, seed)
+    values = inputs.values(z)
+    clipped = {}
+    for j, key in enumerate(inputs.keys):
+        lo, hi = _key_range(problem, key)
+        if _exclusive_minimum(problem, key):
+            lo = lo + 1e-6 * inputs.standard[j]
+        col = np.clip(values[:, j], lo, hi)
+        count = int(np.sum(col != values[:, j]))
+        if count:
+            clipped[key] = count
+        values[:, j] = col
+    cases = tuple(Case.of({k: float(v) for k, v in zip(inputs.keys, row)}, index=i) for i, row in enumerate(values))
+    for case in cases:
+        try:
+            case.resolve(problem)
+        except ProblemFileError as exc:
+            bad = sum(1 for c in cases if not _valid(c, problem))
+            raise OptionError(f"[uncertainty]: {bad} of {len(cases)} draws of the {method} design break a "
+                              f"cross-check of the problem ({exc}); lower the standard uncertainty of the keys "
+                              f"named") from None
+    return GlobalCases(salib, z, cases, clipped)
+
+
+def _valid(case: Case, problem: Problem) -> bool:
+    try:
+        case.resolve(problem)
+        return True
+    except ProblemFileError:
+        return False
+
+
+def _exclusive_minimum(problem: Problem, key: str) -> bool:
+    section, name = key.split(".")
+    f = next(f for f in dataclasses.fields(getattr(problem, section)) if f.name == name)
+    return bool(f.metadata.get("exclusive_minimum"))
+
+
 def global_sensitivity(problem: Problem, engine: StudyEngine, *, method: str = "morris", n: int = 10,
                        seed: int | None = 0, schedule=None, keys: Sequence[str] | None = None,
                        command: str = "", stage: Callable[[str], None] | None = None) -> GlobalSensitivity:
@@ -543,23 +608,19 @@ def global_sensitivity(problem: Problem, engine: StudyEngine, *, method: str = "
     from SALib.analyze import sobol as sobol_analyze
 
     inputs = uncertain_inputs(problem, keys)
-    salib, z = global_design(inputs, method, n, seed)
-    values = inputs.values(z)
+    design = global_cases(problem, inputs, method, n, seed)
+    salib, z, cases = design.salib, design.z, list(design.cases)
     task = SimulateTask(schedule=schedule, series_step_s=0.0)
     say = stage or (lambda name: None)
     say("global: nominal")
     nominal = engine.run(problem, [Case.of(stage="nominal")], task, command=command,
                          definition={"sensitivity": "global nominal"}).cases[0]
-    cases = [Case.of({k: float(v) for k, v in zip(inputs.keys, row)}, index=i) for i, row in enumerate(values)]
     say(f"global {method}, {len(cases)} draws")
     study = engine.run(problem, cases, task, command=command,
                        definition={"sensitivity": f"global {method}", "n": n, "seed": seed})
     y = study.figure("measuring_time_s")
     bad = [c for c in study.cases if not c.ok]
-    invalid = [c for c in bad if c.status == "invalid"]
-    if invalid:
-        raise OptionError(f"[uncertainty]: {len(invalid)} of {len(cases)} draws are outside a key's valid range "
-                          f"(first: {invalid[0].message}); the standard uncertainty is too large for that key")
+    # a run that fails measures nothing: T = 0 (the analysis needs every case)
     y = np.where(np.isfinite(y), y, 0.0)
     group_names = list(dict.fromkeys(salib.get("groups", salib["names"])))
     if method == "sobol":
@@ -577,8 +638,10 @@ def global_sensitivity(problem: Problem, engine: StudyEngine, *, method: str = "
     return GlobalSensitivity(method=method, groups=tuple(group_names), indices=indices, n_base=n, seed=seed,
                              n_cases=len(cases), n_failed=len(bad), nominal_measuring_time_s=nominal.figure(
                                  "measuring_time_s"), mean_measuring_time_s=float(np.mean(y)),
-                             sd_measuring_time_s=float(np.std(y, ddof=1)), inputs=inputs, study=study)
+                             sd_measuring_time_s=float(np.std(y, ddof=1)), inputs=inputs, study=study,
+                             clipped=dict(design.clipped))
 
 
 __all__ = ["GLOBAL_METHODS", "GlobalSensitivity", "KeySensitivity", "LocalSensitivity", "MORRIS_LEVELS",
-           "MORRIS_RANGE", "MULTIPLES", "Tolerance", "global_design", "global_sensitivity", "local_sensitivity"]
+           "MORRIS_RANGE", "MULTIPLES", "GlobalCases", "Tolerance", "format_tolerance", "global_cases",
+           "global_design", "global_sensitivity", "local_sensitivity"]

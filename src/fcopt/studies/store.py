@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +53,28 @@ CREATE TABLE IF NOT EXISTS cases (
     finished_utc TEXT NOT NULL
 );
 """
+
+
+def _lock(path: Path):
+    """An exclusive advisory lock on ``path`` (the open file; closing it releases the lock)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX: no lock
+        return None
+    fh = open(path, "a+", encoding="utf-8")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise InputError(f"{path.parent}: the study is running in {holder}; wait for it or choose another --out") \
+            from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"process {os.getpid()}")
+    fh.flush()
+    return fh
 
 
 def _now() -> str:
@@ -102,11 +125,17 @@ class StudyStore:
     Parameters
     ----------
     path : the file (created if missing, with its folder).
+    exclusive : hold a lock (``study.sqlite.lock``, released by the OS however the process
+        ends) so that a second run of the same study fails at once instead of computing the
+        same cases again; readers pass False.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, exclusive: bool = True):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = None
+        if exclusive:
+            self._lock = _lock(self.path.with_name(self.path.name + ".lock"))
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30.0)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -135,8 +164,11 @@ class StudyStore:
         return _Tx()
 
     def close(self) -> None:
-        """Close the connection."""
+        """Close the connection (and release the lock)."""
         self._db.close()
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
 
     def __enter__(self):
         return self

@@ -1,0 +1,126 @@
+"""Benchmark: the studies engine's throughput from 1 to 2 workers and its overhead per case.
+
+One run measures, on the same cases (simulations of prototype-116 at its baseline voltage
+with the cable mass varied, the problem's grid, time series stored as ``fcopt sweep`` does):
+
+* ``direct``: the task called in this process, case after case (:func:`execute_case`, with
+  this process's cache of built plants warm) - the baseline;
+* the engine with a ``LocalCluster`` of 1 and of 2 workers, each into a fresh store, after a
+  warm-up case per worker (the cluster's start, the workers' imports and their plant builds
+  are fixed costs, reported apart).
+
+``speedup_2_workers`` = wall(1 worker) / wall(2 workers); ``overhead_s_per_case`` =
+(wall(1 worker) - wall(direct)) / cases: resolving and keying cases, Dask's scheduling and
+transfers, and the store's transaction per case. Targets: speedup >= 1.8 on 2 cores, overhead
+<= 50 ms. The machine's load average is printed beside them: on a shared machine the speedup
+measures the cores this run actually got.
+
+Run: ``python benchmarks/bench_studies.py [--cases N] [--problem PATH]``.
+The last line reads ``bench_studies: cases=<n> speedup_2_workers=<x> overhead_s_per_case=<y>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fcopt.problem import load_problem
+from fcopt.studies.cases import Case
+from fcopt.studies.engine import StudyEngine, execute_case
+from fcopt.studies.tasks import SimulateTask
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_SPEEDUP = 1.8
+TARGET_OVERHEAD_S = 0.05
+
+
+def _cases(n: int, offset: float) -> list[Case]:
+    # distinct cable masses for every configuration and repetition: no case is found in a store
+    return [Case.of({"cable.mass_kg": float(2.0 + offset + k / (40 * n))}) for k in range(n)]
+
+
+def _worker_cpu_s() -> float:
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
+
+
+def _engine_runs(problem, task, n: int, workers: int, repeat: int, offset: float) -> dict:
+    """Best wall time of ``repeat`` runs of n cases on one cluster, with the CPU time its workers
+    got, the sum of the task's own times on the workers, and the start-up."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        with StudyEngine(Path(tmp) / "study.sqlite", workers=workers) as engine:
+            client = engine.client()
+            engine.run(problem, [Case.of({"cable.mass_kg": 1.9 - 0.01 * k}) for k in range(2 * workers)], task)
+            startup = time.perf_counter() - t0
+            best = None
+            for r in range(repeat):
+                cpu0 = sum(client.run(_worker_cpu_s).values())
+                t1 = time.perf_counter()
+                result = engine.run(problem, _cases(n, offset + 0.025 * r), task)
+                wall = time.perf_counter() - t1
+                cpu = sum(client.run(_worker_cpu_s).values()) - cpu0
+                assert result.statuses() == {"ok": n}, result.statuses()
+                task_s = sum(c.wall_time_s for c in result.cases)
+                if best is None or wall < best["wall"]:
+                    best = {"wall": wall, "cpu": cpu, "task_s": task_s, "offset": offset + 0.025 * r,
+                            "T": [c.figure("measuring_time_s") for c in result.cases]}
+    best["startup"] = startup
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=48)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each configuration; the best counts")
+    ap.add_argument("--problem", default=str(ROOT / "problems" / "prototype-116.toml"))
+    args = ap.parse_args()
+    problem = load_problem(args.problem)
+    task = SimulateTask()
+    n = args.cases
+    load_before = os.getloadavg()
+
+    execute_case(task, problem)                              # build this process's plant once
+    wall_direct, direct = float("inf"), None
+    for r in range(args.repeat):
+        t0 = time.perf_counter()
+        out = [execute_case(task, c.resolve(problem)) for c in _cases(n, 0.5 + 0.025 * r)]
+        wall = time.perf_counter() - t0
+        if wall < wall_direct:
+            wall_direct, direct = wall, out
+    assert all(o.status == "ok" for o in direct)
+
+    one = _engine_runs(problem, task, n, 1, args.repeat, 0.5)
+    two = _engine_runs(problem, task, n, 2, args.repeat, 0.0)
+    load_after = os.getloadavg()
+    speedup = one["wall"] / two["wall"]
+    overhead = (one["wall"] - wall_direct) / n
+    # the engine computes what the direct calls compute
+    for r in (one, two):
+        direct_t = [execute_case(task, c.resolve(problem)).figures["measuring_time_s"] for c in _cases(n, r["offset"])]
+        assert np.array_equal(direct_t, r["T"])
+    print(f"problem: {problem.name}, {n} simulations per run (grid {problem.grid.cells_per_volume} cells), best of "
+          f"{args.repeat} runs, {os.cpu_count()} cores")
+    print(f"  direct (this process):  {wall_direct:7.2f} s  {wall_direct / n * 1e3:6.1f} ms/case")
+    for name, r in (("1 worker: ", one), ("2 workers:", two)):
+        print(f"  engine, {name}      {r['wall']:7.2f} s  {r['wall'] / n * 1e3:6.1f} ms/case  "
+              f"cores obtained {r['cpu'] / r['wall']:.2f}  task time on workers {r['task_s'] / n * 1e3:.1f} ms/case  "
+              f"(start + warm-up {r['startup']:.1f} s)")
+    print(f"  speedup 1 -> 2 workers: {speedup:.2f}x  (target >= {TARGET_SPEEDUP}; the cores obtained bound it)")
+    print(f"  engine overhead:        {overhead * 1e3:.1f} ms/case against the direct calls, "
+          f"{(one['wall'] - one['task_s']) / n * 1e3:.1f} ms/case against the task's time on the worker "
+          f"(target <= {TARGET_OVERHEAD_S * 1e3:.0f} ms)")
+    print(f"  load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f} on {os.cpu_count()} "
+          f"cores")
+    print(f"bench_studies: cases={n} speedup_2_workers={speedup:.2f} overhead_s_per_case={overhead:.4f}")
+
+
+if __name__ == "__main__":
+    main()
