@@ -219,16 +219,18 @@ def test_tolerances_of_an_analytic_measuring_time(problem):
 
 
 def test_a_search_stops_at_the_end_of_the_valid_range(problem):
-    """I_S must stay below the current at the lowest voltage (a cross-check): with T that never
-    drops, the upward search ends censored there, within the bisection's precision."""
+    """The valve's reseat pressure must stay below its opening pressure (a cross-check): with T
+    that never drops and the search allowed to +1000 %, the upward search ends censored there,
+    within the bisection's precision."""
     engine = AnalyticEngine(lambda q: 2.0)
-    res = local_sensitivity(problem, engine, keys=["motor.magnetizing_current_a"])
+    res = local_sensitivity(problem, engine, keys=["check_valve.close_dp_pa"], max_relative_change=10.0)
     up = res.keys[0].up
-    limit = problem.motor.current_per_volt_a_per_v * problem.inverter.min_voltage_v
-    i0 = problem.motor.magnetizing_current_a
+    room = problem.check_valve.open_dp_pa - problem.check_valve.close_dp_pa
     assert up.censored and up.limit_reason == "end of the key's valid range"
-    assert up.limit_relative == pytest.approx((limit - i0) / i0, rel=0.02)
-    assert up.limit < limit - i0
+    assert up.limit == pytest.approx(room, rel=0.02) and up.limit < room
+    down = res.keys[0].down                      # down to (nearly) 0 Pa, the end of the key's range
+    assert down.censored and down.limit_reason == "end of the key's valid range"
+    assert down.limit_relative == pytest.approx(1.0, rel=1e-6)
 
 
 def test_a_profile_that_does_not_measure_is_refused(problem):

@@ -103,11 +103,7 @@ class KeySensitivity:
     @property
     def tolerance(self) -> Tolerance:
         """The tighter of the two tolerances (by relative change, else by multiples of u)."""
-        def size(t: Tolerance) -> float:
-            v = t.relative_change if math.isfinite(t.relative_change) else t.multiple_of_u
-            return math.inf if t.censored or not math.isfinite(v) else v
-
-        return self.down if size(self.down) <= size(self.up) else self.up
+        return self.down if _tolerance_size(self.down) <= _tolerance_size(self.up) else self.up
 
     def at(self, multiple: float) -> float:
         """T at a multiple of u (nan if not simulated or failed)."""
@@ -120,7 +116,8 @@ class KeySensitivity:
 def _tolerance_size(t: Tolerance) -> float:
     if t.censored:
         return math.inf
-    return t.relative_change if math.isfinite(t.relative_change) else t.multiple_of_u
+    v = t.relative_change if math.isfinite(t.relative_change) else t.multiple_of_u
+    return v if math.isfinite(v) else math.inf
 
 
 @dataclass(frozen=True)
