@@ -295,6 +295,9 @@ def test_global_designs_are_reproducible_from_the_seed(problem):
         assert np.array_equal(a, b) and not np.array_equal(a, c), method
     with pytest.raises(OptionError, match="power of 2"):
         global_design(inputs, "sobol", 10, seed=0)
+    one = uncertain_inputs(problem, ["leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s"])     # correlated
+    with pytest.raises(OptionError, match="form a single input"):
+        global_design(one, "sobol", 8, seed=0)
 
 
 # ---- on the engine ---------------------------------------------------------------------------
@@ -362,12 +365,13 @@ def test_draws_outside_a_keys_range_are_clipped_and_cross_checks_refused(problem
     (I_S above the current at the lowest voltage) is an error before any simulation."""
     from fcopt.studies.sensitivity import global_cases
 
-    inputs = uncertain_inputs(problem, ["leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s"])
-    design = global_cases(problem, inputs, "morris", 10, seed=0)
+    inputs = uncertain_inputs(problem, ["leakage.a_m3_per_s_sqrt_pa", "leakage.b_m3_per_s", "cable.mass_kg"])
+    design = global_cases(problem, inputs, "morris", 20, seed=0)
     b = np.array([dict(c.overrides)["leakage.b_m3_per_s"] for c in design.cases])
     assert design.clipped.get("leakage.b_m3_per_s", 0) == int(np.sum(b == 0.0)) > 0
     assert b.min() == 0.0
     wider = UncertaintySection((StandardUncertainty("motor.magnetizing_current_a", relative=0.2),))
     wide = dataclasses.replace(problem, uncertainty=problem.uncertainty.merged(wider))
     with pytest.raises(OptionError, match="break a cross-check"):
-        global_cases(wide, uncertain_inputs(wide, ["motor.magnetizing_current_a"]), "morris", 4, seed=0)
+        global_cases(wide, uncertain_inputs(wide, ["motor.magnetizing_current_a", "cable.mass_kg"]), "morris", 4,
+                     seed=0)

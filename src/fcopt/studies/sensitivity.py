@@ -495,6 +495,9 @@ def global_design(inputs: UncertainInputs, method: str, n: int, seed: int | None
     """The SALib problem and its sample of independent standard normals (rows: cases)."""
     if method not in GLOBAL_METHODS:
         raise OptionError(f"--global {method!r}: expected one of {', '.join(GLOBAL_METHODS)}")
+    if len(inputs.groups) < 2:
+        raise OptionError(f"--global {method}: {', '.join(inputs.keys)} form a single input (one key, or keys "
+                          f"correlated with each other); global indices need at least two independent inputs")
     d = len(inputs.keys)
     names = list(inputs.keys)
     group_of = {}
