@@ -77,7 +77,7 @@ def sweep(
     Writes study.sqlite (every case, resumable), results.csv and results.parquet, summary.json,
     summary.md and plots; re-running with the same --out computes only what is missing.
     """
-    from fcopt.plots_studies import save_sweep_plots
+    from fcopt.plots_studies import MAX_SERIES, save_sweep_plots
     from fcopt.studies.engine import StudyEngine
     from fcopt.studies.export import study_table, write_json_file, write_table_csv, write_table_parquet, write_text
     from fcopt.studies.store import STORE_NAME
@@ -98,7 +98,9 @@ def sweep(
     with StudyProgressView(label, quiet) as view, StudyEngine(folder / STORE_NAME, workers=workers,
                                                               scheduler=scheduler, progress=view,
                                                               retry_failed=retry_failed) as engine:
-        result = run_sweep(prob, plan, the_task, engine, command=command_line())
+        # time series are plotted for small sweeps only; larger ones keep them in the store
+        result = run_sweep(prob, plan, the_task, engine, command=command_line(),
+                           series=len(plan.cases) <= MAX_SERIES)
     rows = study_table(result.study)
     write_table_csv(rows, folder / "results.csv")
     write_table_parquet(rows, folder / "results.parquet")

@@ -315,7 +315,7 @@ class StudyEngine:
 
     # ---- running -------------------------------------------------------------------------------
     def run(self, problem: Problem, cases: Sequence[Case], task, *, command: str = "",
-            definition: Mapping[str, Any] | None = None) -> StudyResult:
+            definition: Mapping[str, Any] | None = None, series: bool = True) -> StudyResult:
         """Compute the cases not yet stored and return every case's result.
 
         Parameters
@@ -325,6 +325,8 @@ class StudyEngine:
         task : a task (:mod:`fcopt.studies.tasks`).
         command : the command line, for the store's record of runs.
         definition : the study's definition (JSON-safe), for the record.
+        series : load the cases' stored time series into the result (False for large studies
+            that need only the figures; the store keeps them either way).
         """
         from fcopt.results import provenance
 
@@ -394,7 +396,7 @@ class StudyEngine:
                 remaining = total - len(reused) - done
                 say(StudyProgress(total, len(reused), done, n_failed, min(remaining, threads), elapsed, rate,
                                   remaining / rate if rate > 0 else float("nan"), case.label()))
-        rows = self.store.get(resolved)
+        rows = self.store.get(resolved, with_series=series)
         results = []
         for case, k in zip(cases, keys):
             row: StoredCase = rows[k]

@@ -330,9 +330,12 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def run_sweep(problem: Problem, design: SweepDesign, task, engine, *, command: str = "") -> SweepResult:
-    """Run the cases of ``design`` with ``task`` on ``engine`` (:class:`fcopt.studies.engine.StudyEngine`)."""
-    study = engine.run(problem, design.cases, task, command=command, definition={"sweep": design.to_dict()})
+def run_sweep(problem: Problem, design: SweepDesign, task, engine, *, command: str = "",
+              series: bool = True) -> SweepResult:
+    """Run the cases of ``design`` with ``task`` on ``engine`` (:class:`fcopt.studies.engine.StudyEngine`);
+    ``series=False`` leaves the cases' time series in the store."""
+    study = engine.run(problem, design.cases, task, command=command, definition={"sweep": design.to_dict()},
+                       series=series)
     return SweepResult(problem=problem, design=design, study=study)
 
 
