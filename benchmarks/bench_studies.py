@@ -14,8 +14,8 @@ with the cable mass varied, the problem's grid, time series stored as ``fcopt sw
 transfers, and the store's transaction per case. Targets: speedup >= 1.8 on 2 cores, overhead
 <= 50 ms. On a shared machine the speedup is bounded by the cores the workers actually got:
 their CPU time over the wall time is printed ("cores obtained") with the load average, and the
-speedup divided by the ratio of cores obtained says how much of the added CPU the engine
-turned into throughput.
+speedup divided by the ratio of the CPU obtained (1 for perfect scaling) separates the
+engine's scaling from the machine's load.
 
 Run: ``python benchmarks/bench_studies.py [--cases N] [--problem PATH]``.
 The last line reads ``bench_studies: cases=<n> speedup_2_workers=<x> overhead_s_per_case=<y>``.
@@ -116,8 +116,8 @@ def main() -> None:
               f"cores obtained {r['cpu'] / r['wall']:.2f}  task time on workers {r['task_s'] / n * 1e3:.1f} ms/case  "
               f"(start + warm-up {r['startup']:.1f} s)")
     cores = (two["cpu"] / two["wall"]) / (one["cpu"] / one["wall"])
-    print(f"  speedup 1 -> 2 workers: {speedup:.2f}x  (target >= {TARGET_SPEEDUP}); the workers obtained {cores:.2f}x "
-          f"the cores, so the engine turned {speedup / cores:.0%} of the added CPU into throughput")
+    print(f"  speedup 1 -> 2 workers: {speedup:.2f}x  (target >= {TARGET_SPEEDUP}); the 2 workers obtained {cores:.2f}x "
+          f"the CPU of 1: speedup per CPU obtained {speedup / cores:.2f}")
     print(f"  engine overhead:        {overhead * 1e3:.1f} ms/case against the direct calls, "
           f"{(one['wall'] - one['task_s']) / n * 1e3:.1f} ms/case against the task's time on the worker "
           f"(target <= {TARGET_OVERHEAD_S * 1e3:.0f} ms)")
