@@ -25,7 +25,8 @@ from fcopt.simulate import ConstantVoltage, simulate_problem
 from fcopt.studies.cases import Case, case_key
 from fcopt.studies.engine import StudyEngine, execute_case, local_cluster_options
 from fcopt.studies.store import StudyStore
-from fcopt.studies.tasks import BUILD_REFERENCE_KEYS, RigCache, SimulateTask, TaskOutput, plant_signature
+from fcopt.studies.tasks import (_NOT_BUILT, BUILD_REFERENCE_KEYS, RigCache, SimulateTask, TaskOutput,
+                                 plant_signature)
 
 ROOT = Path(__file__).resolve().parents[1]
 P116 = ROOT / "problems" / "prototype-116.toml"
@@ -96,7 +97,11 @@ def _masses(values):
 
 def _perturbed(problem, key):
     value = problem.get(key)
-    for candidate in ((value * 1.07, value * 0.93) if value else (0.1, 1.0)):
+    if isinstance(value, int):
+        candidates = (value + 1, value - 1)
+    else:
+        candidates = (value * 1.07, value * 0.93) if value else (0.1, 1.0)
+    for candidate in candidates:
         try:
             return with_values(problem, {key: candidate})
         except Exception:
@@ -132,6 +137,19 @@ def test_a_cached_plant_is_the_plant_a_fresh_build_gives(small):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9, err_msg=key)
         checked += 1
     assert checked == len(PARAMETER_KEYS) - len(BUILD_REFERENCE_KEYS)
+    # the sections outside the signature (limits, baseline, inverter, integrator settings) do not
+    # enter the build: a changed value builds the same Functions
+    p0 = nominal.parameters(small)
+    for section in _NOT_BUILT:
+        for key, value in small.to_dict()[section].items():
+            if isinstance(value, str) or isinstance(value, bool):
+                continue
+            dotted = f"{section}.{key}"
+            changed = _perturbed(small, dotted)
+            assert plant_signature(changed) == plant_signature(small), dotted
+            fresh = build_plant(changed)
+            np.testing.assert_allclose(np.array(fresh.f(x, 1.9, p0, 1.0)).ravel(),
+                                       np.array(nominal.f(x, 1.9, p0, 1.0)).ravel(), rtol=1e-12, err_msg=dotted)
     # a structural change (the grid) is a new signature
     assert plant_signature(with_values(small, {"grid.cells_per_volume": 3})) != plant_signature(small)
 
