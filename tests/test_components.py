@@ -15,9 +15,9 @@ from fcopt.components import friction, leakage, motor, smooth
 def test_smooth_forms_converge_to_exact_laws(x):
     """Error falls with the width and vanishes at width 0 (the exact law)."""
     exact = {"sign": math.copysign(1.0, x), "abs": abs(x), "ssqrt": math.copysign(math.sqrt(abs(x)), x),
-             "step": 1.0 if x > 0 else 0.0}
+             "step": 1.0 if x > 0 else 0.0, "relu": max(x, 0.0), "osqrt": math.sqrt(max(x, 0.0))}
     funcs = {"sign": smooth.smooth_sign, "abs": smooth.smooth_abs, "ssqrt": smooth.smooth_signed_sqrt,
-             "step": smooth.logistic_step}
+             "step": smooth.logistic_step, "relu": smooth.smooth_relu, "osqrt": smooth.smooth_one_sided_sqrt}
     for name, fn in funcs.items():
         errors = [abs(float(fn(x, w)) - exact[name]) for w in (1e-1, 1e-2, 1e-3)]
         assert errors[2] < errors[0] or errors[0] < 1e-12, (name, errors)
@@ -85,12 +85,50 @@ def test_annular_gap_laminar_limit_and_couette():
 
 def test_motor_law_and_ramp():
     """Eq. (16): zero force at v = v_S U (no offset), slope -alpha (I - I_S)/U; ramp 10 % / 90 %."""
-    alpha, c, i_s, vs = 89.0, 4.835, 3.88, 0.3725
+    alpha, c, i_s, vs = 89.0, 4.84, 3.88, 0.3715
     u = 1.95
-    current = float(motor.motor_current_a(u, c))
+    current = float(motor.motor_current_a(u, 0.0, c))
+    assert current == pytest.approx(c * u, rel=1e-15)
+    assert float(motor.motor_current_a(u, 4.3, 0.0)) == 4.3          # a current-controlled inverter
     assert float(motor.motor_force_n(vs * u, u, alpha, current, i_s, vs, 0.0)) == pytest.approx(0.0, abs=1e-12)
     slope = float(motor.motor_force_n(0.1, u, alpha, current, i_s, vs, 0.0)) - float(
         motor.motor_force_n(0.0, u, alpha, current, i_s, vs, 0.0))
     assert slope / 0.1 == pytest.approx(-alpha * (current - i_s) / u, rel=1e-12)
     assert float(motor.inverter_ramp(0.468, 0.468, 0.264)) == pytest.approx(0.1, rel=1e-9)
     assert float(motor.inverter_ramp(0.468 + 0.264, 0.468, 0.264)) == pytest.approx(0.9, rel=1e-9)
+    # slip: 1 at standstill, 0 at the synchronous velocity v_S U
+    assert float(motor.motor_slip(0.0, u, vs)) == 1.0
+    assert float(motor.motor_slip(vs * u, u, vs)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_thrust_limit_makes_the_start_up_the_same_at_every_voltage():
+    """r(t) clamp(F_16, +-F_max): above the limit the thrust is F_max r(t) whatever U (Fig. 6);
+    below it the law; the exact clamp at width 0 and the smooth one within width/2 of it."""
+    alpha, c, i_s, vs, fmax = 89.0, 4.84, 3.88, 0.3715, 40.0
+    for ramp in (0.1, 0.5, 1.0):
+        at_rest = [float(motor.driven_thrust_n(motor.motor_force_n(0.0, u, alpha, c * u, i_s, vs, 0.0), ramp, fmax,
+                                               0.0)) for u in (1.5, 1.95, 2.5)]
+        assert at_rest == pytest.approx([fmax * ramp] * 3, rel=1e-15)
+    law = float(motor.motor_force_n(0.7, 1.95, alpha, c * 1.95, i_s, vs, 0.0))
+    assert 0 < law < fmax
+    assert float(motor.driven_thrust_n(law, 1.0, fmax, 0.0)) == law
+    for f in (-100.0, -fmax, -5.0, 0.0, 5.0, fmax, 100.0):
+        exact = float(np.clip(f, -fmax, fmax))
+        assert abs(float(motor.driven_thrust_n(f, 1.0, fmax, 0.5)) - exact) <= 0.25 + 1e-12
+
+
+@pytest.mark.parametrize("width", [0.0, 1.0, 10.0])
+def test_check_valve_passes_no_gas_backwards(width):
+    """One-sided orifice: m = f A sqrt(2 rho max(dp, 0) / zeta) >= 0 for every dp and opening."""
+    from fcopt.components import check_valve
+
+    dps = np.r_[-np.logspace(3, -3, 40), 0.0, np.logspace(-3, 3, 40)]
+    for f in (0.0, 0.3, 1.0):
+        flows = np.array([float(check_valve.check_valve_mass_flow(dp, 1.2, f, 3e-3, 5.0, width)) for dp in dps])
+        assert np.all(flows >= 0.0)
+        if width == 0.0:
+            exact = f * 3e-3 * np.sqrt(2 * 1.2 * np.maximum(dps, 0.0) / 5.0)
+            assert flows == pytest.approx(exact, rel=1e-14, abs=1e-300)
+    # far above the smoothing width the exact orifice law holds to (width/dp)^2 relative
+    big = float(check_valve.check_valve_mass_flow(400.0, 1.2, 1.0, 3e-3, 5.0, 1.0))
+    assert big == pytest.approx(3e-3 * math.sqrt(2 * 1.2 * 400.0 / 5.0), rel=1e-5)

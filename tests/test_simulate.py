@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from fcopt.cli import app
 from fcopt.errors import DataFileError
-from fcopt.simulate import (ConstantVoltage, SimulationOptions, Simulator, VoltageProfile, measuring_window,
+from fcopt.simulate import (ConstantVoltage, SimulationOptions, Simulator, VoltageProfile, WindowCriteria,
+                            measuring_window,
                             read_voltage_profile, simulate_problem, write_voltage_profile)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,16 +20,25 @@ P116 = str(ROOT / "problems" / "prototype-116.toml")
 runner = CliRunner()
 
 
-def test_baseline_behaves_like_the_paper(baseline_116):
-    """2.5 s +- 0.2 s inside +-50 Pa at 1.95 V, ended by dp drifting above the band (issue, Fig. 10)."""
-    w = baseline_116.window
+def test_baseline_behaves_like_the_paper(bare_band_116, baseline_116):
+    """2.5 s +- 0.2 s inside +-50 Pa at 1.95 V, ended by dp drifting above the band (Fig. 14)."""
+    w = bare_band_116.window
     assert 2.3 <= w.duration_s <= 2.7
     assert w.end_reason == "dp above band"
-    t = baseline_116.trajectory.t_s
-    dp = baseline_116.trajectory["dp_pa"]
+    t = bare_band_116.trajectory.t_s
+    dp = bare_band_116.trajectory["dp_pa"]
     after = (t > w.end_s) & (t < w.end_s + 1.0)
     assert np.all(np.diff(dp[after]) > 0), "dp keeps rising after the window (cable drag)"
-    assert baseline_116.trajectory.stop_reason == "end of stroke"
+    assert bare_band_116.trajectory.stop_reason == "end of stroke"
+    # the valid window is part of the bare band and meets every condition of [limits]
+    v = baseline_116.window
+    lim = baseline_116.problem.limits
+    assert 0 < v.duration_s <= w.duration_s
+    assert w.start_s - 1e-9 <= v.start_s and v.end_s <= w.end_s + 1e-9
+    assert abs(v.leak_fraction_window) <= lim.max_leak_fraction
+    assert v.meter_flow_swing_window <= lim.meter_flow_tolerance
+    assert v.max_valve_flow_fraction_window <= lim.max_valve_flow_fraction
+    assert v.max_abs_dp_pa <= lim.dp_max_pa + 1e-9        # the edges interpolate to the band, to rounding
 
 
 def test_valve_hysteresis_is_exact(baseline_116, problem_116):
@@ -46,38 +56,119 @@ def test_valve_hysteresis_is_exact(baseline_116, problem_116):
         assert tr.t_s[k] == tr.t_s[k + 1]          # the switch is recorded at one instant
 
 
-def test_profile_schedules_match_constant_voltage(problem_116, plant_116, baseline_116):
-    """A flat profile by time or by position reproduces the constant-voltage run (1e-9 s)."""
+def test_profile_schedules_match_constant_voltage(problem_116, plant_116):
+    """A flat profile by time or by position reproduces the constant-voltage run.
+
+    The schedules are the same function, so only the integrator's error separates the runs: at
+    rtol 1e-9 the windows agree to 2e-7 s (at the problem's 1e-6, to 6e-5 s).
+    """
+    tight = problem_116.replace(**{"simulation.rtol": 1e-9, "simulation.atol": 1e-7})
+    constant = simulate_problem(tight, ConstantVoltage(1.95), plant=plant_116)
     for by, knots in (("time", (0.0, 3.0, 8.0)), ("position", (0.0, 1.0, 3.6))):
         prof = VoltageProfile(by=by, knots=knots, voltages_v=(1.95, 1.95, 1.95))
-        r = simulate_problem(problem_116, prof, plant=plant_116)
-        assert r.window.duration_s == pytest.approx(baseline_116.window.duration_s, abs=1e-6)
+        r = simulate_problem(tight, prof, plant=plant_116)
+        assert r.window.duration_s == pytest.approx(constant.window.duration_s, abs=1e-6)
 
 
 def test_simulator_reuse_with_new_values(problem_116, plant_116):
-    """One built simulator serves new voltages; higher voltage -> faster piston."""
+    """One built simulator serves new voltages; a higher voltage gives more thrust at speed.
+
+    At the gas velocity the motor's thrust is eq. 16, alpha (c U - I_S)(v_S - v/U): 2.1 V
+    instead of 1.8 V adds the difference of the two, which the gas takes up as a lower dp (less
+    the share the leakage carries, well under half here).
+    """
     sim = Simulator(plant_116, ConstantVoltage(1.95), SimulationOptions.from_problem(problem_116))
     slow = simulate_problem(problem_116, ConstantVoltage(1.8), simulator=sim)
     fast = simulate_problem(problem_116, ConstantVoltage(2.1), simulator=sim)
-    # the gas pushes back (dp builds up), so the difference is well below 0.15 V x v_S
-    assert fast.end_velocity_m_per_s > slow.end_velocity_m_per_s + 0.02
+    m = problem_116.motor
+    v_gas = float(slow.trajectory["gas_velocity_m_per_s"][0])
+
+    def thrust(u):
+        current = m.current_base_a + m.current_per_volt_a_per_v * u
+        return m.alpha_n_s_v_per_m_a * (current - m.magnetizing_current_a) * (m.sync_velocity_m_per_s_v - v_gas / u)
+
+    area = np.pi / 4 * problem_116.cylinder.diameter_m ** 2
+    expected = (thrust(2.1) - thrust(1.8)) / area
+
+    def mean_dp(res):
+        t = res.trajectory.t_s
+        return float(res.trajectory["dp_pa"][(t > 3.0) & (t < 4.0)].mean())
+
+    assert 0.5 * expected < mean_dp(slow) - mean_dp(fast) < 1.05 * expected
+    assert fast.peak_velocity_m_per_s > slow.peak_velocity_m_per_s
+
+
+def _window(t, dp, s, v, **criteria):
+    base = dict(dp_max_pa=50.0, end_position_m=4.0)
+    return measuring_window({"t_s": t, "dp_pa": dp, "s_m": s, "v_m_per_s": v, **criteria.pop("series", {})},
+                            WindowCriteria(**{**base, **criteria}))
 
 
 def test_measuring_window_on_analytic_signal():
-    """dp = 40 sin(t) + 20 t on a coarse grid: band edges are interpolated linearly."""
+    """dp = 100 (t - 5) on a coarse grid: band edges are interpolated linearly."""
     t = np.linspace(0.0, 10.0, 2001)
     dp = 100.0 * (t - 5.0)               # crosses -50 at 4.5 s and +50 at 5.5 s
     s = 0.5 * t
     v = np.full_like(t, 0.5)
-    w = measuring_window(t, dp, s, v, dp_max_pa=50.0, end_position_m=4.0)
+    w = _window(t, dp, s, v)
     assert w.start_s == pytest.approx(4.5, abs=1e-12)
     assert w.end_s == pytest.approx(5.5, abs=1e-12)
-    assert w.end_reason == "dp above band"
+    assert w.end_reason == "dp above band" and w.start_reason == "dp below band"
+    # the mean of a linear dp over a symmetric window is 0; its rms is 50/sqrt(3) (the trapezoid
+    # rule on dp^2 with 5 ms steps over-estimates the mean square by h^2 dp'^2 / 6 = 4e-2 Pa^2)
+    assert w.mean_dp_window_pa == pytest.approx(0.0, abs=1e-9)
+    assert w.rms_dp_window_pa == pytest.approx(50.0 / np.sqrt(3.0), rel=1e-4)
     # the end-of-measurement position cuts the window: s = 2.6 m at t = 5.2 s
-    w = measuring_window(t, dp, s, v, dp_max_pa=50.0, end_position_m=2.6)
+    w = _window(t, dp, s, v, end_position_m=2.6)
     assert w.end_s == pytest.approx(5.2, abs=1e-12) and w.end_reason == "end of measurement position"
-    w = measuring_window(t, dp + 1000.0, s, v, dp_max_pa=50.0, end_position_m=4.0)
-    assert w.duration_s == 0.0 and w.end_reason == "never in band"
+    # a fixed start trigger at s = 2.4 m (t = 4.8 s) opens it
+    w = _window(t, dp, s, v, start_position_m=2.4)
+    assert w.start_s == pytest.approx(4.8, abs=1e-12) and w.start_reason == "before start position"
+    w = _window(t, dp + 1000.0, s, v)
+    assert w.duration_s == 0.0 and w.end_reason == "never valid"
+
+
+def test_measuring_window_valve_closed_and_leak_budget():
+    """A closing valve opens the window; a leak budget shortens a window with dp on one side."""
+    t = np.linspace(0.0, 10.0, 4001)
+    dp = np.full_like(t, 20.0)
+    s = 0.5 * t
+    v = np.full_like(t, 0.5)
+    # valve flow decaying exp(-t / 0.5 s) from the nominal flow: below 1e-4 after 0.5 ln(1e4) s
+    valve = np.exp(-t / 0.5)
+    w = _window(t, dp, s, v, max_valve_flow_fraction=1e-4, nominal_mass_flow_kg_per_s=1.0,
+                series={"valve_kg_per_s": valve})
+    assert w.start_s == pytest.approx(0.5 * np.log(1e4), abs=1e-4)
+    assert w.start_reason == "check valve open"
+    assert w.max_valve_flow_fraction_window <= 1e-4
+    # leak 1e-3 m3/s against a sweep of 0.5 m/s on 1 m2: fraction 2e-3 everywhere; a budget of 1e-3
+    # is never met, a budget of 5e-3 always
+    leak = np.full_like(t, 1e-3)
+    w = _window(t, dp, s, v, max_leak_fraction=5e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == pytest.approx(10.0) and w.leak_fraction_window == pytest.approx(2e-3, rel=1e-9)
+    w = _window(t, dp, s, v, max_leak_fraction=1e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == 0.0
+    # a leak that changes sign at t = 5 s: the net leak over a window centred on 5 s vanishes,
+    # so the budget allows the whole run; windows on one side would be capped at the budget
+    leak = 1e-3 * np.sign(t - 5.0)
+    w = _window(t, dp, s, v, max_leak_fraction=1e-3, piston_area_m2=1.0, end_position_m=100.0, series={"leak_m3_per_s": leak})
+    assert w.duration_s == pytest.approx(10.0) and abs(w.leak_fraction_window) <= 1e-3
+
+
+def test_measuring_window_meter_swing():
+    """The meter flow must stay within the tolerance of its window mean: a ramp of 1 %/s allows
+    a window of 2 s around any point (deviation +-1 % at the ends), the longest such window."""
+    t = np.linspace(0.0, 10.0, 2001)
+    dp = np.zeros_like(t)
+    s = 0.3 * t
+    v = np.full_like(t, 0.3)
+    q = 100.0 * (1.0 + 0.01 * (t - 5.0))
+    w = _window(t, dp, s, v, meter_flow_tolerance=0.01, series={"meter_flow_m3_per_h": q})
+    # a linear ramp with mean q_m over [a, a + T] deviates by 0.5 T x 1 %/s x 100 / q_m: <= 1 % gives
+    # T <= 2 q_m / 100, longest at the top of the ramp, T = 2.2 s (window [7.8, 10], q_m = 108.9)
+    assert w.duration_s == pytest.approx(2.0 * (1.0 + 0.01 * (10 - 0.5 * w.duration_s - 5.0)), abs=0.01)
+    assert w.meter_flow_swing_window <= 0.01
+    assert w.window_limited_by == "meter flow swing"
 
 
 @pytest.mark.parametrize("text, fragments", [
@@ -111,7 +202,7 @@ def test_profile_round_trip(tmp_path):
     assert back.by == "position" and back.knots == prof.knots and back.voltages_v == prof.voltages_v
 
 
-def test_cli_simulate_writes_results(tmp_path):
+def test_cli_simulate_writes_results(tmp_path, baseline_116):
     out = tmp_path / "run"
     res = runner.invoke(app, ["simulate", P116, "--out", str(out), "--quiet"])
     assert res.exit_code == 0, res.output
@@ -119,11 +210,16 @@ def test_cli_simulate_writes_results(tmp_path):
     for name in ("simulation.csv", "summary.json", "velocity.png", "dp.png", "overview.png"):
         assert (out / name).is_file()
     summary = json.loads((out / "summary.json").read_text())
-    assert 2.3 < summary["measuring_time_s"] < 2.7
+    assert summary["measuring_time_s"] == pytest.approx(baseline_116.window.duration_s, rel=1e-9)
+    for key in ("leak_fraction_window", "max_valve_flow_fraction_window", "meter_flow_swing_window",
+                "mean_dp_window_pa", "rms_dp_window_pa", "start_velocity_ratio", "window_limited_by"):
+        assert key in summary and key in summary["window"]
     prov = summary["provenance"]
     assert prov["problem_sha256"] and prov["casadi_version"] and prov["fcopt_version"]
     assert prov["discretisation"]["cells_per_volume"] == 8
-    header = (out / "simulation.csv").read_text().splitlines()[0].split(",")
+    lines = (out / "simulation.csv").read_text().splitlines()
+    header = next(line for line in lines if not line.startswith("#")).split(",")
+    assert lines[0].startswith("# fcopt ") and any(line.startswith("# problem: prototype-116") for line in lines)
     for col in ("t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
                 "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s"):
         assert col in header
@@ -136,8 +232,10 @@ def test_cli_simulate_profile_by_position_reproduces(tmp_path):
     """A profile CSV by position through the CLI gives the same window as a constant voltage."""
     prof = tmp_path / "flat.csv"
     prof.write_text("s_m,u_v\n0.0,1.95\n3.6,1.95\n", encoding="utf-8")
-    a = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "a"), "-q", "--voltage", str(prof)])
-    b = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "b"), "-q", "--constant-voltage", "1.95"])
+    # at rtol 1e-9 only the schedules' equality is tested, not the integrator's error
+    tight = ["--set", "simulation.rtol=1e-9", "--set", "simulation.atol=1e-7"]
+    a = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "a"), "-q", "--voltage", str(prof), *tight])
+    b = runner.invoke(app, ["simulate", P116, "--out", str(tmp_path / "b"), "-q", "--constant-voltage", "1.95", *tight])
     assert a.exit_code == 0 and b.exit_code == 0
     ja = json.loads((tmp_path / "a" / "summary.json").read_text())
     jb = json.loads((tmp_path / "b" / "summary.json").read_text())

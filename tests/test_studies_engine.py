@@ -330,3 +330,36 @@ def test_kill_9_of_the_command_mid_study_then_resume_recomputes_nothing(tmp_path
     assert len(after) == n_cases
     assert all(after[k] == v for k, v in before.items())     # not one stored case written again
     assert (out / "results.csv").read_text().count("\n") == n_cases + 1
+
+
+def test_ctrl_c_stops_the_study_and_keeps_its_store(tmp_path):
+    """SIGINT to the command's process group (Ctrl-C in a terminal reaches the workers too):
+    exit code 130, one line, no worker traceback, the finished cases kept for the next run."""
+    import psutil
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "fcopt.cli", "sweep", str(P116), "--vary", "piston.mass_kg=20:40:400",
+           "--workers", "2", "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    store = out / "study.sqlite"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if store.exists() and len(_stored(store)) >= 3:
+                    break
+            except sqlite3.OperationalError:
+                pass
+            time.sleep(0.02)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130
+    err = err.decode()
+    assert "interrupted" in err and "Traceback" not in err, err
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive
+    assert 3 <= len(_stored(store)) < 400

@@ -124,6 +124,9 @@ def test_sweep_command_writes_results_and_resumes(tmp_path):
     again = runner.invoke(app, args)
     assert again.exit_code == 0, again.output
     assert "cases=3 computed=0 reused=3 failed=0" in again.output
+    as_json = runner.invoke(app, args + ["--json"])
+    data = json.loads(as_json.stdout)
+    assert data["results"] == str(out) and data["n_reused"] == 3 and data["statuses"] == {"ok": 3}
     # a grown sweep computes only the new value
     more = runner.invoke(app, args[:3] + ["baseline.voltage_v=1.9,1.95,2.0,2.05"] + args[4:])
     assert "cases=4 computed=1 reused=3" in more.output, more.output

@@ -14,7 +14,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import hashlib
+import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,22 +119,42 @@ class CableSection:
 
 @dataclass(frozen=True)
 class MotorSection:
-    """Linear motor law (paper eq. 16) and inverter current ramp."""
+    """Linear motor law (paper eq. 16), the inverter's current limit and ramp, the law's range.
+
+    F = r(t) clamp(alpha (I - I_S)(v_S - v/U) + F_F, -F_max, F_max) with I = I_0 + c U: the
+    inverter ramps its output r(t) up after release and its current limit caps the thrust at
+    F_max. The law is empirical: the optimiser stays inside the voltage and slip range it was
+    fitted over, and simulations report whether a profile leaves them.
+    """
 
     alpha_n_s_v_per_m_a: float = _key("alpha in F = alpha (I - I_S)(v_S - v/U) + F_F (kept positive)",
                                       "N s V/(m A)", minimum=0.0, maximum=1e6, exclusive_minimum=True)
-    current_per_volt_a_per_v: float = _key("Motor current per volt of control voltage, I = c U (the inverter's "
-                                           "V/f characteristic)", "A/V", minimum=0.0, maximum=1e4,
-                                           exclusive_minimum=True)
-    magnetizing_current_a: float = _key("Magnetising current I_S (I > I_S over the inverter's voltage range)", "A",
-                                        minimum=0.0, maximum=1e4)
-    sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S", "m/(s V)", minimum=0.0,
-                                          maximum=100.0, exclusive_minimum=True)
-    ramp_start_s: float = _key("Time after release at which the inverter current reaches 10 %", "s",
+    magnetizing_current_a: float = _key("Magnetising current I_S (below the motor current over the law's "
+                                        "voltage range): the part that produces no thrust", "A", minimum=0.0,
+                                        maximum=1e4)
+    sync_velocity_m_per_s_v: float = _key("Normalised synchronous velocity v_S: the synchronous velocity is v_S U",
+                                          "m/(s V)", minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    ramp_start_s: float = _key("Time after release at which the inverter's output ramp reaches 10 %", "s",
                                minimum=0.0, maximum=60.0)
-    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter current ramp", "s", minimum=0.0,
+    ramp_rise_time_s: float = _key("10-90 % rise time of the inverter's output ramp", "s", minimum=0.0,
                                    maximum=60.0, exclusive_minimum=True)
+    current_per_volt_a_per_v: float = _key("Motor current per volt of control voltage c in I = I_0 + c U (a V/f "
+                                           "inverter keeps the flux constant: I_0 = 0)", "A/V", default=0.0,
+                                           minimum=0.0, maximum=1e4)
+    current_base_a: float = _key("Voltage-independent motor current I_0 in I = I_0 + c U (a current-controlled "
+                                 "inverter: c = 0)", "A", default=0.0, minimum=0.0, maximum=1e4)
     friction_force_n: float = _key("Force offset F_F of the motor law", "N", default=0.0, minimum=-1e5, maximum=1e5)
+    max_force_n: float = _key("Thrust limit of the inverter's current limit: the law's thrust is capped at +-F_max",
+                              "N", default=1e4, minimum=0.0, maximum=1e6, exclusive_minimum=True)
+    law_min_voltage_v: float = _key("Lowest control voltage of the measurements the law was fitted to", "V",
+                                    default=1.0, minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    law_max_voltage_v: float = _key("Highest control voltage of the measurements the law was fitted to", "V",
+                                    default=3.0, minimum=0.0, maximum=100.0, exclusive_minimum=True)
+    law_min_slip: float = _key("Lowest slip 1 - v/(v_S U) the law was fitted over (0: synchronous; below it "
+                               "the motor would brake as a generator, a regime eq. 16 was not fitted to)",
+                               default=0.0, minimum=-1.0, maximum=1.0)
+    law_max_slip: float = _key("Highest slip the law was fitted over (1: standstill)", default=1.0, minimum=0.0,
+                               maximum=2.0, exclusive_minimum=True)
 
 
 @dataclass(frozen=True)
@@ -188,6 +210,63 @@ class TurbineSection:
                           minimum=0.0, maximum=100.0, exclusive_minimum=True)
     max_flow_m3_per_h: float = _key("Maximum flow v_max of the meter (v_i,rel = v_i / v_max)", "m3/h",
                                     default=400.0, minimum=0.0, maximum=1e5, exclusive_minimum=True)
+    pulses_per_m3: float = _key("K-factor of the meter's high-frequency pulse output (a DN100 rotor turns ~10^3 "
+                                "times per m3; sensors over its blades or a toothed disc give 10^3-10^4 pulses/m3)",
+                                "1/m3", default=5000.0, minimum=0.0, maximum=1e7, exclusive_minimum=True)
+    rotor_time_constant_s: float = _key("Time constant of the rotor at rotor_reference_mass_flow_kg_per_s; it scales "
+                                        "as one over the mass flow (docs/calibrate.md)", "s", default=1.0,
+                                        minimum=0.0, maximum=1e3, exclusive_minimum=True)
+    rotor_reference_mass_flow_kg_per_s: float = _key("Mass flow at which rotor_time_constant_s holds", "kg/s",
+                                                     default=0.04, minimum=0.0, maximum=1e4, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class InstrumentsSection:
+    """Instruments of a calibration run (fcopt calibrate) and their standard uncertainties.
+
+    Noise is the standard deviation of one reading, independent from reading to reading;
+    the other figures are standard uncertainties of a calibration (the same error in every
+    reading of a run). The defaults describe the instrumentation of a primary standard; the
+    reason for each is given in docs/calibrate.md.
+    """
+
+    position_resolution_m: float = _key("Resolution of the piston position measurement", "m", default=1e-6,
+                                        minimum=0.0, maximum=0.01)
+    position_noise_m: float = _key("Noise of one position reading (standard deviation)", "m", default=2e-6,
+                                   minimum=0.0, maximum=0.01)
+    position_scale_u_rel: float = _key("Relative standard uncertainty of the position scale", default=2e-6,
+                                       minimum=0.0, maximum=0.01)
+    bore_diameter_u_m: float = _key("Standard uncertainty of the mean bore diameter", "m", default=5e-6,
+                                    minimum=0.0, maximum=0.01)
+    counter_resolution_s: float = _key("Resolution of the time-stamping counter (triggers and pulses)", "s",
+                                       default=1e-7, minimum=0.0, maximum=0.01)
+    trigger_jitter_s: float = _key("Jitter between the trigger instant and its position reading (standard "
+                                   "deviation)", "s", default=1e-6, minimum=0.0, maximum=0.01)
+    time_base_u_rel: float = _key("Relative standard uncertainty of the counter's time base", default=1e-6,
+                                  minimum=0.0, maximum=0.01)
+    pulses_per_m3_u_rel: float = _key("Relative standard uncertainty of the K-factor used to convert pulses "
+                                      "(0: the meter's nominal K-factor defines its indication)", default=0.0,
+                                      minimum=0.0, maximum=0.1)
+    pressure_u_rel: float = _key("Relative standard uncertainty of each absolute pressure sensor (meter, cylinder)",
+                                 default=1e-4, minimum=0.0, maximum=0.1)
+    pressure_noise_rel: float = _key("Noise of one pressure reading relative to the reading", default=1e-5,
+                                     minimum=0.0, maximum=0.1)
+    temperature_u_k: float = _key("Standard uncertainty of each temperature sensor (meter, cylinder)", "K",
+                                  default=0.03, minimum=0.0, maximum=10.0)
+    temperature_noise_k: float = _key("Noise of one temperature reading", "K", default=0.005, minimum=0.0,
+                                      maximum=10.0)
+    dp_u_pa: float = _key("Standard uncertainty of the zero of the differential-pressure sensor", "Pa", default=0.3,
+                          minimum=0.0, maximum=1e3)
+    dp_noise_pa: float = _key("Noise of one differential-pressure reading", "Pa", default=0.2, minimum=0.0,
+                              maximum=1e3)
+    flow_sensor_u_m_per_s: float = _key("Standard uncertainty of the zero of the flow sensor in the piston (eq. 5)",
+                                        "m/s", default=0.005, minimum=0.0, maximum=10.0)
+    flow_sensor_noise_m_per_s: float = _key("Noise of one flow-sensor reading", "m/s", default=0.002, minimum=0.0,
+                                            maximum=10.0)
+    leakage_u_rel: float = _key("Relative standard uncertainty of the leakage coefficients of eq. 4 and 5 when "
+                                "--params gives no standard errors", default=0.1, minimum=0.0, maximum=10.0)
+    stored_volume_u_rel: float = _key("Relative standard uncertainty of the gas volume between meter and cylinder "
+                                      "(feed pipe and inlet chamber)", default=0.02, minimum=0.0, maximum=1.0)
 
 
 @dataclass(frozen=True)
@@ -212,10 +291,39 @@ class BaselineSection:
 
 @dataclass(frozen=True)
 class LimitsSection:
-    """Validity of a calibration."""
+    """Validity of a calibration: when a sample belongs to the measuring window.
+
+    A sample is valid while |dp| <= dp_max_pa, the check valve is shut, the meter sees a
+    steady flow, the piston moves forward past ``start_position_m`` and before
+    ``[cylinder] end_of_measurement_m``; over the window, the leak past the piston stays a small
+    correction. The window is the longest run of valid samples that meets all of this. Setting
+    ``max_valve_flow_fraction``, ``meter_flow_tolerance`` and ``max_leak_fraction`` to 1 gives the
+    bare dp-band definition.
+    """
 
     dp_max_pa: float = _key("Largest admissible |dp| across the piston while measuring", "Pa", default=50.0,
                             minimum=0.0, maximum=1e5, exclusive_minimum=True)
+    max_valve_flow_fraction: float = _key(
+        "Largest check-valve flow, as a fraction of the nominal mass flow, for the valve to count as shut. "
+        "1e-4: gas bypassing the piston enters the reference volume one to one, and 1e-4 is a tenth of a "
+        "transfer meter's typical 0.1 % uncertainty", default=1e-4, minimum=0.0, maximum=1.0)
+    meter_flow_tolerance: float = _key(
+        "Largest relative deviation of the meter's volume flow from its mean over the window. 0.01: a "
+        "turbine meter's error curve changes by well under 0.01 % over +-1 % of flow, so the meter "
+        "reads one point of its curve", default=0.01, minimum=0.0, maximum=1.0)
+    max_leak_fraction: float = _key(
+        "Largest leaked volume over the window (the leakage law integrated) relative to the volume the "
+        "piston swept. 0.005: with a leakage coefficient known to 10 %, the correction's uncertainty "
+        "stays <= 0.05 %", default=0.005, minimum=0.0, maximum=1.0)
+    start_position_m: float = _key(
+        "Trigger position the piston must have passed before the window may open (the paper's fixed "
+        "start point); 0: no fixed start", "m", default=0.0, minimum=0.0)
+
+
+#: ``[limits]`` values that reduce the valid window to the paper's bare dp band (|dp| <= dp_max,
+#: moving forward, before the end position), to measure the price of validity.
+BARE_BAND_LIMITS: dict[str, float] = {"limits.max_valve_flow_fraction": 1.0, "limits.meter_flow_tolerance": 1.0,
+                                      "limits.max_leak_fraction": 1.0}
 
 
 @dataclass(frozen=True)
@@ -252,6 +360,8 @@ class SmoothingSection:
                                          "m/s", default=1e-3, minimum=0.0, maximum=1.0)
     valve_width_pa: float = _key("Width of the smooth valve opening used by the optimiser", "Pa", default=10.0,
                                  minimum=0.0, maximum=1e4, exclusive_minimum=True)
+    force_width_n: float = _key("Width of the smooth thrust limit of the motor (clamp at +-max_force_n)", "N",
+                                default=0.5, minimum=0.0, maximum=100.0)
 
 
 _SECTIONS: dict[str, type] = {
@@ -266,6 +376,7 @@ _SECTIONS: dict[str, type] = {
     "leakage": LeakageSection,
     "check_valve": CheckValveSection,
     "turbine": TurbineSection,
+    "instruments": InstrumentsSection,
     "inverter": InverterSection,
     "baseline": BaselineSection,
     "limits": LimitsSection,
@@ -378,6 +489,67 @@ class UncertaintySection:
 
 
 @dataclass(frozen=True)
+class ValueChange:
+    """One key changed by a ``--params`` fragment or a ``--set`` override.
+
+    ``old`` is the value before the change (the problem file's, an earlier fragment's, or the
+    schema default; None for a required key that was missing), ``new`` the value given.
+    """
+
+    key: str
+    old: Any
+    new: Any
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form."""
+        return {"key": self.key, "old": self.old, "new": self.new}
+
+
+@dataclass(frozen=True)
+class MergedSource:
+    """A source merged over the problem file: a ``--params`` fragment or the ``--set`` overrides.
+
+    Attributes
+    ----------
+    kind : "params" or "set".
+    path : the fragment's path ("--set" for overrides).
+    sha256 : SHA-256 of the fragment file ("" for overrides).
+    changes : every key it set, with the value before and after.
+    """
+
+    kind: str
+    path: str
+    sha256: str
+    changes: tuple[ValueChange, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form (for ``summary.json`` provenance)."""
+        out: dict[str, Any] = {"path": self.path}
+        if self.sha256:
+            out["sha256"] = self.sha256
+        out["changes"] = [c.to_dict() for c in self.changes]
+        return out
+
+
+#: A problem name must be a plain file name: it names the result folders.
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
+
+
+def plain_name(text: str) -> str:
+    """``text`` made a plain file name: other characters become '-', leading '.'/'-' dropped."""
+    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "-", text).lstrip(".-").rstrip("-")[:100]
+    return cleaned or "problem"
+
+
+def _check_name(sections: Mapping[str, Any], where: str) -> None:
+    name = sections["meta"].name
+    if name and not _PLAIN_NAME.fullmatch(name):
+        raise ProblemFileError(f"{where}: [meta] name: expected a plain file name (letters, digits and . _ + -, "
+                               f"starting with a letter or digit, at most 100 characters; it names the result "
+                               f"folders), got {name!r}")
+
+
+@dataclass(frozen=True)
 class Problem:
     """A validated problem: one frozen section per component, plus where it came from."""
 
@@ -392,6 +564,7 @@ class Problem:
     leakage: LeakageSection
     check_valve: CheckValveSection
     turbine: TurbineSection
+    instruments: InstrumentsSection
     inverter: InverterSection
     baseline: BaselineSection
     limits: LimitsSection
@@ -402,11 +575,27 @@ class Problem:
     source: str = ""
     sha256: str = ""
     overrides: tuple[str, ...] = ()
+    merged: tuple["MergedSource", ...] = ()
 
     @property
     def name(self) -> str:
-        """Problem name (``[meta] name`` or the file stem)."""
-        return self.meta.name or (Path(self.source).stem if self.source else "problem")
+        """Problem name (``[meta] name``, else the file stem made a plain file name)."""
+        return self.meta.name or (plain_name(Path(self.source).stem) if self.source else "problem")
+
+    @property
+    def resolved_sha256(self) -> str:
+        """SHA-256 of every value after merging fragments and overrides (canonical JSON).
+
+        Two problems with the same resolved hash are the same problem, whichever files and
+        overrides they came from; ``sha256`` is the hash of the problem file alone.
+        """
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+    @property
+    def params_fragments(self) -> tuple["MergedSource", ...]:
+        """The ``--params`` fragments merged into the problem, in order."""
+        return tuple(m for m in self.merged if m.kind == "params")
 
     def get(self, dotted_key: str) -> Any:
         """Value of ``section.key``."""
@@ -425,7 +614,7 @@ class Problem:
 def _split_key(dotted_key: str, origin: str) -> tuple[str, str]:
     parts = dotted_key.split(".")
     if len(parts) != 2:
-        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'motor.current_a'")
+        raise ProblemFileError(f"{origin}: key {dotted_key!r}: expected 'section.key', e.g. 'flow.flow_m3_per_h'")
     section, key = parts
     if section not in _SECTIONS:
         raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
@@ -478,8 +667,14 @@ def _convert(value: Any, f: dataclasses.Field, where: str) -> Any:
     return value
 
 
-def _build(raw: Mapping[str, Any], origin: str) -> dict[str, Any]:
-    """Validate a raw nested mapping into section objects (no cross-checks yet)."""
+def _build(raw: Mapping[str, Any], origin: str,
+           key_origins: Mapping[tuple[str, str], str] | None = None) -> dict[str, Any]:
+    """Validate a raw nested mapping into section objects (no cross-checks yet).
+
+    ``key_origins`` names the source of keys that did not come from ``origin`` (a
+    ``--params`` fragment, a ``--set`` override), so an error blames the right one.
+    """
+    key_origins = key_origins or {}
     for section, table in raw.items():
         if section not in _SECTIONS:
             raise ProblemFileError(f"{origin}: unknown section [{section}]{_suggest(section, _SECTIONS)}")
@@ -494,7 +689,7 @@ def _build(raw: Mapping[str, Any], origin: str) -> dict[str, Any]:
                 raise ProblemFileError(f"{origin}: unknown key [{section}] {key}{_suggest(key, fields)}")
         values = {}
         for name, f in fields.items():
-            where = f"{origin}: [{section}] {name}"
+            where = f"{key_origins.get((section, name), origin)}: [{section}] {name}"
             if name in table:
                 values[name] = _convert(table[name], f, where)
             elif f.default is dataclasses.MISSING:
@@ -513,11 +708,21 @@ def _cross_check(s: Mapping[str, Any], origin: str) -> None:
         raise ProblemFileError(f"{origin}: [cylinder] end_of_measurement_m: expected a value <= stroke_m = "
                                f"{cyl.stroke_m:g} m, got {cyl.end_of_measurement_m:g}")
     motor = s["motor"]
-    current_at_min = motor.current_per_volt_a_per_v * s["inverter"].min_voltage_v
+    current_at_min = motor.current_base_a + motor.current_per_volt_a_per_v * motor.law_min_voltage_v
     if motor.magnetizing_current_a >= current_at_min:
         raise ProblemFileError(f"{origin}: [motor] magnetizing_current_a: expected a value below the motor current "
-                               f"at the lowest inverter voltage ({current_at_min:g} A = current_per_volt_a_per_v x "
-                               f"[inverter] min_voltage_v), got {motor.magnetizing_current_a:g}")
+                               f"at the law's lowest voltage ({current_at_min:g} A = current_base_a + "
+                               f"current_per_volt_a_per_v x law_min_voltage_v), got {motor.magnetizing_current_a:g}")
+    if motor.law_min_voltage_v >= motor.law_max_voltage_v:
+        raise ProblemFileError(f"{origin}: [motor] law_min_voltage_v: expected a value below law_max_voltage_v = "
+                               f"{motor.law_max_voltage_v:g} V, got {motor.law_min_voltage_v:g}")
+    if motor.law_min_slip >= motor.law_max_slip:
+        raise ProblemFileError(f"{origin}: [motor] law_min_slip: expected a value below law_max_slip = "
+                               f"{motor.law_max_slip:g}, got {motor.law_min_slip:g}")
+    if s["limits"].start_position_m >= cyl.end_of_measurement_m:
+        raise ProblemFileError(f"{origin}: [limits] start_position_m: expected a value below [cylinder] "
+                               f"end_of_measurement_m = {cyl.end_of_measurement_m:g} m, got "
+                               f"{s['limits'].start_position_m:g}")
     valve = s["check_valve"]
     if valve.close_dp_pa >= valve.open_dp_pa:
         raise ProblemFileError(f"{origin}: [check_valve] close_dp_pa: expected a value below open_dp_pa = "
@@ -655,15 +860,10 @@ def _parse_toml(path: Path) -> dict[str, Any]:
 
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``section.key=value`` (value as a TOML literal, else a bare string)."""
-    if "=" not in text:
-        raise ProblemFileError(f"--set {text!r}: expected KEY=VALUE, e.g. motor.current_a=8.5")
-    key, value = text.split("=", 1)
-    key, value = key.strip(), value.strip()
-    try:
-        parsed = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value
-    return key, parsed
+    from fcopt.keyvalue import parse_key_value
+
+    return parse_key_value(text, option="--set", expected="KEY=VALUE, e.g. flow.flow_m3_per_h=90",
+                           error=ProblemFileError)
 
 
 def _merge(raw: dict[str, Any], dotted: Mapping[str, Any], origin: str) -> dict[str, Any]:
@@ -684,10 +884,15 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
     overrides : ``section.key=value`` strings (CLI ``--set``), applied last.
     params_files : TOML fragments (e.g. ``fitted.toml`` from ``fcopt fit``) merged in order
         before the overrides; each is validated against the same schema.
+
+    Every merged source is recorded in ``Problem.merged`` (path, hash, keys changed with the
+    values before and after), and an invalid value is blamed on the source that gave it.
     """
     path = Path(path)
     raw = _parse_toml(path)
     uncertainty_tables = [(raw.pop("uncertainty", None), str(path))]
+    key_origins: dict[tuple[str, str], str] = {}
+    merged: list[MergedSource] = []
     for frag in params_files:
         frag_path = Path(frag)
         frag_raw = _parse_toml(frag_path)
@@ -699,22 +904,57 @@ def load_problem(path: str | Path, overrides: Sequence[str] = (),
                 raise ProblemFileError(f"{frag_path}: [{section}] must be a table of keys")
             for key, value in table.items():
                 flat[f"{section}.{key}"] = value
+        changes = _changes(raw, flat, str(frag_path))
         raw = _merge(raw, flat, str(frag_path))
+        for c in changes:
+            key_origins[tuple(c.key.split("."))] = str(frag_path)
+        merged.append(MergedSource("params", str(frag_path), hashlib.sha256(frag_path.read_bytes()).hexdigest(),
+                                   changes))
     parsed = {}
     for text in overrides:
         key, value = parse_override(text)
+        _split_key(key, f"--set {text.strip()}")
         parsed[key] = value
+        key_origins[tuple(key.split("."))] = f"--set {text.strip()}"
+    if parsed:
+        merged.append(MergedSource("set", "--set", "", _changes(raw, parsed, "--set")))
     raw = _merge(raw, parsed, "--set")
     origin = str(path)
-    sections = _build(raw, origin)
-    _cross_check(sections, origin)
+    sections = _build(raw, origin, key_origins)
+    try:
+        _cross_check(sections, origin)
+    except ProblemFileError as exc:
+        raise ProblemFileError(_blame(str(exc), key_origins)) from None
+    _check_name(sections, key_origins.get(("meta", "name"), origin))
     uncertainty = UncertaintySection()
     for table, where in uncertainty_tables:
         uncertainty = uncertainty.merged(_build_uncertainty(table, sections, where))
     _check_correlations(uncertainty, f"{origin}: [uncertainty]")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return Problem(**sections, uncertainty=uncertainty, source=str(path), sha256=digest,
-                   overrides=tuple(overrides))
+    return Problem(**sections, uncertainty=uncertainty, source=str(path), sha256=digest, overrides=tuple(overrides),
+                   merged=tuple(merged))
+
+
+def _changes(raw: Mapping[str, Any], dotted: Mapping[str, Any], origin: str) -> tuple[ValueChange, ...]:
+    """The keys ``dotted`` sets over ``raw``, with the values before (raw or schema default)."""
+    out = []
+    for dotted_key, value in dotted.items():
+        section, key = _split_key(dotted_key, origin)
+        table = raw.get(section, {})
+        if isinstance(table, dict) and key in table:
+            old = table[key]
+        else:
+            f = {f.name: f for f in dataclasses.fields(_SECTIONS[section])}[key]
+            old = None if f.default is dataclasses.MISSING else f.default
+        out.append(ValueChange(dotted_key, old, value))
+    return tuple(out)
+
+
+def _blame(message: str, key_origins: Mapping[tuple[str, str], str]) -> str:
+    """Add to a cross-check error which of the keys it names came from a fragment or --set."""
+    blamed = [f"{key} from {src}" for (section, key), src in key_origins.items()
+              if f"[{section}] {key}" in message or ("_" in key and re.search(rf"\b{re.escape(key)}\b", message))]
+    return f"{message} ({'; '.join(blamed)})" if blamed else message
 
 
 def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str = "override") -> Problem:
@@ -722,9 +962,10 @@ def with_values(problem: Problem, dotted_values: Mapping[str, Any], origin: str 
     raw = _merge(problem.to_dict(), dotted_values, origin)
     sections = _build(raw, origin)
     _cross_check(sections, origin)
+    _check_name(sections, origin)
     extra = tuple(f"{k}={v!r}" for k, v in dotted_values.items())
     return Problem(**sections, uncertainty=problem.uncertainty, source=problem.source, sha256=problem.sha256,
-                   overrides=problem.overrides + extra)
+                   overrides=problem.overrides + extra, merged=problem.merged)
 
 
 def schema_markdown() -> str:
@@ -777,7 +1018,9 @@ def schema_markdown() -> str:
               "in a `--params` fragment replaces the entries (and correlations) of the keys it names. The section "
               "is used by `fcopt sensitivity` and the studies; it does not change a simulation.", ""]
     lines += ["Cross-checks: `start_position_m < end_of_measurement_m <= stroke_m`, "
-              "`magnetizing_current_a < current_a`, `close_dp_pa < open_dp_pa`, "
+              "`magnetizing_current_a` below the motor current at `law_min_voltage_v`, `law_min_voltage_v < law_max_voltage_v`, "
+              "`law_min_slip < law_max_slip`, `[limits] start_position_m < end_of_measurement_m`, "
+              "`close_dp_pa < open_dp_pa`, "
               "`min_voltage_v < max_voltage_v`, and the baseline voltage inside the inverter range.", ""]
     return "\n".join(lines)
 

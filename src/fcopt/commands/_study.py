@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from fcopt.commands._common import console
+from fcopt.commands._common import err_console
 from fcopt.errors import InputError
 
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", min=1, help="Worker processes of the local Dask "
@@ -28,7 +28,11 @@ SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the sample (the sa
 
 
 def study_folder(out: Path | None, problem_name: str, command: str) -> Path:
-    """The study's folder: a new one, an empty one, or an existing study folder to resume."""
+    """The study's folder: a new one, an empty one, or an existing study folder to resume.
+
+    Unlike other commands' result folders it is kept when the study stops (an error, Ctrl-C,
+    a kill): its store holds the finished cases, and the same command resumes it.
+    """
     from fcopt.results import default_out_dir
     from fcopt.studies.store import STORE_NAME
 
@@ -59,7 +63,7 @@ def _eta(seconds: float) -> str:
 
 
 class StudyProgressView:
-    """Live progress of a study: a rich bar on a terminal, plain lines otherwise.
+    """Live progress of a study on stderr: a rich bar on a terminal, plain lines otherwise.
 
     Shows cases done (of the cases to compute), failed, running, rate and ETA; cases found in
     the store are counted as reused.
@@ -70,7 +74,7 @@ class StudyProgressView:
     def __init__(self, label: str, quiet: bool = False):
         self.label = label
         self.quiet = quiet
-        self.tty = console.is_terminal
+        self.tty = err_console.is_terminal
         self._bar = None
         self._task = None
         self._last_plain = -math.inf
@@ -79,7 +83,7 @@ class StudyProgressView:
     def __enter__(self):
         if not self.quiet and self.tty:
             self._bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console,
+                                 TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=err_console,
                                  transient=True)
             self._bar.__enter__()
             self._task = self._bar.add_task(self.label, total=None, info="starting the cluster ...")
@@ -89,7 +93,7 @@ class StudyProgressView:
         if self._bar is not None:
             self._bar.__exit__(*exc)
             if self._last is not None and exc[0] is None:   # the bar is transient: leave its last state
-                console.print(self._line(self._last), highlight=False, soft_wrap=True)
+                err_console.print(self._line(self._last), highlight=False, soft_wrap=True)
         return False
 
     def _info(self, p) -> str:
@@ -111,4 +115,4 @@ class StudyProgressView:
         now = time.monotonic()
         if now - self._last_plain >= self.PLAIN_INTERVAL_S or p.remaining == 0:
             self._last_plain = now
-            console.print(self._line(p), highlight=False, soft_wrap=True)
+            err_console.print(self._line(p), highlight=False, soft_wrap=True)

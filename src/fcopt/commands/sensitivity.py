@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from fcopt.commands._common import ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, handle_errors, load
+from fcopt.commands._common import JsonOpt, print_json, result_line, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, handle_errors, load
 from fcopt.commands._study import (RetryOpt, SchedulerOpt, SeedOpt, StudyOutOpt, StudyProgressView, WorkersOpt,
                                    command_line, study_folder)
 from fcopt.commands.sweep import schedule_from_options
@@ -57,6 +57,7 @@ def sensitivity(
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Sensitivity of a fixed profile's measuring time to the rig coefficients.
 
@@ -94,7 +95,7 @@ def sensitivity(
     folder = study_folder(out, prob.name, "sensitivity")
     command = command_line()
     local_result = glob = None
-    with StudyProgressView(f"sensitivity {prob.name}", quiet) as view, StudyEngine(
+    with StudyProgressView(f"sensitivity {prob.name}", quiet or json_) as view, StudyEngine(
             folder / STORE_NAME, workers=workers, scheduler=scheduler, progress=view,
             retry_failed=retry_failed) as engine:
         def stage(name: str) -> None:
@@ -126,6 +127,9 @@ def sensitivity(
     write_json_file(folder / "sensitivity.json", summary)
     write_text(folder / "sensitivity.md", "\n".join(md))
     save_sensitivity_plots(local_result, glob, folder)
+    if json_:
+        print_json(folder, "sensitivity.json")
+        return
     if not quiet and local_result is not None:
         table = Table(title=f"fcopt sensitivity {prob.name}: T0 = {local_result.nominal_measuring_time_s:.3f} s, "
                             f"tolerance = change that costs {100 * loss:g} % of T", title_justify="left")
@@ -144,7 +148,7 @@ def sensitivity(
     n_sim = (local_result.n_simulations if local_result else 0) + (glob.n_cases + 1 if glob else 0)
     tightest = local_result.by_tolerance()[0] if local_result and local_result.keys else None
     extra = f" tightest={tightest.key}" if tightest is not None else ""
-    console.print(f"simulations={n_sim}{extra} results={folder}", highlight=False, soft_wrap=True)
+    result_line(f"simulations={n_sim}{extra} results={folder}")
 
 
 def register(app: typer.Typer) -> None:

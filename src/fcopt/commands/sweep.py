@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from fcopt.commands._common import ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table, handle_errors, load
+from fcopt.commands._common import JsonOpt, print_json, result_line, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table, handle_errors, load
 from fcopt.commands._study import (RetryOpt, SchedulerOpt, SeedOpt, StudyOutOpt, StudyProgressView, WorkersOpt,
                                    command_line, study_folder)
 from fcopt.errors import InputError, OptionError
@@ -71,6 +71,7 @@ def sweep(
     set_: SetOpt = None,
     params: ParamsOpt = None,
     quiet: QuietOpt = False,
+    json_: JsonOpt = False,
 ):
     """Run a task over a grid or a space-filling sample of problem keys on a Dask cluster.
 
@@ -95,7 +96,7 @@ def sweep(
     the_task = make_task(task, schedule=schedule, method=method.value)
     folder = study_folder(out, prob.name, "sweep")
     label = f"sweep {prob.name} ({task}, {len(plan.cases)} cases)"
-    with StudyProgressView(label, quiet) as view, StudyEngine(folder / STORE_NAME, workers=workers,
+    with StudyProgressView(label, quiet or json_) as view, StudyEngine(folder / STORE_NAME, workers=workers,
                                                               scheduler=scheduler, progress=view,
                                                               retry_failed=retry_failed) as engine:
         # time series are plotted for small sweeps only; larger ones keep them in the store
@@ -109,6 +110,9 @@ def sweep(
     save_sweep_plots(result, folder)
     s = result.summary()
     st = result.study
+    if json_:
+        print_json(folder, "summary.json")
+        return
     if not quiet:
         table_rows = [("cases", f"{len(st.cases)} ({st.n_computed} computed, {st.n_reused} from the store)"),
                       ("statuses", ", ".join(f"{k} {v}" for k, v in st.statuses().items())),
@@ -123,8 +127,8 @@ def sweep(
             where = ", ".join(f"{k}={v!r}" for k, v in f["overrides"].items())
             table_rows.append((f"{f['status']}: case {f['case']}", f"{where}: {f['message'][:120]}"))
         console.print(figures_table(f"fcopt sweep {prob.name} (--task {task}, {plan.design})", table_rows))
-    console.print(f"cases={len(st.cases)} computed={st.n_computed} reused={st.n_reused} failed={st.n_failed} "
-                  f"results={folder}", highlight=False, soft_wrap=True)
+    result_line(f"cases={len(st.cases)} computed={st.n_computed} reused={st.n_reused} failed={st.n_failed} "
+                f"results={folder}")
 
 
 def register(app: typer.Typer) -> None:

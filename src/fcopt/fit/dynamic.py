@@ -12,8 +12,8 @@ Method (docs/fit.md, "Dynamic estimation"):
   model). The piston is strongly damped by the steep force-velocity law of the motor
   (time constant m_P U / (alpha (I - I_S)) ~ 0.12 s) and the gas modes decay, so the runs
   are stable and single shooting is well conditioned; multiple shooting would add 63 states
-  per node as unknowns, and collocation of this model was the slow part of the design study
-  (DESIGN.md §7).
+  per node as unknowns, and collocation of this model is the slow part of the design
+  (``fcopt optimize``).
 * **The check valve switches at fitted times.** The simulator switches it with exact
   hysteresis by events, which is not differentiable; ``plant.f_smooth`` replaces the
   hysteresis by its closing branch, which reopens the valve whenever dp climbs back above
@@ -55,6 +55,8 @@ import numpy as np
 
 from fcopt.errors import DataFileError, InputError
 from fcopt.fit.core import FitResult, least_squares
+from fcopt.fit.report import studentized_text
+from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
 from fcopt.fit.laws import FittedParameter, propagate, schema_bounds, schema_field, schema_unit
 from fcopt.fit.logs import Log
 from fcopt.problem import Problem, parse_override, with_values
@@ -177,6 +179,7 @@ class RunFit:
     switches : valve switchings, at their fitted times.
     switches_start : the same, as simulated with the start values (exact hysteresis).
     start_position_m : start position used (fitted if estimated).
+    rows : file row number of each fitted sample.
     """
 
     log: Log
@@ -190,6 +193,7 @@ class RunFit:
     switches: tuple[ValveSwitch, ...]
     switches_start: tuple[ValveSwitch, ...]
     start_position_m: float
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,6 +235,51 @@ class DynamicFit:
         """The run logs."""
         return tuple(r.log for r in self.runs)
 
+    def _sample(self, i: int):
+        """(run, channel, sample) of residual i (runs, then channels, then samples)."""
+        for run in self.runs:
+            n = run.t_s.size * len(run.channels)
+            if i < n:
+                return run, run.channels[i // run.t_s.size], i % run.t_s.size
+            i -= n
+        raise IndexError(i)
+
+    def _label(self, i: int) -> str:
+        run, ch, k = self._sample(i)
+        row = f"row {int(run.rows[k])}" if run.rows.size else f"sample {k}"
+        return f"{run.log.path}: {row} ({ch} at {run.t_s[k]:.4g} s)"
+
+    def outlier_rows(self, limit: int | None = None) -> list[dict]:
+        """Samples the outlier test flags: ``log``, ``row`` (file row), ``channel``, ``t_s``,
+        ``residual`` (model - log, in the channel's unit) and ``studentized``; the first
+        ``limit`` only if given."""
+        st = self.result.studentized
+        out = []
+        for i in st.outliers[:limit]:
+            run, ch, k = self._sample(i)
+            out.append({"log": str(run.log.path), "row": int(run.rows[k]) if run.rows.size else None, "channel": ch,
+                        "t_s": float(run.t_s[k]), "residual": float(run.fitted[ch][k] - run.data[ch][k]),
+                        "studentized": float(st.external[i])})
+        return out
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """One line naming the samples the outlier test flags (none: no warning)."""
+        rows = self.outlier_rows(5)
+        if not rows:
+            return ()
+        st = self.result.studentized
+        shown = "; ".join(f"{r['log']}: row {r['row']} ({r['channel']} at {r['t_s']:.4g} s, model - log "
+                          f"{r['residual']:.3g}, studentised {studentized_text(r['studentized'])})" for r in rows)
+        n = len(st.outliers)
+        more = f" and {n - 5} more" if n > 5 else ""
+        dw = self.result.residual_stats.durbin_watson
+        why = (f"; the residuals are serially correlated (Durbin-Watson {dw:.2f}), so model error shows here too"
+               if math.isfinite(dw) and dw < 1.0 else "")
+        return (f"dynamic: {n} outlier sample{'s' if n > 1 else ''} (|studentised residual| > "
+                f"{st.threshold:.3g}, the Bonferroni {st.alpha:.0%} limit for {self.result.ndata} values): "
+                f"{shown}{more}; check these rows{why}",)
+
     def identification(self) -> list[dict]:
         """Per fitted parameter: value, stderr, relative stderr and its strongest correlation."""
         rows = []
@@ -261,6 +310,8 @@ class DynamicFit:
                                          for s, g in zip(r.switches, r.switches_start)],
                       "start_position_m": r.start_position_m} for r in self.runs],
             "notes": list(self.notes),
+            "warnings": list(self.warnings),
+            "outlier_rows": self.outlier_rows(MAX_SUMMARY_OUTLIERS),
             "timings": dict(self.timings),
             "options": {"rtol": self.options.rtol, "atol": self.options.atol, "max_order": self.options.max_order,
                         "sensitivity_seed": self.options.sensitivity_seed, "valve": self.options.valve,
@@ -279,7 +330,7 @@ class DynamicFit:
             lines.append(f"run {r.log.path}: {r.t_s.size} samples, rms " + ", ".join(
                 f"{k} {v:.3g}" for k, v in r.rms.items()) + f"; valve {'open' if r.valve_open0 else 'closed'} at "
                 f"rest, switches: {sw}")
-        lines.append(self.result.fit_report())
+        lines.append(self.result.fit_report(labels=self._label))
         lines.append("[[Identification]]")
         for row in self.identification():
             partner = (f", strongest correlation {row['max_correlation']:+.3f} with {row['max_correlation_with']}"
@@ -290,6 +341,8 @@ class DynamicFit:
             lines.append(f"held: {key} = {value:.6g}")
         lines.append(f"time: {self.timings.get('total_s', float('nan')):.1f} s "
                      f"({self.timings.get('nfev', 0)} residual and {self.timings.get('njev', 0)} Jacobian evaluations)")
+        for warning in self.warnings:
+            lines.append(f"warning: {warning}")
         for note in self.notes:
             lines.append(f"note: {note}")
         return "\n".join(lines)
@@ -336,6 +389,7 @@ class _Run:
     switches: tuple
     schedule: object
     x_guess: np.ndarray
+    rows: np.ndarray
 
 
 def _model_switches(plant, problem: Problem, schedule, p: np.ndarray, init, t_end: float) -> tuple[ValveSwitch, ...]:
@@ -410,7 +464,8 @@ class _Estimator:
             schedule = _voltage_schedule(t, log["u_v"][mask])
             switches = _model_switches(pl, prob, schedule, p_start, init, float(t[-1])) \
                 if options.valve == "logged" else ()
-            self.runs.append(_Run(log, prob, p, s0, t, data, channels, init.valve_open, switches, schedule, init.x))
+            self.runs.append(_Run(log, prob, p, s0, t, data, channels, init.valve_open, switches, schedule, init.x,
+                                  np.asarray(log.rows)[mask]))
         self._rootfinders: dict = {}
         self._build()
         self.build_time_s = time.perf_counter() - t0
@@ -725,7 +780,8 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
         runs.append(RunFit(log=run.log, t_s=run.t, data=types.MappingProxyType(run.data),
                            fitted=types.MappingProxyType(y_fit[i]), start=types.MappingProxyType(y_start[i]),
                            channels=run.channels, rms=types.MappingProxyType(rms), valve_open0=run.valve0,
-                           switches=fitted_sw, switches_start=run.switches, start_position_m=float(s0)))
+                           switches=fitted_sw, switches_start=run.switches, start_position_m=float(s0),
+                           rows=run.rows))
     exprs = {n: (lambda k: (lambda p: p[k]))(n) for n in p0}
     meta = {}
     for n in p0:

@@ -122,8 +122,9 @@ def motor_log(problem: Problem, *, voltages_v: Sequence[float] = DEFAULT_MOTOR_V
               points_per_voltage: int = 8, with_current: bool = False, noise=None, rng=None) -> SyntheticLog:
     """Steady force-velocity points of the linear motor at several voltages (paper Fig. 5).
 
-    At each voltage U the velocities span 15-85 % of the synchronous velocity v_S U, where the
-    rig runs steadily; the force is eq. (16) with the current of the V/f characteristic.
+    At each voltage U the velocities span 15-85 % of the synchronous velocity v_S U; the force
+    is eq. (16) with the current I = I_0 + c U, as a bench measures the law itself (the
+    inverter's thrust limit lifted: in the rig it caps the thrust above ``max_force_n``).
     """
     if points_per_voltage < 1 or not voltages_v:
         raise InputError("motor_log: needs at least one voltage and one point per voltage")
@@ -131,7 +132,7 @@ def motor_log(problem: Problem, *, voltages_v: Sequence[float] = DEFAULT_MOTOR_V
     u = np.repeat(np.asarray(voltages_v, dtype=float), points_per_voltage)
     frac = np.tile(np.linspace(0.15, 0.85, points_per_voltage), len(voltages_v))
     v = frac * m.sync_velocity_m_per_s_v * u
-    current = motor.motor_current_a(u, m.current_per_volt_a_per_v)
+    current = np.asarray(motor.motor_current_a(u, m.current_base_a, m.current_per_volt_a_per_v), dtype=float)
     force = motor.motor_force_n(v, u, m.alpha_n_s_v_per_m_a, current, m.magnetizing_current_a,
                                 m.sync_velocity_m_per_s_v, m.friction_force_n)
     columns = {"u_v": u, "v_m_per_s": v, "force_n": np.asarray(force, dtype=float)}

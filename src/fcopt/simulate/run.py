@@ -10,19 +10,21 @@ import numpy as np
 
 from fcopt.plant import InitialState, Plant, PlantConfig, build_plant, steady_initial_state
 from fcopt.problem import Problem
-from fcopt.results import provenance, write_csv, write_json
-from fcopt.simulate.metrics import MeasuringWindow, measuring_window
+from fcopt.results import csv_header, provenance, write_csv, write_json
+from fcopt.simulate.metrics import MeasuringWindow, WindowCriteria, measuring_window
 from fcopt.simulate.profiles import ConstantVoltage
 from fcopt.simulate.simulator import SimulationOptions, Simulator, Trajectory
 
-#: Columns of simulation.csv (and trajectory.csv), in order, with units in the names.
+#: Columns of simulation.csv (and trajectory.csv), in order, with units in the names
+#: (docs/outputs.md). ``valve_target`` is the simulator's valve state (1 open, 0 closed): at a
+#: valve event the time repeats, first with the old target, then with the new one.
 CSV_COLUMNS: tuple[str, ...] = (
-    "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s",
+    "t_s", "s_m", "v_m_per_s", "dp_pa", "u_v", "p1_pa", "p2_pa", "T1_k", "T2_k", "leak_kg_per_s", "leak_m3_per_s",
     "valve_kg_per_s", "motor_force_n", "gas_velocity_m_per_s", "inflow_velocity_m_per_s",
-    "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "ramp_fraction", "cable_drag_n",
+    "meter_flow_m3_per_h", "nozzle_kg_per_s", "valve_open", "valve_target", "ramp_fraction", "cable_drag_n",
     "rolling_resistance_n", "sensor_v_m_per_s", "inflow_kg_per_s", "meter_pressure_pa", "meter_temperature_k",
     "meter_density_kg_per_m3", "upstream_gas_mass_kg", "volume1_pressure_pa", "volume1_temperature_k",
-    "volume1_density_kg_per_m3",
+    "volume1_density_kg_per_m3", "motor_slip",
 )
 
 
@@ -68,6 +70,7 @@ class SimulationResult:
             "schedule": self.schedule.describe(),
             "measuring_time_s": self.window.duration_s,
             "window": self.window.to_dict(),
+            **self.window.validity(),
             "dp_max_pa": self.problem.limits.dp_max_pa,
             "end_of_measurement_m": self.problem.cylinder.end_of_measurement_m,
             "peak_velocity_m_per_s": self.peak_velocity_m_per_s,
@@ -91,9 +94,17 @@ class SimulationResult:
         """Time series for ``simulation.csv``."""
         return {name: self.trajectory.outputs[name] for name in CSV_COLUMNS}
 
-    def write(self, out_dir: Path) -> None:
-        """Write ``simulation.csv`` and ``summary.json`` into ``out_dir`` (which exists)."""
-        write_csv(Path(out_dir) / "simulation.csv", self.columns())
+    def write(self, out_dir: Path, run: str = "") -> None:
+        """Write ``simulation.csv`` (with ``#`` header lines) and ``summary.json`` into ``out_dir``.
+
+        ``run`` names the run (its result folder) in the CSV header.
+        """
+        header = csv_header(self.problem, "simulate", run=run, lines=[
+            f"schedule: {self.schedule.describe()}",
+            f"measuring time: {self.window.duration_s:.4f} s (|dp| <= {self.problem.limits.dp_max_pa:g} Pa)",
+            "at a valve event the time repeats: the state just before the switch (old valve_target), then just "
+            "after it (new valve_target)"])
+        write_csv(Path(out_dir) / "simulation.csv", self.columns(), comments=header)
         write_json(Path(out_dir) / "summary.json", self.summary())
 
 
@@ -116,9 +127,7 @@ def simulate_problem(problem: Problem, schedule=None, *, plant: Plant | None = N
     initial = initial or steady_initial_state(plant, p, s0_m=problem.cylinder.start_position_m)
     simulator = simulator or Simulator(plant, schedule, options)
     traj = simulator.run(p, initial.x, initial.valve_open, schedule.values())
-    window = measuring_window(traj.t_s, traj["dp_pa"], traj["s_m"], traj["v_m_per_s"],
-                              dp_max_pa=problem.limits.dp_max_pa,
-                              end_position_m=problem.cylinder.end_of_measurement_m)
+    window = measuring_window(traj.outputs, WindowCriteria.from_problem(problem, plant.nominal_mass_flow_kg_per_s))
     v = traj["v_m_per_s"]
     return SimulationResult(problem=problem, schedule=schedule, trajectory=traj, window=window, initial=initial,
                             peak_velocity_m_per_s=float(np.max(v)), end_velocity_m_per_s=float(v[-1]),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from fcopt import interrupt
 from fcopt.errors import InputError, SolverError
 from fcopt.plant.model import OUTPUT_NAMES, Plant
 
@@ -30,7 +31,7 @@ class SimulationOptions:
     rtol, atol : CVODES tolerances (atol on the scaled states, 1 ~ 100 Pa, 1 K, nominal flow).
     duration_s : end of the output grid.
     output_step_s : spacing of the output grid.
-    max_order : largest BDF order (2 damps the acoustic modes best; DESIGN.md §7).
+    max_order : largest BDF order (2 damps the acoustic modes best).
     max_num_steps : CVODES steps allowed per output interval.
     stop_position_m : terminal event where the piston reaches this position (end of stroke).
     min_position_m : terminal event where it runs back below this position.
@@ -162,7 +163,8 @@ class Simulator:
 
     def _call(self, integrator, xa0, params):
         try:
-            res = integrator(x0=xa0, p=params)
+            with interrupt.deferred():  # Ctrl-C ends this call, then raises KeyboardInterrupt
+                res = integrator(x0=xa0, p=params)
         except RuntimeError as exc:
             raise SolverError(f"simulation: CVODES failed ({_first_line(exc)})") from None
         st = integrator.stats()
@@ -296,6 +298,26 @@ class Simulator:
                 "n_events": n_events, "build_time_s": self.build_time_s}
         return Trajectory(t_s=t_arr, x=x_arr, outputs=outputs, stopped=stopped, stop_time_s=float(t_arr[-1]),
                           stop_reason=reason, n_events=n_events, stats=info)
+
+
+def output_series(plant: Plant, schedule, x_scaled: np.ndarray, p: np.ndarray, valve_target: np.ndarray,
+                  q: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Plant outputs along a state trajectory (states in columns), by output name.
+
+    For trajectories that another integrator produced (replays, verification): the outputs
+    come from the same plant Function as the simulator's, with the schedule's voltage.
+    """
+    x = np.asarray(x_scaled, dtype=float)
+    n = x.shape[1]
+    xs = ca.SX.sym("x", plant.nx)
+    pp = ca.SX.sym("p", plant.p_nominal.size)
+    u_expr, qs = schedule.expression(xs[0], xs[1])
+    valve = ca.SX.sym("valve_target")
+    fn = ca.Function("output_series", [xs, pp, qs, valve], [plant.outputs(xs, u_expr, pp, valve)])
+    q = schedule.values() if q is None else np.asarray(q, dtype=float)
+    y = np.array(fn.map(n)(x, ca.repmat(ca.DM(p), 1, n), ca.repmat(ca.DM(q), 1, n),
+                           np.asarray(valve_target, dtype=float)[None, :]))
+    return {name: y[i].copy() for i, name in enumerate(OUTPUT_NAMES)}
 
 
 def _first_line(exc: Exception) -> str:

@@ -224,11 +224,12 @@ def local_cluster_options(n_workers: int) -> dict:
     """Options of the engine's ``LocalCluster``: single-threaded worker processes on loopback.
 
     No dashboard; the scheduler's small HTTP server (health and metrics routes) takes a free
-    port, so that several studies (or another cluster on port 8787) can run side by side.
+    port, so that several studies (or another cluster on port 8787) can run side by side. The
+    workers ignore Ctrl-C (:mod:`fcopt.studies.worker_setup`): the command stops and closes them.
     """
     return {"n_workers": n_workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
             "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"},
-            "silence_logs": logging.ERROR}
+            "silence_logs": logging.ERROR, "preload": ["fcopt.studies.worker_setup"]}
 
 
 class StudyEngine:
