@@ -127,8 +127,11 @@ def test_check_valve_passes_no_gas_backwards(width):
         flows = np.array([float(check_valve.check_valve_mass_flow(dp, 1.2, f, 3e-3, 5.0, width)) for dp in dps])
         assert np.all(flows >= 0.0)
         if width == 0.0:
+            # the open fraction enters through a positive part of width 1e-12 (a plate closed
+            # to rounding passes nothing backwards): exact to 1e-12 of the open valve's flow
             exact = f * 3e-3 * np.sqrt(2 * 1.2 * np.maximum(dps, 0.0) / 5.0)
-            assert flows == pytest.approx(exact, rel=1e-14, abs=1e-300)
+            open_flow = 3e-3 * np.sqrt(2 * 1.2 * np.abs(dps) / 5.0)
+            assert np.all(np.abs(flows - exact) <= 1e-12 * open_flow + 1e-300)
     # far above the smoothing width the exact orifice law holds to (width/dp)^2 relative
     big = float(check_valve.check_valve_mass_flow(400.0, 1.2, 1.0, 3e-3, 5.0, 1.0))
     assert big == pytest.approx(3e-3 * math.sqrt(2 * 1.2 * 400.0 / 5.0), rel=1e-5)

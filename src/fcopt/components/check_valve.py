@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-from fcopt.components.smooth import logistic_step, smooth_one_sided_sqrt
+from fcopt.components.smooth import logistic_step, smooth_one_sided_sqrt, smooth_relu
+
+_OPEN_FRACTION_FLOOR = 1e-12
 
 
 def check_valve_mass_flow(dp_pa, rho, open_fraction, area_m2, zeta, dp_width_pa: float):
@@ -17,9 +19,10 @@ def check_valve_mass_flow(dp_pa, rho, open_fraction, area_m2, zeta, dp_width_pa:
     :func:`~fcopt.components.smooth.smooth_one_sided_sqrt`), which keeps it >= 0 everywhere.
     """
     # the plate's open fraction decays towards 0 when it closes; an integrator can step a hair
-    # below 0, which must not turn into a backward flow
-    return ca.fmax(open_fraction, 0.0) * area_m2 * ca.sqrt(2.0 * rho / zeta) * smooth_one_sided_sqrt(dp_pa,
-                                                                                                   dp_width_pa)
+    # below 0 (~1e-19), which must not turn into a backward flow. A smooth positive part of width
+    # 1e-12 keeps the law smooth for the optimiser and equal to f for any f above ~1e-11.
+    return smooth_relu(open_fraction, _OPEN_FRACTION_FLOOR) * area_m2 * ca.sqrt(2.0 * rho / zeta) \
+        * smooth_one_sided_sqrt(dp_pa, dp_width_pa)
 
 
 def smooth_open_fraction(dp_pa, close_dp_pa, valve_width_pa: float):
