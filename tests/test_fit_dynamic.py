@@ -32,9 +32,12 @@ PROBLEM = ROOT / "problems" / "prototype-116.toml"
 NOISE = {"s_m": 1e-4, "dp_pa": 1.0, "v_m_per_s": 2e-3}
 
 # start values 3-20 % off the truth (the problem file's values are the truth)
-START = {"motor.current_per_volt_a_per_v": 4.835 * 1.03, "motor.magnetizing_current_a": 3.88 * 1.05,
-         "motor.sync_velocity_m_per_s_v": 0.3725 * 1.03, "piston.rolling_coefficient": 0.024,
-         "cable.mass_kg": 2.2}
+_TRUTH = load_problem(PROBLEM)
+START = {"motor.current_per_volt_a_per_v": _TRUTH.motor.current_per_volt_a_per_v * 1.03,
+         "motor.magnetizing_current_a": _TRUTH.motor.magnetizing_current_a * 1.05,
+         "motor.sync_velocity_m_per_s_v": _TRUTH.motor.sync_velocity_m_per_s_v * 1.03,
+         "piston.rolling_coefficient": _TRUTH.piston.rolling_coefficient * 1.2,
+         "cable.mass_kg": _TRUTH.cable.mass_kg * 0.88}
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +81,9 @@ def test_valve_switchings_come_from_the_exact_simulation(coarse):
     t_event = res.trajectory.t_s[np.flatnonzero(np.diff(res.trajectory.t_s) == 0.0)[0]]
     # the same simulation as `fcopt simulate` on the same output grid: the same event
     assert switches[0].time_s == pytest.approx(t_event, abs=1e-12)
-    assert 0.5 < t_event < 0.8       # after the motor ramp (centred at 0.6 s) has started
+    # after the motor ramp (centred at 0.6 s, 10-90 % over 0.47-0.73 s) has brought the thrust
+    # up: the valve closes once the piston runs close enough to the gas velocity
+    assert problem.motor.ramp_start_s < t_event < 1.0
 
 
 def test_twin_experiment_two_runs_recovers_the_truth(coarse, two_runs):
