@@ -24,12 +24,12 @@ def test_parallel_runs_each_get_a_complete_folder(tmp_path):
                                "--set", f"flow.flow_m3_per_h={q}", "-q"], cwd=tmp_path, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, env=os.environ.copy()) for q in flows]
     outputs = [p.communicate(timeout=300) for p in procs]
-    for p, (out, err) in zip(procs, outputs):
+    for p, (_, err) in zip(procs, outputs, strict=True):
         assert p.returncode == 0, err
     folders = [Path(tmp_path / out.split("results=")[1].strip()) for out, _ in outputs]
     assert len(set(folders)) == len(flows)
     assert sorted(p.name for p in (tmp_path / "results").iterdir()) == sorted(f.name for f in folders)
-    for q, folder in zip(flows, folders):
+    for q, folder in zip(flows, folders, strict=True):
         summary = json.loads((folder / "summary.json").read_text())
         assert summary["provenance"]["override_changes"][-1] == {"key": "flow.flow_m3_per_h", "old": 116.0,
                                                                   "new": q}

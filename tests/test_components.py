@@ -42,8 +42,8 @@ def test_churchill_laminar_and_turbulent_limits():
     for re in (10.0, 100.0, 1000.0):
         assert float(friction.darcy_friction_factor(re, 1e-4)) == pytest.approx(64.0 / re, rel=1e-3)
     for re, rough in ((1e4, 0.0), (1e5, 5e-4), (1e6, 1e-3)):
-        colebrook = brentq(lambda f: 1 / math.sqrt(f) + 2 * math.log10(rough / 3.7 + 2.51 / (re * math.sqrt(f))),
-                           1e-4, 1.0)
+        colebrook = brentq(lambda f, re=re, rough=rough: 1 / math.sqrt(f)
+                           + 2 * math.log10(rough / 3.7 + 2.51 / (re * math.sqrt(f))), 1e-4, 1.0)
         assert float(friction.darcy_friction_factor(re, rough)) == pytest.approx(colebrook, rel=0.03)
 
 

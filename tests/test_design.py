@@ -16,7 +16,7 @@ from fcopt.design.runs import RigRuns
 from fcopt.design.shapes import PeakReturnRamp
 from fcopt.design.verification import position_profile
 from fcopt.errors import OptionError
-from fcopt.simulate import ConstantVoltage, read_voltage_profile, simulate_problem
+from fcopt.simulate import read_voltage_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 P116 = str(ROOT / "problems" / "prototype-116.toml")

@@ -89,7 +89,7 @@ def test_a_robust_loss_recovers_the_truth_and_still_names_the_row(logs, problem,
     plain = _force_and_others(fit_laws("motor", [read_log(clean, "motor")], problem))[0]
     robust = _force_and_others(fit_laws("motor", [read_log(clean, "motor")], problem, loss=loss))[0]
     assert robust.warnings == ()
-    for p, q in zip(plain.parameters, robust.parameters):
+    for p, q in zip(plain.parameters, robust.parameters, strict=True):
         assert abs(p.value - q.value) <= q.stderr, (p.name, p.value, q.value, q.stderr)
 
 

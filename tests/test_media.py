@@ -271,7 +271,7 @@ def test_methods_accept_sx_mx_dm_float_and_arrays(name):
     T_v = np.array([273.15, 293.15, 313.15])
     for method_name in EXPRESSION_METHODS:
         method = getattr(medium, method_name)
-        floats = [method(float(r), float(t)) for r, t in zip(rho_v, T_v)]
+        floats = [method(float(r), float(t)) for r, t in zip(rho_v, T_v, strict=True)]
         assert all(type(x) is float for x in floats), method_name
         assert type(method(np.float64(rho_v[0]), T_v[0])) is float
         # numpy arrays evaluate elementwise
@@ -282,7 +282,7 @@ def test_methods_accept_sx_mx_dm_float_and_arrays(name):
             assert isinstance(expr, sym), (method_name, sym)
             f = ca.Function("f", [rho, T], [expr])
             # CasADi evaluates the same arithmetic in its own order: a few ulps
-            np.testing.assert_allclose([float(f(r, t)) for r, t in zip(rho_v, T_v)], floats, rtol=1e-13)
+            np.testing.assert_allclose([float(f(r, t)) for r, t in zip(rho_v, T_v, strict=True)], floats, rtol=1e-13)
             # the lead differentiates these: the gradient must exist and be finite
             g = ca.Function("g", [rho, T], [ca.gradient(expr, ca.vertcat(rho, T))])
             assert np.all(np.isfinite(np.array(g(rho_v[1], T_v[1])))), (method_name, sym)

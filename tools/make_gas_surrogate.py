@@ -309,7 +309,7 @@ def build(spec: FluidSpec) -> dict:
             "gitrevision": getattr(CoolProp, "__gitrevision__", "unknown"),
             "backend": "HEOS",
             "fluid": spec.coolprop_fluid,
-            "mole_fractions": dict(zip(spec.components, spec.mole_fractions)),
+            "mole_fractions": dict(zip(spec.components, spec.mole_fractions, strict=True)),
             "generator": "tools/make_gas_surrogate.py",
         },
         "molar_gas_constant_j_per_mol_k": r_molar,

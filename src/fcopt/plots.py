@@ -64,7 +64,7 @@ def plot_dp(runs: Sequence[tuple[str, object]], *, ax=None, dp_max_pa: float | N
     ax = _axes(ax)
     windows = list(windows) if windows is not None else [None] * len(runs)
     n_marked = 0
-    for (label, tr), win in zip(runs, windows):
+    for (label, tr), win in zip(runs, windows, strict=True):
         t, cols = _columns(tr)
         line, = ax.plot(t, cols["dp_pa"], label=label)
         if win is not None and win.duration_s > 0:

@@ -68,13 +68,13 @@ def _mark_outliers(ax, fit, x: np.ndarray, y: np.ndarray, *, where: str = "", cl
         if span > 0.0 and np.max(np.abs(y_shown)) > 3.0 * span:
             ax.set_ylim(-span, span)
             y_shown = np.clip(y_shown, -0.95 * span, 0.95 * span)
-            for i, yc in zip(idx, y_shown):
+            for i, yc in zip(idx, y_shown, strict=True):
                 if abs(y[i]) > span:
                     ax.plot(x[i], yc, "^" if y[i] > 0 else "v", color="tab:red", ms=7)
     ax.plot(x[idx], y_shown, "o", ms=10, mfc="none", mec="tab:red", mew=1.5,
             label=f"outlier{where} ({idx.size}, |t| > {fit.result.studentized.threshold:.2g})")
     rows = getattr(fit, "rows", np.zeros(0, dtype=int))
-    for i, yc in zip(idx[:MAX_LABELLED_OUTLIERS], y_shown):
+    for i, yc in zip(idx[:MAX_LABELLED_OUTLIERS], y_shown, strict=True):
         label = f"row {int(rows[i])}" if rows.size else f"point {int(i)}"
         if yc != y[i]:
             label += f": {y[i]:.4g}"
@@ -181,7 +181,7 @@ def plot_run_fit(run, *, axes=None, title: str | None = None):
         plt = _plt()
         _, axes = plt.subplots(3, 1, figsize=(7.5, 8.0), sharex=True, constrained_layout=True)
     t = run.t_s
-    for ax, ch in zip(axes, ("s_m", "v_m_per_s", "dp_pa")):
+    for ax, ch in zip(axes, ("s_m", "v_m_per_s", "dp_pa"), strict=True):
         if ch in run.data:
             ax.plot(t, run.data[ch], ".", ms=2, color="0.35", label="log" + ("" if ch in run.channels else
                                                                              " (not fitted)"))
@@ -204,7 +204,7 @@ def plot_run_residuals(run, *, axes=None):
         _, axes = plt.subplots(len(run.channels), 1, figsize=(7.5, 2.2 * len(run.channels)), sharex=True,
                                constrained_layout=True, squeeze=False)
         axes = axes[:, 0]
-    for ax, ch in zip(axes, run.channels):
+    for ax, ch in zip(axes, run.channels, strict=True):
         ax.axhline(0.0, color="0.4", lw=1)
         ax.plot(run.t_s, run.fitted[ch] - run.data[ch], ".", ms=2)
         ax.set_ylabel(f"Δ {ch}")

@@ -69,7 +69,7 @@ def plot_sweep_line(result, figure: str = "measuring_time_s", *, ax=None):
     for combo in combos:
         idx = (slice(None),) + tuple(combo)
         y = values[idx]
-        label = ", ".join(f"{a.key}={_fmt(a.values[i])}" for a, i in zip(others, combo)) or None
+        label = ", ".join(f"{a.key}={_fmt(a.values[i])}" for a, i in zip(others, combo, strict=True)) or None
         ax.plot(x, y, marker="o", ms=4, label=label)
         bad = ~ok[idx]
         if bad.any():
@@ -99,7 +99,7 @@ def plot_sweep_heatmap(result, figure: str = "measuring_time_s", *, ax=None):
     mesh = ax.imshow(masked.T, origin="lower", aspect="auto", cmap="viridis",
                      extent=(-0.5, len(a.values) - 0.5, -0.5, len(b.values) - 0.5))
     ax.figure.colorbar(mesh, ax=ax, label=FIGURE_LABELS.get(figure, figure))
-    for i, j in zip(*np.nonzero(~ok)):
+    for i, j in zip(*np.nonzero(~ok), strict=True):
         ax.add_patch(_plt().Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="0.85", hatch="xx", edgecolor="0.5"))
     if z.size <= 144:
         lo, hi = np.nanmin(masked), np.nanmax(masked)
@@ -131,7 +131,7 @@ def plot_sweep_scatter(result, figure: str = "measuring_time_s", *, axes=None):
         axes = list(axes.flat[:n])
     y = result.figure(figure)
     ok = np.array([c.ok for c in result.study.cases])
-    for ax, key in zip(axes, keys):
+    for ax, key in zip(axes, keys, strict=True):
         x, labels = _positions(result.values(key))
         ax.plot(x[ok], y[ok], "o", ms=3, alpha=0.7)
         if (~ok).any():
@@ -203,7 +203,7 @@ def save_sweep_plots(result, out_dir: Path | str) -> list[Path]:
                                  constrained_layout=True)
         for extra in axes.flat[len(figures):]:
             extra.set_visible(False)
-        for ax, f in zip(axes.flat, figures):
+        for ax, f in zip(axes.flat, figures, strict=True):
             plot_sweep_line(result, f, ax=ax)
         fig.suptitle(title)
         paths.append(out_dir / "sweep.png")
@@ -245,7 +245,7 @@ def plot_tornado(local, *, ax=None, multiples: Sequence[float] = (3.0, 1.0)):
     ax = _axes(ax, figsize=(8.0, 0.45 * len(keys) + 1.6))
     t0 = local.nominal_measuring_time_s
     y = np.arange(len(keys))[::-1]
-    shades = {m: a for m, a in zip(sorted(multiples, reverse=True), (0.35, 0.9, 1.0))}
+    shades = {m: a for m, a in zip(sorted(multiples, reverse=True), (0.35, 0.9, 1.0), strict=True)}
     for m in sorted(multiples, reverse=True):
         lo = np.array([k.at(-m) for k in keys])
         hi = np.array([k.at(m) for k in keys])
@@ -254,7 +254,7 @@ def plot_tornado(local, *, ax=None, multiples: Sequence[float] = (3.0, 1.0)):
                 label=f"−{m:g} u")
         ax.barh(y, np.nan_to_num(hi - t0), left=t0, height=0.6, color="tab:orange", alpha=alpha,
                 label=f"+{m:g} u")
-        for yy, a, b in zip(y, lo, hi):
+        for yy, a, b in zip(y, lo, hi, strict=True):
             if not math.isfinite(a):
                 ax.plot(t0, yy, "x", color="red")
             if not math.isfinite(b):
@@ -276,7 +276,7 @@ def plot_tolerances(local, *, ax=None):
     ax = _axes(ax, figsize=(8.0, 0.45 * len(keys) + 1.6))
     y = np.arange(len(keys))[::-1]
     for offset, name, colour in ((-0.18, "down", "tab:blue"), (0.18, "up", "tab:orange")):
-        for yy, k in zip(y, keys):
+        for yy, k in zip(y, keys, strict=True):
             tol = getattr(k, name)
             width = tol.limit_multiple_of_u if tol.censored else tol.multiple_of_u
             if not math.isfinite(width):

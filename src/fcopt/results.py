@@ -108,7 +108,7 @@ def write_csv(path: Path, columns: Mapping[str, Sequence[float]], comments: Sequ
             fh.write(f"# {line}\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(names)
-        for row in zip(*data):
+        for row in zip(*data, strict=True):
             w.writerow([repr(float(v)) for v in row])
 
 

@@ -297,7 +297,7 @@ def gum_budget(fun: ReductionFunction, quantities: Sequence[Quantity]) -> GumBud
     share = contrib ** 2 / u_f ** 2 if u_f > 0 else np.zeros_like(contrib)
     rows = [BudgetRow(quantity=q.name, label=q.label, unit=q.unit, value=q.value, u=q.u, distribution=q.distribution,
                       sensitivity=float(ci), contribution=float(di), share=float(si), kind=q.kind, source=q.source)
-            for q, ci, di, si in zip(quantities, c, contrib, share)]
+            for q, ci, di, si in zip(quantities, c, contrib, share, strict=True)]
     rows.sort(key=lambda r: -r.contribution)
     rand = math.sqrt(sum(r.contribution ** 2 for r in rows if r.kind == "random"))
     syst = math.sqrt(sum(r.contribution ** 2 for r in rows if r.kind != "random"))

@@ -211,7 +211,7 @@ class TabulatedLeakVolume:
     def __call__(self, data: ReductionData, corrections: Corrections, q: Mapping):
         offset = q[self.offset_name]
         total = 0.0
-        for name, spline in zip(self.coef_names, self.splines):
+        for name, spline in zip(self.coef_names, self.splines, strict=True):
             total = total + q[name] * spline(offset)
         return total + q["leak_volume_noise"]
 
@@ -326,7 +326,7 @@ class ReductionFunction:
         """All outputs at one quantity vector."""
         values = self.function(np.asarray(x, dtype=float))
         values = values if isinstance(values, (list, tuple)) else [values]
-        return {n: float(v) for n, v in zip(self.outputs, values)}
+        return {n: float(v) for n, v in zip(self.outputs, values, strict=True)}
 
     def f(self, x) -> float:
         """f at one quantity vector."""

@@ -102,7 +102,7 @@ def _comparison_summary(prob, rows) -> dict:
     from fcopt.results import provenance
 
     out = []
-    for row, folder_name in zip(rows, _folder_names(rows)):
+    for row, folder_name in zip(rows, _folder_names(rows), strict=True):
         res = row.result
         if res is None:
             out.append({"profile": row.name, "error": str(row.error)})
@@ -213,7 +213,7 @@ def calibrate(
                 _write_comparison_csv(tmp / "comparison.csv", rows)
                 (tmp / "comparison.md").write_text(comparison_markdown(prob, rows), encoding="utf-8")
                 save_comparison_plot(rows, tmp)
-                for row, folder_name in zip(rows, _folder_names(rows)):
+                for row, folder_name in zip(rows, _folder_names(rows), strict=True):
                     if row.result is not None:
                         sub = tmp / folder_name
                         sub.mkdir()

@@ -258,7 +258,7 @@ class MeasuringTimeOCP:
                                 ref0=u_lo, ref=u_hi, rate=problem.inverter.slew_rate_v_per_s)]
 
         # ---- path constraints -------------------------------------------------------------------
-        x, u, p = sym.x, sym.u, sym.p
+        x, p = sym.x, sym.p
         dp = plant.dp(x[:plant.nx], p[:n_p])
         slip = sym.output("motor_slip")
         motor_range = ocp.PathConstraint("motor slip within the law's range", sym.function("slip", slip),

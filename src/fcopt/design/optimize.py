@@ -9,11 +9,10 @@ a result that fails verification says so (``verified = False``) and the CLI exit
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from fcopt.design.baselines import BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound
 from fcopt.design.runs import RigRuns

@@ -153,7 +153,7 @@ def _compile_residual(residual: Any, jac: Any, opts: Options) -> _Compiled:
     elif callable(residual):
         sym = _sym_type(opts.symbolic)
         p_sym = [sym.sym(name) for name in names]
-        r_expr = residual(types.MappingProxyType(dict(zip(names, p_sym))))
+        r_expr = residual(types.MappingProxyType(dict(zip(names, p_sym, strict=True))))
         r_expr = _as_casadi(r_expr, sym, "residual")
         r_fun = ca.Function("residual", [ca.vertcat(*p_sym)], [r_expr])
         p_free = sym.sym("p_free", n_free)
@@ -287,8 +287,8 @@ def _polish(
 def _solve(compiled: _Compiled, opts: Options) -> FitResult:
     names = opts.names
     free = opts.free
-    var_names = tuple(n for n, f in zip(names, free) if f)
-    fixed_names = tuple(n for n, f in zip(names, free) if not f)
+    var_names = tuple(n for n, f in zip(names, free, strict=True) if f)
+    fixed_names = tuple(n for n, f in zip(names, free, strict=True) if not f)
     n_free = len(var_names)
     m = compiled.ndata
     if m < n_free:
@@ -362,13 +362,13 @@ def _solve(compiled: _Compiled, opts: Options) -> FitResult:
     )
     stderr = {}
     ci95 = {}
-    for name, value in zip(names, map(float, values_all)):
+    for name, value in zip(names, map(float, values_all), strict=True):
         err = float(stats.stderr[var_names.index(name)]) if name in var_names else np.nan
         stderr[name] = err
         ci95[name] = (value - t_quantile * err, value + t_quantile * err)
-    at_bounds = tuple(n for n, a in zip(var_names, active) if a != 0)
+    at_bounds = tuple(n for n, a in zip(var_names, active, strict=True) if a != 0)
     beyond = {}
-    for i, (name, a) in enumerate(zip(var_names, active)):
+    for i, (name, a) in enumerate(zip(var_names, active, strict=True)):
         if a == 0:
             continue
         # active = -1: on the lower bound, +1: on the upper bound; positive z = beyond it
@@ -393,8 +393,8 @@ def _solve(compiled: _Compiled, opts: Options) -> FitResult:
         names=names,
         var_names=var_names,
         fixed=fixed_names,
-        init_values=types.MappingProxyType(dict(zip(names, map(float, opts.p0)))),
-        values=types.MappingProxyType(dict(zip(names, map(float, values_all)))),
+        init_values=types.MappingProxyType(dict(zip(names, map(float, opts.p0), strict=True))),
+        values=types.MappingProxyType(dict(zip(names, map(float, values_all), strict=True))),
         stderr=types.MappingProxyType(stderr),
         ci95=types.MappingProxyType(ci95),
         covar=None if stats.covar is None else frozen_array(stats.covar),
@@ -416,7 +416,7 @@ def _solve(compiled: _Compiled, opts: Options) -> FitResult:
         at_bounds=at_bounds,
         beyond_bounds=types.MappingProxyType(beyond),
         bounds=types.MappingProxyType(
-            {n: (float(a), float(b)) for n, a, b in zip(names, opts.lower, opts.upper)}
+            {n: (float(a), float(b)) for n, a, b in zip(names, opts.lower, opts.upper, strict=True)}
         ),
         success=success,
         status=status,
@@ -601,7 +601,7 @@ def _compile_law(law: Callable, x_arr: np.ndarray, y_arr: np.ndarray, sigma_arr:
     x_row = sym.sym("x", k)
     p_sym = [sym.sym(name) for name in opts.names]
     p_row = ca.vertcat(*p_sym)
-    expr = _as_casadi(law(x_row.T, types.MappingProxyType(dict(zip(opts.names, p_sym)))), sym, "law")
+    expr = _as_casadi(law(x_row.T, types.MappingProxyType(dict(zip(opts.names, p_sym, strict=True)))), sym, "law")
     if expr.numel() != 1:
         raise InputError(f"law: returned shape {expr.shape} for one observation (x of shape (1, {k})), expected "
                          f"one value per observation: the law is traced on a single row")

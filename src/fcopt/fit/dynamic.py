@@ -307,7 +307,7 @@ class DynamicFit:
             "runs": [{"log": str(r.log.path), "samples": int(r.t_s.size), "channels": list(r.channels),
                       "rms": dict(r.rms), "valve_open0": r.valve_open0,
                       "valve_switches": [{"time_s": s.time_s, "start_s": g.time_s, "opens": s.opens}
-                                         for s, g in zip(r.switches, r.switches_start)],
+                                         for s, g in zip(r.switches, r.switches_start, strict=True)],
                       "start_position_m": r.start_position_m} for r in self.runs],
             "notes": list(self.notes),
             "warnings": list(self.warnings),
@@ -753,7 +753,7 @@ def fit_dynamic(problem: Problem, logs: Sequence[Log], parameters: Sequence[str]
             rms = float(np.sqrt(np.mean(np.concatenate(pooled[ch]) ** 2)))
             # a perfect fit (noise-free twin) leaves only the integration error: floor it
             sigma[ch] = max(rms, 1e-6 * CHANNELS[ch])
-        result = solve(sigma, dict(zip(p0, theta1)))
+        result = solve(sigma, dict(zip(p0, theta1, strict=True)))
     else:
         missing = [c for c in channels if c not in options.sigma]
         if missing:

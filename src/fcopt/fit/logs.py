@@ -437,14 +437,14 @@ def _parse_rows(path: Path, header: list[str], use: list[str], numbers: list[int
             if table is not None and table.shape == (len(lines), len(index)) and np.isfinite(table).all():
                 return rows, {n: np.ascontiguousarray(table[:, j]) for j, n in enumerate(use)}
     values: dict[str, list[float]] = {n: [] for n in use}
-    for no, line in zip(numbers, lines):
+    for no, line in zip(numbers, lines, strict=True):
         fields = next(csv.reader([line]))
         while len(fields) > n_fields and not fields[-1].strip():
             fields.pop()
         if len(fields) != n_fields:
             raise DataFileError(f"{path}: row {no}: expected {n_fields} fields ({','.join(header)}), "
                                 f"got {len(fields)}")
-        for name, i in zip(use, index):
+        for name, i in zip(use, index, strict=True):
             cell = fields[i].strip()
             if not cell:
                 raise DataFileError(f"{path}: row {no}, column {name}: empty field")
@@ -552,6 +552,6 @@ def write_log(path: str | Path, columns: Mapping[str, Sequence[float]], *, overr
             fh.write(f"# set: {key.strip()} = {value.strip()}\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(names)
-        for row in zip(*data):
+        for row in zip(*data, strict=True):
             w.writerow([repr(float(v)) for v in row])
     return path

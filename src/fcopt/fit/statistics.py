@@ -171,7 +171,7 @@ def fit_statistics(r: np.ndarray, J: np.ndarray, opts, var_names: tuple[str, ...
     if rank < n_free:
         for v in Vt[rank:]:
             v = v * np.sign(v[np.argmax(np.abs(v))])  # largest component positive
-            comp = {n: float(c) for n, c in zip(var_names, v) if abs(c) >= 0.1}
+            comp = {n: float(c) for n, c in zip(var_names, v, strict=True) if abs(c) >= 0.1}
             null_directions.append(types.MappingProxyType(comp))
         dirs = "; ".join(" ".join(f"{c:+.3f}·{n}" for n, c in d.items()) for d in null_directions)
         involved = sorted({n for d in null_directions for n in d}, key=var_names.index)

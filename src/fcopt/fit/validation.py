@@ -68,7 +68,7 @@ def validate_options(
     except (TypeError, ValueError) as exc:
         raise InputError(f"p0: start values must be real numbers ({exc})") from None
     if not np.all(np.isfinite(start)):
-        bad = [n for n, v in zip(names, start) if not math.isfinite(v)]
+        bad = [n for n, v in zip(names, start, strict=True) if not math.isfinite(v)]
         raise InputError(f"p0: start values must be finite, not for {', '.join(bad)}")
 
     if isinstance(fixed, str):

@@ -17,7 +17,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fcopt import interrupt
 from fcopt.errors import InputError, OptionError, SolverError
 from fcopt.ocp.collocation import Collocation, collocation
 from fcopt.ocp.grid import Grid, PhaseSymbols

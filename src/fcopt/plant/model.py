@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
 from fcopt.components import check_valve, friction, leakage, motor, nozzle, piston
 from fcopt.components.gas_column import cell_rates, check_cells, medium_functions
-from fcopt.errors import InputError, SolverError
+from fcopt.errors import InputError
 from fcopt.media import get_medium
 from fcopt.problem import Problem
 
@@ -502,9 +501,9 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
             out[("rho_2", i)] = drho
             out[("T_2", i)] = dT
         # inner-face momentum, ALE form on the face control volume (centre to centre)
-        for vol, rho, pr, mu, faces, w, length, dlength, mname in (
-                (1, rho1, p1, mu1, faces1, w1, len1, dlen1, "mdot_1"),
-                (2, rho2, p2, mu2, faces2, w2, len2, dlen2, "mdot_2")):
+        for rho, pr, mu, faces, w, length, dlength, mname in (
+                (rho1, p1, mu1, faces1, w1, len1, dlen1, "mdot_1"),
+                (rho2, p2, mu2, faces2, w2, len2, dlen2, "mdot_2")):
             flux = []
             for i in range(N):
                 m_c = 0.5 * (faces[i] + faces[i + 1])

@@ -268,7 +268,7 @@ def measuring_window(samples: Mapping[str, np.ndarray], criteria: WindowCriteria
     starts = np.nonzero(edges == 1)[0]
     ends = np.nonzero(edges == -1)[0] - 1
     best = None
-    for ka, kb in zip(starts, ends):
+    for ka, kb in zip(starts, ends, strict=True):
         # interpolated edges of the run; the run's own samples lie between them
         if ka == 0:
             t_a, reason_a = t[0], "start of run"

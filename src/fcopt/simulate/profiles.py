@@ -203,5 +203,5 @@ def write_voltage_profile(path: str | Path, profile: VoltageProfile, comments=()
             fh.write(f"# {line}\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow([col, "u_v"])
-        for k, u in zip(profile.knots, profile.voltages_v):
+        for k, u in zip(profile.knots, profile.voltages_v, strict=True):
             w.writerow([repr(float(k)), repr(float(u))])

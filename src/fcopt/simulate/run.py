@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fcopt.plant import InitialState, Plant, PlantConfig, build_plant, steady_initial_state
+from fcopt.plant import InitialState, Plant, build_plant, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.results import csv_header, provenance, write_csv, write_json
 from fcopt.simulate.metrics import MeasuringWindow, WindowCriteria, measuring_window
