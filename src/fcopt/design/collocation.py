@@ -43,6 +43,7 @@ from fcopt.design.runs import RigRuns
 from fcopt.design.shapes import PeakReturnRamp
 from fcopt.errors import InfeasibleError, OptionError
 from fcopt.plant import OUTPUT_NAMES, PlantConfig, build_plant, steady_initial_state
+from fcopt.plant.model import DP_SCALE_PA
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 
@@ -55,9 +56,6 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
                  "tol": 1e-6, "max_iter": 400, "mumps_pivot_order": 0}
 
-#: Scale of constraints written in differential pressure (one unit = 100 Pa, the scale of the
-#: plant's states, so that they are O(1) like the states).
-_DP_SCALE_PA = 100.0
 
 
 @dataclass(frozen=True)
@@ -264,11 +262,11 @@ class MeasuringTimeOCP:
         motor_range = ocp.PathConstraint("motor slip within the law's range", sym.function("slip", slip),
                                          lower=motor.law_min_slip, upper=max(motor.law_max_slip, 1.0 + 1e-9))
         valve_open = ocp.PathConstraint("valve open: dp >= close_dp",
-                                        sym.function("valve_open_dp", (dp - p[self._i_close]) / _DP_SCALE_PA),
+                                        sym.function("valve_open_dp", (dp - p[self._i_close]) / DP_SCALE_PA),
                                         lower=0.0, unit="100 Pa")
         valve_closed = ocp.PathConstraint("valve closed: dp <= open_dp - valve margin",
-                                          sym.function("valve_closed_dp", (dp - p[self._i_open]) / _DP_SCALE_PA),
-                                          upper=-settings.valve_margin_pa / _DP_SCALE_PA, unit="100 Pa")
+                                          sym.function("valve_closed_dp", (dp - p[self._i_open]) / DP_SCALE_PA),
+                                          upper=-settings.valve_margin_pa / DP_SCALE_PA, unit="100 Pa")
         measure_path = [valve_closed, motor_range] + self._window_path(problem, settings, sym, dp, n_p)
 
         # ---- phases -------------------------------------------------------------------------------
@@ -387,7 +385,7 @@ class MeasuringTimeOCP:
 
         def valve_closes(s):
             xf = s.final("release")
-            return (plant.dp(xf[:plant.nx], s.p[:n_p]) - s.p[i_close]) / _DP_SCALE_PA
+            return (plant.dp(xf[:plant.nx], s.p[:n_p]) - s.p[i_close]) / DP_SCALE_PA
 
         return valve_closes
 

@@ -1,6 +1,6 @@
 """The assembled Flow Comparator: states, dynamics f(x, u, p), outputs.
 
-Flow path (DESIGN.md §3)::
+Flow path::
 
     supply (p_in, T_in) -> filter + turbine meter -> feed pipe (fixed cells)
       -> cylinder volume 1 (cells stretch with s) | piston | volume 2 (cells shrink) -> nozzle bank
@@ -28,9 +28,15 @@ import numpy as np
 
 from fcopt.components import check_valve, friction, leakage, motor, nozzle, piston
 from fcopt.components.gas_column import cell_rates, check_cells, medium_functions
-from fcopt.errors import InputError
+from fcopt.errors import InputError, SolverError
 from fcopt.media import get_medium
+from fcopt.media.base import MOLAR_GAS_CONSTANT_J_PER_MOL_K
 from fcopt.problem import Problem
+
+#: Pressure resolution of the scaled states: one scaled unit of density is about this many Pa,
+#: and constraints written in dp are scaled by it (the optimiser's, the simulator's event
+#: indicators), so that dp of a few Pa is resolved at 1 bar and at 90 bar alike.
+DP_SCALE_PA = 100.0
 
 #: Problem-file keys that enter the dynamics as symbolic parameters, in vector order.
 PARAMETER_KEYS: tuple[str, ...] = (
@@ -281,7 +287,7 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
     rho_ref = medium.density_kg_per_m3(p_ref, T_ref)
     dp_drho = float(ca.Function("dpdr", [s := ca.SX.sym("r"), t := ca.SX.sym("t")],
                                 [ca.jacobian(medium.pressure_pa(s, t), s)])(rho_ref, T_ref))
-    rho_scale = 100.0 / dp_drho            # one scaled unit of density ~ 100 Pa
+    rho_scale = DP_SCALE_PA / dp_drho      # one scaled unit of density ~ 100 Pa
     T_scale = 1.0                          # K
     volume_flow_nominal = problem.flow.flow_m3_per_h / 3600.0
     mdot_ref = rho_ref * volume_flow_nominal
@@ -461,7 +467,7 @@ def build_plant(problem: Problem, config: PlantConfig | None = None) -> Plant:
         mdot_out = nozzle.nozzle_mass_flow_constant_volume(rho2[N - 1], V_N)
     else:
         cstar = medium.critical_flow_factor(p_ref, T_ref)
-        r_spec = 8.314462618 / medium.molar_mass_kg_per_mol
+        r_spec = MOLAR_GAS_CONSTANT_J_PER_MOL_K / medium.molar_mass_kg_per_mol
         mdot_nom = volume_flow_nominal * rho_ref
         area_throat = _iso9300_throat_area(mdot_nom, p_ref, T_ref, cstar, r_spec, mu_ref,
                                            problem.flow.nozzle_cd_a, problem.flow.nozzle_cd_b)
@@ -620,9 +626,19 @@ def _density_symbolic(medium, props, p_pa, T_k, rho_guess: float, newton_steps: 
 
 
 def _iso9300_throat_area(mdot_kg_per_s, p0, T0, cstar, r_spec, mu0, cd_a, cd_b) -> float:
-    """Throat area that passes ``mdot`` at the nominal state (fixed-point on Cd(Re))."""
+    """Throat area that passes ``mdot`` at the nominal state (fixed-point on Cd(Re)).
+
+    Cd depends on the throat's Reynolds number only through b Re^-1/2, so the iteration
+    contracts by about b Re^-1/2 / 2 per step (~1e-3): a few steps reach 1e-14.
+    """
     area = mdot_kg_per_s * math.sqrt(r_spec * T0) / (cstar * p0)
-    for _ in range(50):
-        got = nozzle.nozzle_mass_flow_iso9300(p0, T0, area, cstar, r_spec, mu0, cd_a, cd_b)
-        area *= mdot_kg_per_s / float(got)
-    return area
+    for _ in range(_THROAT_MAX_STEPS):
+        got = float(nozzle.nozzle_mass_flow_iso9300(p0, T0, area, cstar, r_spec, mu0, cd_a, cd_b))
+        area *= mdot_kg_per_s / got
+        if abs(got / mdot_kg_per_s - 1.0) < 1e-14:
+            return area
+    raise SolverError(f"ISO 9300 nozzle: the throat area did not converge in {_THROAT_MAX_STEPS} steps "
+                      f"(flow off by {got / mdot_kg_per_s - 1.0:.1e})")
+
+
+_THROAT_MAX_STEPS = 50

@@ -17,9 +17,7 @@ import numpy as np
 
 from fcopt import interrupt
 from fcopt.errors import InputError, SolverError
-from fcopt.plant.model import OUTPUT_NAMES, Plant
-
-_VALVE_SCALE_PA = 100.0
+from fcopt.plant.model import DP_SCALE_PA, OUTPUT_NAMES, Plant
 
 
 @dataclass(frozen=True)
@@ -136,7 +134,7 @@ class Simulator:
         open_dp = pp[names.index("check_valve.open_dp_pa")]
         close_dp = pp[names.index("check_valve.close_dp_pa")]
         if plant.config.valve_enabled:
-            valve_zero = (v_s * (dp_s - close_dp) + (1.0 - v_s) * (open_dp - dp_s)) / _VALVE_SCALE_PA
+            valve_zero = (v_s * (dp_s - close_dp) + (1.0 - v_s) * (open_dp - dp_s)) / DP_SCALE_PA
         else:
             valve_zero = 1.0 + 0.0 * dp_s
         g = ca.vertcat(valve_zero, options.stop_position_m - s_s, s_s - options.min_position_m)
