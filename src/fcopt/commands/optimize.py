@@ -165,6 +165,7 @@ def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
         ("window", f"{w.start_s:.3f} s .. {w.end_s:.3f} s, s = {w.start_position_m:.3f} .. {w.end_position_m:.3f} m, "
                    f"ended by {w.end_reason}; max |Δp| {w.max_abs_dp_pa:.2f} Pa" if w.duration_s > 0 else
          "never in band"),
+        ("validity", w.describe()),
         ("inverter input", "profile_position.csv (voltage by piston position); by time: profile_time.csv"),
         ("kinematic bound", f"{result.bound.bound_s:.3f} s ({100 * s['fraction_of_kinematic_bound']:.1f} % reached); "
                             f"{result.bound.bound_with_leak_s:.3f} s with leakage at the band edge"

@@ -77,9 +77,11 @@ def simulate(
         return
     if not quiet:
         console.print(figures_table(f"fcopt simulate {prob.name} ({schedule.describe()})", [
-            ("measuring time", f"{w.duration_s:.3f} s  (|Δp| ≤ {prob.limits.dp_max_pa:g} Pa)"),
+            ("measuring time", f"{w.duration_s:.3f} s  (valid window, |Δp| ≤ {prob.limits.dp_max_pa:g} Pa)"),
             ("window", f"{w.start_s:.3f} s .. {w.end_s:.3f} s, s = {w.start_position_m:.3f} .. "
-                       f"{w.end_position_m:.3f} m, ended by {w.end_reason}" if w.duration_s > 0 else "never in band"),
+                       f"{w.end_position_m:.3f} m, opened by {w.start_reason}, ended by {w.end_reason}"
+             if w.duration_s > 0 else "no valid window"),
+            ("validity", w.describe()),
             ("peak / end velocity", f"{result.peak_velocity_m_per_s:.4f} / {result.end_velocity_m_per_s:.4f} m/s"),
             ("initial Δp", f"{result.initial.dp_pa:.1f} Pa (valve {'open' if result.initial.valve_open else 'closed'})"),
             ("run", f"stopped by {result.trajectory.stop_reason} at {result.trajectory.stop_time_s:.3f} s, "

@@ -54,6 +54,12 @@ class BestConstantVoltage:
     search_edge: str = ""
 
 
+#: A scan run ends once the check valve has switched this often: at such a voltage the motor cannot
+#: keep the piston ahead of the gas, the valve chatters for the rest of the stroke (100 switches
+#: at 1.4 V for the prototype, each a located event) and no valid window opens while it does.
+#: The scan only picks the bracket; the refinement around it runs every simulation in full.
+SCAN_MAX_VALVE_SWITCHES = 12
+
 #: Output step of the coarse scan: the window edges move by well under 1 ms against the
 #: problem's 2 ms grid, enough to choose the bracket, at a third of the cost of a run.
 SCAN_OUTPUT_STEP_S = 0.01
@@ -81,7 +87,8 @@ def best_constant_voltage(runs: RigRuns, *, lower_v: float | None = None, upper_
     lo_lim = usable[0] if lower_v is None else max(lower_v, usable[0])
     hi_lim = usable[1] if upper_v is None else min(upper_v, usable[1])
     evals: list[ConstantVoltageResult] = []
-    scan_options = replace(runs.options, output_step_s=max(runs.options.output_step_s, SCAN_OUTPUT_STEP_S))
+    scan_options = replace(runs.options, output_step_s=max(runs.options.output_step_s, SCAN_OUTPUT_STEP_S),
+                           max_valve_switches=SCAN_MAX_VALVE_SWITCHES)
     scan_sim = Simulator(runs.plant, ConstantVoltage(lo_lim), scan_options)
 
     def scan(u: float) -> float:

@@ -31,6 +31,8 @@ class SimulationOptions:
     output_step_s : spacing of the output grid.
     max_order : largest BDF order (2 damps the acoustic modes best).
     max_num_steps : CVODES steps allowed per output interval.
+    max_valve_switches : end the run (reason "valve chatters") once the check valve has switched
+        this often (None: never); for scans, where a chattering valve already rules the voltage out.
     stop_position_m : terminal event where the piston reaches this position (end of stroke).
     min_position_m : terminal event where it runs back below this position.
     """
@@ -41,6 +43,7 @@ class SimulationOptions:
     output_step_s: float = 0.002
     max_order: int = 2
     max_num_steps: int = 20000
+    max_valve_switches: int | None = None
     stop_position_m: float = float("inf")
     min_position_m: float = -float("inf")
 
@@ -65,7 +68,8 @@ class Trajectory:
     x : scaled states, one column per time.
     outputs : name -> array of plant outputs (see :data:`fcopt.plant.OUTPUT_NAMES`).
     stopped : True if a terminal event ended the run, with its time in ``stop_time_s``.
-    stop_reason : "end of stroke", "piston ran back", or "duration".
+    stop_reason : "end of stroke", "piston ran back", "valve chatters" (see
+        ``max_valve_switches``) or "duration".
     n_events : number of event transitions (valve switches and stops).
     stats : integrator statistics (steps, function evaluations, wall time).
     """
@@ -232,6 +236,7 @@ class Simulator:
 
         outs.append(outputs_one(x, valve))
         n_events, stopped, reason = 0, False, "duration"
+        n_switches = 0
         g_prev = self._indicators(outs[-1], valve, p)[:, 0]
         if g_prev[0] <= 0:               # valve target inconsistent with the initial dp
             valve = 1.0 - valve
@@ -278,6 +283,9 @@ class Simulator:
                 states.append(x[:, None])
                 targets.append(np.array([valve]))
                 outs.append(outputs_one(x, valve))
+                n_switches += 1
+                if opt.max_valve_switches is not None and n_switches >= opt.max_valve_switches:
+                    stopped, reason = True, "valve chatters"
             else:
                 stopped = True
                 reason = "end of stroke" if which == 1 else "piston ran back"
