@@ -36,11 +36,6 @@ _MAX_NEWTON_STEPS = 50
 _NEWTON_RTOL = 1e-13
 
 
-def is_casadi(*values: Any) -> bool:
-    """Return True if any value is a CasADi SX, MX or DM."""
-    return any(isinstance(v, _CASADI_TYPES) for v in values)
-
-
 def log(x):
     """Natural logarithm that keeps CasADi types and never sends them to numpy."""
     return ca.log(x) if isinstance(x, _CASADI_TYPES) else np.log(x)
