@@ -90,6 +90,7 @@ class OptimizeResult:
                                  if self.baseline.measuring_time_s > 0 else None),
             "max_abs_dp_window_pa": w.max_abs_dp_pa,
             "window": w.to_dict(),
+            **w.validity(),
             "verification": {
                 "tolerance": self.verification.tolerance,
                 "spread": self.verification.spread,
