@@ -16,7 +16,7 @@ P116 = str(ROOT / "problems" / "prototype-116.toml")
 runner = CliRunner()
 
 PLOTS = ("velocity_voltage.png", "velocity_rise_time.png", "dp_flow.png", "tolerance_convergence.png",
-         "grid_convergence.png", "initial_state.png")
+         "grid_convergence.png", "grid_transient.png", "laws.png", "initial_state.png")
 
 
 def test_verify_quick_writes_the_report(tmp_path):
@@ -31,14 +31,22 @@ def test_verify_quick_writes_the_report(tmp_path):
     assert len(data["checks"]) >= 15
     assert 32 not in [r["value"] for r in data["studies"]["grid"]["runs"]]       # --quick
     assert data["provenance"]["solver"]["rtol"] == 1e-6
+    checks = {c["name"]: c for c in data["checks"]}
+    for name in ("voltage: the same start-up", "grid: dp transient on 8 cells",
+                 "rise_time: shorter rise, faster start-up", "voltage: end velocity rises with voltage"):
+        assert checks[name]["passed"], checks[name]["statement"]
+    laws = data["studies"]["laws"]
+    assert laws["checks"] == [] and len(laws["runs"]) == 1 + len(VerificationPlan().law_changes)
     md = (out / "verification.md").read_text()
     assert "| rtol 1e-09 |" in md and "## Air flow rate (paper Fig. 8)" in md
+    assert "## Law coefficients (what the figures depend on)" in md and "| leakage a, b x2 |" in md
     for name in PLOTS:
         assert (out / name).stat().st_size > 10_000, name      # a drawn figure, not an empty canvas
+        assert f"]({name})" in md, name                         # and linked from the report
 
 
 def test_bad_integrator_settings_fail_with_exit_code_3(tmp_path, monkeypatch):
-    """BDF order 5 lets the acoustic modes ring (DESIGN.md §7): at rtol 1e-6 the measuring time
+    """BDF order 5 lets the acoustic modes ring: at rtol 1e-6 the measuring time
     collapses, at 1e-9 it does not, so the tolerance check fails and is named. The plan is cut to
     those two tolerances to keep the test short; the physics is the problem's."""
     small = VerificationPlan(rtols=(1e-6, 1e-9))

@@ -172,6 +172,8 @@ def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
             for run in result.verification.runs]
     rows.append(("spread of the checks", f"{100 * result.verification.spread:.3f} % (tolerance "
                                          f"{100 * result.verification.tolerance:g} %)"))
+    rows.append(("grid check over the window", f"max |Δp − Δp(finer grid)| "
+                                               f"{result.verification.grid_dp_difference_window_pa:.3g} Pa"))
     for key in ("status", "iterations", "refinements", "build_time_s", "solve_time_s", "n_variables",
                 "n_constraints", "predicted_measuring_time_s", "max_abs_dp_between_nodes_pa", "n_simulations"):
         if key in result.solver:

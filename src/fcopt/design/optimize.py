@@ -95,6 +95,7 @@ class OptimizeResult:
                 "tolerance": self.verification.tolerance,
                 "spread": self.verification.spread,
                 "predicted_measuring_time_s": self.verification.predicted_measuring_time_s,
+                "grid_dp_difference_window_pa": self.verification.grid_dp_difference_window_pa,
                 "runs": [r.__dict__ for r in self.verification.runs],
             },
             "kinematic_bound": b.__dict__,

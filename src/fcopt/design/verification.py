@@ -3,7 +3,11 @@
 The optimal control is re-simulated by the plant simulator (CVODES, exact valve hysteresis)
 on the problem's grid at its tolerance, and on a finer grid at a tighter tolerance. The
 reported measuring time is the simulated one; the profile by piston position is simulated
-too, since that is what the rig's inverter is driven by.
+too, since that is what the rig's inverter is driven by. Over the measuring window, where an
+optimised profile drives the gas columns hardest, the dp series of the two grids are compared
+sample by sample (a grid check on the dynamics, which the measuring time alone would not see).
+
+(The verification of the plant model is :class:`fcopt.studies.verification.ModelVerificationReport`.)
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 from fcopt.design.runs import RigRuns
 from fcopt.problem import Problem
 from fcopt.simulate import SimulationOptions, SimulationResult, VoltageProfile
+from fcopt.simulate.series import SeriesDifference, series_difference
 
 
 @dataclass(frozen=True)
@@ -43,8 +48,11 @@ class VerificationReport:
     verified : the spread is within ``tolerance`` and, if a prediction was given, the
         prediction agrees within it too.
     predicted_measuring_time_s : what the optimiser predicted (nan for shooting).
-    tolerance : relative agreement required (issue: 1 %).
+    tolerance : relative agreement required (1 %).
     message : why it failed, empty if verified.
+    grid_dp_difference_window_pa : largest |dp(problem grid) - dp(finer grid)| over the
+        window of the problem grid's run (profile by time), on the problem grid's samples.
+    grid_dp_difference_time_s : where it occurs.
     """
 
     runs: tuple[VerificationRun, ...]
@@ -54,6 +62,8 @@ class VerificationReport:
     predicted_measuring_time_s: float
     tolerance: float
     message: str
+    grid_dp_difference_window_pa: float = float("nan")
+    grid_dp_difference_time_s: float = float("nan")
 
 
 def position_profile(result: SimulationResult, max_knots: int = 400) -> VoltageProfile:
@@ -108,6 +118,9 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
     fine_opts = replace(SimulationOptions.from_problem(problem), rtol=fine_rtol, atol=min(runs.options.atol, 1e-5))
     fine = RigRuns(problem, cells_per_volume=cells, options=fine_opts).run(profile_time)
     records.append(_record(f"{cells} cells, rtol {fine_rtol:g}, profile by time", fine, cells, fine_rtol, "time"))
+    w = nominal.window
+    grid_dp = (series_difference(nominal.trajectory, fine.trajectory, "dp_pa", t_from_s=w.start_s, t_to_s=w.end_s)
+               if w.duration_s > 0 else SeriesDifference(float("nan"), float("nan"), float("nan")))
     times = np.array([r.measuring_time_s for r in records])
     t_ref = records[0].measuring_time_s
     spread = float((times.max() - times.min()) / max(t_ref, 1e-12))
@@ -128,7 +141,8 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
                         f"(> dp_max + 0.5 Pa)")
     report = VerificationReport(runs=tuple(records), measuring_time_s=t_ref, spread=spread,
                                 verified=not problems, predicted_measuring_time_s=float(predicted_measuring_time_s),
-                                tolerance=tolerance, message="; ".join(problems))
+                                tolerance=tolerance, message="; ".join(problems),
+                                grid_dp_difference_window_pa=grid_dp.max_abs, grid_dp_difference_time_s=grid_dp.time_of_max_s)
     return report, nominal, prof_pos
 
 
