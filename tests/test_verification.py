@@ -210,6 +210,7 @@ def test_fig6_the_same_start_up_at_every_voltage(voltage, problem_116):
         thrust = np.interp(t_up, tr.t_s, tr["motor_force_n"])
         ramp = np.interp(t_up, tr.t_s, tr["ramp_fraction"])
         assert thrust == pytest.approx(ramp * f_max, abs=problem_116.smoothing.force_width_n), o.label
+    assert all(r.thrust_limited_at_start_up for r in voltage.runs)
 
 
 def test_fig6_start_up_check_fails_without_the_thrust_limit(problem_116, runner):

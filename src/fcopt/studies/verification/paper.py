@@ -46,16 +46,20 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None,
     law_steps = _steps([f.end_velocity_m_per_s for f in law])
     smallest_law = min(law_steps) if len(law) >= plan.min_law_voltages else float("nan")
     end_steps = _steps([f.end_velocity_m_per_s for f in figs])
-    largest_fall = -min(end_steps) if end_steps else float("nan")
+    smallest_end = min(end_steps) if end_steps else float("nan")
     at_limit = (f"; at {', '.join(f.label for f in limited)} the motor ends the stroke at the inverter's thrust limit "
                 f"({motor.max_force_n:g} N), where the voltage no longer sets the thrust and the end velocity does not "
                 f"rise ({', '.join(f'{f.end_velocity_m_per_s:.4f}' for f in limited)} m/s): the paper's statement "
                 "holds below the limit only" if limited else "")
+    weak = [f.label for f in figs if not f.thrust_limited_at_start_up and not f.error]
+    below = (f"; at {', '.join(weak)} eq. 16 gives less than the inverter's limit before half the gas velocity, "
+             "so the start-up there depends on the voltage" if weak else "")
     checks = (
         make_check("voltage", "the same start-up",
                    f"the time from release to half the gas velocity agrees within {plan.start_up_tolerance:.0%} over "
                    f"the voltages ({', '.join(f'{t:.3f}' for t in starts)} s; paper Fig. 6: 'the acceleration is the "
-                   "same'); relative spread", spread, plan.start_up_tolerance, spread < plan.start_up_tolerance),
+                   f"same'){below}; relative spread", spread, plan.start_up_tolerance,
+                   spread < plan.start_up_tolerance),
         make_check("voltage", "peak velocity rises with voltage",
                    f"each higher voltage raises the peak velocity by more than {m:g} m/s (paper Fig. 6); smallest step",
                    smallest_peak, m, smallest_peak > m),
@@ -65,7 +69,7 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None,
                    f"least {plan.min_law_voltages} needed){at_limit}; smallest step", smallest_law, m, smallest_law > m),
         make_check("voltage", "end velocity never falls with voltage",
                    f"no higher voltage lowers the end velocity by more than {noise:g} m/s (the numerical noise), at "
-                   "or below the thrust limit; largest fall", largest_fall, noise, largest_fall < noise),
+                   "or below the thrust limit; smallest step", smallest_end, -noise, smallest_end > -noise),
     )
     notes = (f"constant control voltage from release, {problem.flow.flow_m3_per_h:g} m3/h",
              "peak velocity: largest v of the run; end velocity: v at the end of the run (the end of the stroke, "
@@ -108,8 +112,8 @@ def rise_time_study(problem: Problem, plan: VerificationPlan | None = None,
     notes = (f"constant {problem.baseline.voltage_v:g} V; [motor] ramp_rise_time_s varied (10-90 % of the inverter's "
              f"output), its 10 % point fixed at ramp_start_s = {problem.motor.ramp_start_s:g} s",
              f"start-up acceleration: {START_UP_FRACTION:.0%} of the gas velocity over the time to reach it; the max "
-             "acceleration (largest dv/dt) is the same for every rise time once the thrust limit binds, so it is "
-             "reported, not checked; end velocity: v at the end of the stroke")
+             "acceleration (largest dv/dt) is reported, not checked: where it is reached at the thrust limit it "
+             "hardly depends on the rise time; end velocity: v at the end of the stroke")
     return Study(key="rise_time", title="Inverter rise time (paper Fig. 7)", parameter="rise time / s",
                  runs=tuple(figs), reference=f"{own:g} s", checks=checks, notes=notes, outcomes=tuple(outcomes))
 

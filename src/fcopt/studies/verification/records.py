@@ -39,6 +39,8 @@ class RunFigures:
     end_thrust_n : the motor's thrust at the end of the run.
     thrust_limited_at_end : the thrust at the end is within one smoothing width of the
         inverter's limit (eq. 16 asks for more than the inverter gives).
+    thrust_limited_at_start_up : at the end of the start-up the thrust is the limit times the
+        inverter's ramp (within one smoothing width): the start-up does not depend on the voltage.
     mean_dp_pa : mean dp over the study's dp window (flow study).
     stop_time_s, stop_reason : how the run ended.
     n_steps : integrator steps; wall_time_s : wall time of the simulation.
@@ -66,6 +68,7 @@ class RunFigures:
     start_up_acceleration_m_per_s2: float = float("nan")
     end_thrust_n: float = float("nan")
     thrust_limited_at_end: bool = False
+    thrust_limited_at_start_up: bool = False
     mean_dp_pa: float = float("nan")
     stop_time_s: float = float("nan")
     stop_reason: str = ""
@@ -103,14 +106,21 @@ def figures_of(run: RunOutcome, value: float, *, dp_window_s: tuple[float, float
     t_up = time_to_reach(tr, START_UP_FRACTION)
     v_up = START_UP_FRACTION * float(tr["gas_velocity_m_per_s"][0])
     a_up = (v_up - float(v[0])) / t_up if math.isfinite(t_up) and t_up > 0 else float("nan")
-    thrust = float(np.asarray(tr["motor_force_n"])[-1])
+    force = np.asarray(tr["motor_force_n"], dtype=float)
+    thrust = float(force[-1])
     limited = math.isfinite(max_force_n) and abs(thrust) >= max_force_n - force_width_n
+    limited_up = False
+    if math.isfinite(max_force_n) and math.isfinite(t_up):
+        t = np.asarray(tr.t_s, dtype=float)
+        ramp = float(np.interp(t_up, t, np.asarray(tr["ramp_fraction"], dtype=float)))
+        limited_up = abs(float(np.interp(t_up, t, force)) - ramp * max_force_n) <= force_width_n
     stats = tr.stats
     return RunFigures(label=run.label, value=float(value), measuring_time_s=w.duration_s, window_start_s=w.start_s,
                       window_end_s=w.end_s, window_limited_by=w.window_limited_by,
                       leak_fraction_window=w.leak_fraction_window, peak_velocity_m_per_s=float(np.max(v)), end_velocity_m_per_s=float(v[-1]),
                       max_acceleration_m_per_s2=max_acceleration(tr), start_up_time_s=t_up,
                       start_up_acceleration_m_per_s2=a_up, end_thrust_n=thrust, thrust_limited_at_end=limited,
+                      thrust_limited_at_start_up=limited_up,
                       mean_dp_pa=mean_dp, stop_time_s=float(tr.stop_time_s), stop_reason=tr.stop_reason,
                       n_steps=int(stats.get("n_steps", 0)), wall_time_s=float(stats.get("wall_time_s", np.nan)),
                       valve_opened=opened)
