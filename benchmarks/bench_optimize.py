@@ -9,7 +9,9 @@ Measured in one run:
   structure compiles with gcc for minutes and is reported separately);
 * the NLP build time of both;
 * the same command with ``--method shooting`` (default budget of simulations): wall time
-  and measuring time.
+  and measuring time;
+* the valid window of both (where it starts and ends, what limits it, dp, leak, meter swing,
+  valve flow, the grid check over it): both maximise the same valid window.
 
 ``speedup_vs_shooting`` = shooting wall time / collocation wall time (whole commands, same
 baselines and verification inside both); ``time_ratio_vs_shooting`` = collocation measuring
@@ -69,6 +71,12 @@ def main() -> None:
     print(f"shooting: wall {wall_sh:.2f} s ({res_sh.shooting.n_simulations} simulations, search "
           f"{res_sh.shooting.wall_time_s:.2f} s), measuring time {res_sh.measuring_time_s:.4f} s")
     wall, res = best
+    for name, r in (("collocation", res), ("shooting", res_sh)):
+        w = r.simulation.window
+        print(f"valid window, {name}: {w.start_s:.3f} .. {w.end_s:.3f} s, limited by {w.window_limited_by}; dp mean "
+              f"{w.mean_dp_window_pa:+.1f} Pa rms {w.rms_dp_window_pa:.1f} Pa, leak {100 * w.leak_fraction_window:+.3f} %, "
+              f"meter swing {100 * w.meter_flow_swing_window:.2f} %, valve {w.max_valve_flow_fraction_window:.1e}; "
+              f"grid check {r.verification.grid_dp_difference_window_pa:.2f} Pa")
     search_colloc = res.solver["build_time_s"] + res.solver["solve_time_s"]
     print(f"search only: shooting {res_sh.shooting.wall_time_s:.2f} s vs collocation build+solve {search_colloc:.2f} s "
           f"({res_sh.shooting.wall_time_s / search_colloc:.1f}x)")

@@ -167,7 +167,7 @@ def main(argv=None) -> int:
     # ---- profile -------------------------------------------------------------------------------
     prof = cvodes_replay(plant, schedule, p, reference, options, record_time=True)
     prof()
-    _, (_, _, st) = _best(prof, args.repeat)
+    _, (_, _, st, _) = _best(prof, args.repeat)
     total = st.get("t_wall_total", float("nan"))
     rhs, jac = st.get("t_wall_daeF", 0.0), st.get("t_wall_jacF", 0.0)
     print(f"profile of the CVODES integration ({total * 1e3:.1f} ms by its own timers): right-hand side "
