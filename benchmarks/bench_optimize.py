@@ -74,7 +74,8 @@ def main() -> None:
     for name, r in (("collocation", res), ("shooting", res_sh)):
         w = r.simulation.window
         print(f"valid window, {name}: {w.start_s:.3f} .. {w.end_s:.3f} s, limited by {w.window_limited_by}; dp mean "
-              f"{w.mean_dp_window_pa:+.1f} Pa rms {w.rms_dp_window_pa:.1f} Pa, leak {100 * w.leak_fraction_window:+.3f} %, "
+              f"{w.mean_dp_window_pa:+.1f} Pa rms {w.rms_dp_window_pa:.1f} Pa, "
+              f"leak {100 * w.leak_fraction_window:+.3f} %, "
               f"meter swing {100 * w.meter_flow_swing_window:.2f} %, valve {w.max_valve_flow_fraction_window:.1e}; "
               f"grid check {r.verification.grid_dp_difference_window_pa:.2f} Pa")
     search_colloc = res.solver["build_time_s"] + res.solver["solve_time_s"]

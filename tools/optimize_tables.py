@@ -47,7 +47,7 @@ def tables(names: tuple[str, ...]) -> str:
         bare[name] = optimize_problem(problem.replace(**BARE_BAND_LIMITS))
     wall = time.perf_counter() - t0
     lines = ["| problem | nominal | best constant | kinematic bound | optimum (verified) | of the bound | "
-             "gain vs best constant | IPOPT | wall |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "gain vs best constant | IPOPT |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, res in results.items():
         p, best, s = res.problem, res.best_constant, res.solver
         gain = res.measuring_time_s / best.measuring_time_s if best.measuring_time_s > 0 else float("nan")
@@ -55,8 +55,7 @@ def tables(names: tuple[str, ...]) -> str:
                      f"{best.voltage_v:.3f} V: {best.measuring_time_s:.3f} s | {res.bound.bound_s:.3f} s | "
                      f"**{res.measuring_time_s:.3f} s** ({'verified' if res.verified else 'NOT verified'}) | "
                      f"{100 * res.measuring_time_s / res.bound.bound_s:.1f} % | {gain:.2f}× | "
-                     f"{s.get('iterations', '–')} iterations, {s.get('solve_time_s', float('nan')):.1f} s | "
-                     f"{res.wall_time_s:.1f} s |")
+                     f"{s.get('iterations', '–')} iterations |")
     lines += ["", "The price of validity: the same problems with the loosest keys (`--set "
               "limits.max_valve_flow_fraction=1 --set limits.meter_flow_tolerance=1 --set "
               "limits.max_leak_fraction=1`, the paper's bare band) beside the default valid window. "
@@ -69,8 +68,8 @@ def tables(names: tuple[str, ...]) -> str:
         lines.append(_window_row(f"{name}, valid window (default)", results[name]))
         lines.append(_window_row(f"{name}, bare band (loosest keys)", bare[name]))
     lines += ["", f"Measured by `python tools/optimize_tables.py --write` (fcopt {__version__}, Python "
-              f"{platform.python_version()}, {platform.machine()}, {wall:.0f} s for the {2 * len(results)} "
-              "optimisations on a 2-core machine shared with other jobs: wall times ±30 %)."]
+              f"{platform.python_version()}, {platform.machine()}; {wall:.0f} s for the {2 * len(results)} "
+              "optimisations on 2 cores shared with other jobs; timings: `benchmarks/bench_optimize.py`)."]
     return "\n".join(lines)
 
 

@@ -16,6 +16,7 @@ Run: ``python tools/verification_doc.py [--write]`` (about 2 min on 2 cores); wi
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 from pathlib import Path
 
@@ -37,7 +38,7 @@ def _machine() -> str:
 
 def report_block() -> str:
     """The full report of prototype-116 (Markdown, headings at level 3)."""
-    report = run_verification(load_problem(ROOT / "problems" / "prototype-116.toml"))
+    report = run_verification(load_problem("problems/prototype-116.toml"))
     body = report.markdown(heading_level=3)
     # the title is the section's own heading in the page
     body = body.split("\n", 2)[2]
@@ -49,7 +50,7 @@ def others_block() -> str:
     """Verdicts of the quick plan on the other problem files, with every failing check."""
     lines = []
     for name in OTHER_PROBLEMS:
-        report = run_verification(load_problem(ROOT / "problems" / f"{name}.toml"), quick=True)
+        report = run_verification(load_problem(f"problems/{name}.toml"), quick=True)
         n, failed = len(report.checks), report.failed
         lines.append(f"- `{name}.toml` (`--quick`): {n - len(failed)}/{n} checks pass"
                      + ("." if not failed else ":"))
@@ -73,6 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help=f"replace the blocks in {DOC.relative_to(ROOT)}")
     args = ap.parse_args()
+    os.chdir(ROOT)          # problem files named relative to the repository, as a user would
     report, others = report_block(), others_block()
     if not args.write:
         print(report)

@@ -224,7 +224,7 @@ def save_verification_plots(report, out_dir: Path | str) -> dict[str, list[Path]
         save(axes[0].figure, "grid", "grid_transient.png", f"Δp over the start-up transient {a:g}-{b:g} s by grid")
     if "laws" in keys:
         axes = plot_laws(keys["laws"])
-        save(axes[0].figure, "laws", "laws.png", f"the baseline's measuring time with one law coefficient changed")
+        save(axes[0].figure, "laws", "laws.png", "the baseline's measuring time with one law coefficient changed")
     if "initial_state" in keys:
         ax = plot_initial_state(keys["initial_state"], settle_after_s=plan.settle_after_s,
                                 bound_m_per_s=plan.settle_bound_m_per_s)

@@ -29,7 +29,7 @@ def verify(
     quiet: QuietOpt = False,
     json_: JsonOpt = False,
 ):
-    """Verify the plant model: tolerances, grids, the paper's Figs. 6-8, law sensitivities, initial states, a second integrator.
+    """Verify the plant model: tolerances, grids, the paper's Figs. 6-8, laws, initial states, a second integrator.
 
     Writes verification.json, verification.md and PNG plots; exits 3 if a check fails.
     """

@@ -142,7 +142,8 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
     report = VerificationReport(runs=tuple(records), measuring_time_s=t_ref, spread=spread,
                                 verified=not problems, predicted_measuring_time_s=float(predicted_measuring_time_s),
                                 tolerance=tolerance, message="; ".join(problems),
-                                grid_dp_difference_window_pa=grid_dp.max_abs, grid_dp_difference_time_s=grid_dp.time_of_max_s)
+                                grid_dp_difference_window_pa=grid_dp.max_abs,
+                                grid_dp_difference_time_s=grid_dp.time_of_max_s)
     return report, nominal, prof_pos
 
 

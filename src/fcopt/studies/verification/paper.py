@@ -66,7 +66,8 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None,
         make_check("voltage", "end velocity rises with voltage",
                    f"each higher voltage raises the end velocity by more than {m:g} m/s (paper Fig. 6), over the "
                    f"voltages whose run ends below the thrust limit ({', '.join(f.label for f in law) or 'none'}; at "
-                   f"least {plan.min_law_voltages} needed){at_limit}; smallest step", smallest_law, m, smallest_law > m),
+                   f"least {plan.min_law_voltages} needed){at_limit}; smallest step",
+                   smallest_law, m, smallest_law > m),
         make_check("voltage", "end velocity never falls with voltage",
                    f"no higher voltage lowers the end velocity by more than {noise:g} m/s (the numerical noise), at "
                    "or below the thrust limit; smallest step", smallest_end, -noise, smallest_end > -noise),

@@ -117,7 +117,8 @@ def figures_of(run: RunOutcome, value: float, *, dp_window_s: tuple[float, float
     stats = tr.stats
     return RunFigures(label=run.label, value=float(value), measuring_time_s=w.duration_s, window_start_s=w.start_s,
                       window_end_s=w.end_s, window_limited_by=w.window_limited_by,
-                      leak_fraction_window=w.leak_fraction_window, peak_velocity_m_per_s=float(np.max(v)), end_velocity_m_per_s=float(v[-1]),
+                      leak_fraction_window=w.leak_fraction_window, peak_velocity_m_per_s=float(np.max(v)),
+                      end_velocity_m_per_s=float(v[-1]),
                       max_acceleration_m_per_s2=max_acceleration(tr), start_up_time_s=t_up,
                       start_up_acceleration_m_per_s2=a_up, end_thrust_n=thrust, thrust_limited_at_end=limited,
                       thrust_limited_at_start_up=limited_up,

@@ -114,8 +114,9 @@ class SimulationRunner:
             plant = self.plant(cells_per_volume=problem.grid.cells_per_volume, cells_pipe=problem.grid.cells_pipe)
             options = options or SimulationOptions.from_problem(problem)
             schedule = ConstantVoltage(problem.baseline.voltage_v if voltage_v is None else voltage_v)
-            result = simulate_problem(problem, schedule, plant=plant, simulator=self._simulator(plant, options, schedule),
-                                      p=plant.parameters(problem), initial=initial)
+            simulator = self._simulator(plant, options, schedule)
+            result = simulate_problem(problem, schedule, plant=plant, simulator=simulator, p=plant.parameters(problem),
+                                      initial=initial)
             return RunOutcome(label=label, result=result)
         except FcoptError as exc:
             return RunOutcome.failure(label, exc)
