@@ -1,16 +1,17 @@
 """Studies built on many simulations: verification of the plant model, and the studies engine
 (cases of a task on a Dask cluster with a transactional store) with sweeps and sensitivities."""
 
-from fcopt.studies.verification import (Check, RunFigures, SeriesDifference, Study, VerificationPlan,
-                                        VerificationReport, difference_series, event_segments, flow_study,
-                                        grid_study, initial_state_study, pipe_grid_study, radau_replay,
-                                        rise_time_study, run_verification, series_difference, settings_study,
-                                        solver_study, tolerance_study, voltage_study)
+from fcopt.studies.verification import (Check, ModelVerificationReport, RunFigures, RunOutcome, SeriesDifference,
+                                        SimulationRunner, Study, VerificationPlan, difference_series, event_segments,
+                                        flow_study, grid_study, initial_state_study, law_study, pipe_grid_study,
+                                        radau_replay, rise_time_study, run_verification, series_difference,
+                                        settings_study, solver_study, tolerance_study, voltage_study)
 
-__all__ = ["Check", "RunFigures", "SeriesDifference", "Study", "VerificationPlan", "VerificationReport",
-           "difference_series", "event_segments", "flow_study", "grid_study", "initial_state_study",
-           "pipe_grid_study", "radau_replay", "rise_time_study", "run_verification", "series_difference",
-           "settings_study", "solver_study", "tolerance_study", "voltage_study"]
+__all__ = ["Check", "ModelVerificationReport", "RunFigures", "RunOutcome", "SeriesDifference", "SimulationRunner",
+           "Study", "VerificationPlan", "difference_series", "event_segments", "flow_study", "grid_study",
+           "initial_state_study", "law_study", "pipe_grid_study", "radau_replay", "rise_time_study",
+           "run_verification", "series_difference", "settings_study", "solver_study", "tolerance_study",
+           "voltage_study"]
 
 from fcopt.studies.cases import Case, case_key  # noqa: E402
 from fcopt.studies.engine import CaseResult, StudyEngine, StudyProgress, StudyResult  # noqa: E402
