@@ -182,7 +182,7 @@ def test_study_on_a_local_cluster_matches_direct_calls_and_resumes(tmp_path, sma
     assert first.n_computed == 4 and first.n_reused == 0 and first.statuses() == {"ok": 4}
     workers = {c.worker for c in first.cases}
     assert all(w and not w.startswith("local") for w in workers)         # computed on Dask workers
-    for case, res in zip(cases, first.cases):
+    for case, res in zip(cases, first.cases, strict=True):
         direct = execute_case(task, case.resolve(small))
         assert res.figures == direct.figures
         assert res.key == case_key(case.resolve(small), task.spec())

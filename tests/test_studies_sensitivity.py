@@ -176,7 +176,7 @@ def test_a_fits_covariance_comes_from_its_fit_json(tmp_path, problem):
     assert r[0, 1] == force["motor.alpha_n_s_v_per_m_a"]["motor.magnetizing_current_a"]
     merged = with_fit_uncertainty(load_problem(P116, params_files=[fit / "fitted.toml"]), [fit / "fitted.toml"])
     inputs = uncertain_inputs(merged)
-    by_key = dict(zip(inputs.keys, inputs.standard))
+    by_key = dict(zip(inputs.keys, inputs.standard, strict=True))
     assert by_key["motor.alpha_n_s_v_per_m_a"] == data["parameters"]["motor.alpha_n_s_v_per_m_a"]["stderr"]
     assert by_key["cable.mass_kg"] == pytest.approx(0.05 * 2.5)         # not fitted: the problem's entry
     assert any({"motor.alpha_n_s_v_per_m_a", "motor.sync_velocity_m_per_s_v"} <= set(g.split(" + "))
@@ -211,7 +211,7 @@ def test_tolerances_of_an_analytic_measuring_time(problem):
     assert rolling.down.limit_relative == pytest.approx(1.0)
     u = cable.standard_uncertainty
     assert cable.multiples == (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
-    for m, t in zip(cable.multiples, cable.measuring_times_s):
+    for m, t in zip(cable.multiples, cable.measuring_times_s, strict=True):
         assert t == pytest.approx(formula(problem.replace(**{"cable.mass_kg": m0 + m * u})), rel=1e-12)
     assert cable.elasticity == pytest.approx(0.0, abs=1e-12)          # symmetric: no first-order effect
     assert [k.key for k in res.by_tolerance()] == ["piston.rolling_coefficient", "cable.mass_kg"]

@@ -205,7 +205,7 @@ def test_fig6_the_same_start_up_at_every_voltage(voltage, problem_116):
     starts = [r.start_up_time_s for r in voltage.runs]
     assert (max(starts) - min(starts)) / min(starts) < 0.02
     f_max = problem_116.motor.max_force_n
-    for o, t_up in zip(voltage.outcomes, starts):
+    for o, t_up in zip(voltage.outcomes, starts, strict=True):
         tr = o.trajectory
         thrust = np.interp(t_up, tr.t_s, tr["motor_force_n"])
         ramp = np.interp(t_up, tr.t_s, tr["ramp_fraction"])
@@ -231,14 +231,14 @@ def test_fig6_peak_and_end_velocity_rise_with_voltage(voltage, problem_116):
     voltages, and the end velocity never falls."""
     assert voltage.passed, [c.statement for c in voltage.checks if not c.passed]
     runs = voltage.runs
-    for a, b in zip(runs[:-1], runs[1:]):
+    for a, b in zip(runs[:-1], runs[1:], strict=True):
         assert b.peak_velocity_m_per_s > a.peak_velocity_m_per_s + 0.005
         assert b.end_velocity_m_per_s > a.end_velocity_m_per_s - 0.001
         assert a.stop_reason == "end of stroke"
     law = [r for r in runs if not r.thrust_limited_at_end]
     limited = [r for r in runs if r.thrust_limited_at_end]
     assert len(law) >= 3 and list(runs[:len(law)]) == law       # the limit binds at the top, if anywhere
-    for a, b in zip(law[:-1], law[1:]):
+    for a, b in zip(law[:-1], law[1:], strict=True):
         assert b.end_velocity_m_per_s > a.end_velocity_m_per_s + 0.005
     f_max = problem_116.motor.max_force_n
     for r in limited:
@@ -272,7 +272,7 @@ def test_fig7_shorter_rise_faster_start_up_same_end_velocity(rise_time, problem_
     without the limit a shorter ramp raises it by more than half."""
     assert rise_time.passed, [c.statement for c in rise_time.checks]
     acc = [r.start_up_acceleration_m_per_s2 for r in rise_time.runs]
-    assert all(a > 1.02 * b for a, b in zip(acc[:-1], acc[1:])), acc
+    assert all(a > 1.02 * b for a, b in zip(acc[:-1], acc[1:], strict=True)), acc
     ends = [r.end_velocity_m_per_s for r in rise_time.runs]
     assert max(ends) - min(ends) < 1e-3
     peak = [r.max_acceleration_m_per_s2 for r in rise_time.runs]

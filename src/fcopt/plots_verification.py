@@ -138,7 +138,7 @@ def plot_laws(study, *, axes=None):
     y = np.arange(len(runs))[::-1]
     change = [100.0 * f.measuring_time_change if math.isfinite(f.measuring_time_change) else 0.0 for f in runs]
     axes[0].barh(y, change, color=["C3" if c < 0 else "C0" for c in change])
-    for yi, f, c in zip(y, runs, change):
+    for yi, f, c in zip(y, runs, change, strict=True):
         text = "failed" if f.error else f"{f.measuring_time_s:.2f} s"
         axes[0].annotate(text, xy=(c, yi), xytext=(4 if c >= 0 else -4, 0), textcoords="offset points",
                          ha="left" if c >= 0 else "right", va="center", fontsize="small")
@@ -147,7 +147,7 @@ def plot_laws(study, *, axes=None):
     axes[0].set_xlabel("change of the measuring time / %")
     axes[0].margins(x=0.25)
     nominal = study.run(study.reference)
-    for yi, f in zip(y, runs):
+    for yi, f in zip(y, runs, strict=True):
         if f.measuring_time_s > 0:
             axes[1].plot([f.window_start_s, f.window_end_s], [yi, yi], lw=6, solid_capstyle="butt",
                          color="0.3" if f.label == study.reference else "C0")

@@ -286,7 +286,7 @@ class MeasuringTimeOCP:
         ]
 
         # ---- parameters, boundary conditions, objective -------------------------------------------
-        params = [ocp.RuntimeParameter(k, value=float(v)) for k, v in zip(names, self.p)]
+        params = [ocp.RuntimeParameter(k, value=float(v)) for k, v in zip(names, self.p, strict=True)]
         if self.relaxed:
             params.append(ocp.Parameter("band_pa", unit="Pa", lower=0.0, upper=1e5, ref=100.0, guess=200.0))
         if lim.meter_flow_tolerance < 1.0 and not self.relaxed:
@@ -620,7 +620,7 @@ class CollocationSession:
         self.refinements += 1
         errs = ocp.mesh_errors(self.mt.nlp, self.sol)
         meshes = []
-        for ph, err in zip(self.mt.ocp.phases, errs):
+        for ph, err in zip(self.mt.ocp.phases, errs, strict=True):
             measure = np.maximum(err.defect, err.path)
             # split the worst quarter of the intervals (at least one) in two
             n_split = max(1, int(0.25 * measure.size))

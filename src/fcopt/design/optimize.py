@@ -103,7 +103,7 @@ class OptimizeResult:
             "shooting": None if self.shooting is None else {
                 "measuring_time_s": self.shooting.measuring_time_s, "profile": self.shooting.profile.describe(),
                 "parameters": dict(zip(("u_peak_v", "peak_start_s", "peak_end_s", "u_return_v", "ramp_v_per_s"),
-                                       self.shooting.profile.values().tolist())),
+                                       self.shooting.profile.values().tolist(), strict=True)),
                 "n_simulations": self.shooting.n_simulations, "wall_time_s": self.shooting.wall_time_s},
             "provenance": provenance(self.problem, solver=self.solver.get("settings", {}),
                                      discretisation=self.solver.get("discretisation", {}),

@@ -42,7 +42,7 @@ def on_grid(tr, name: str, t_grid: np.ndarray) -> np.ndarray:
     events = np.nonzero(np.diff(t) == 0)[0]
     starts, ends = np.r_[0, events + 1], np.r_[events, t.size - 1]
     out = np.empty(t_grid.size)
-    for i, (a, b) in enumerate(zip(starts, ends)):
+    for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
         mask = np.ones(t_grid.size, dtype=bool)
         if i > 0:
             mask &= t_grid >= t[a]
@@ -132,7 +132,7 @@ def event_segments(tr) -> tuple[tuple[float, float, float], ...]:
     switches = np.nonzero(np.diff(target) != 0)[0]
     bounds = [t[0]] + [t[k + 1] for k in switches] + [t[-1]]
     targets = [target[0]] + [target[k + 1] for k in switches]
-    return tuple((float(a), float(b), float(g)) for a, b, g in zip(bounds[:-1], bounds[1:], targets) if b > a)
+    return tuple((float(a), float(b), float(g)) for a, b, g in zip(bounds[:-1], bounds[1:], targets, strict=True) if b > a)
 
 
 __all__ = ["SeriesDifference", "difference_series", "event_segments", "max_acceleration", "mean_over", "on_grid",

@@ -399,7 +399,7 @@ class StudyEngine:
                                   remaining / rate if rate > 0 else float("nan"), case.label()))
         rows = self.store.get(resolved, with_series=series)
         results = []
-        for case, k in zip(cases, keys):
+        for case, k in zip(cases, keys, strict=True):
             row: StoredCase = rows[k]
             results.append(CaseResult(case=case, key=k, status=row.status, message=row.message, figures=row.figures,
                                       wall_time_s=row.wall_time_s, worker=row.worker, run_id=row.run_id,

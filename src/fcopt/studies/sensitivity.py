@@ -107,7 +107,7 @@ class KeySensitivity:
 
     def at(self, multiple: float) -> float:
         """T at a multiple of u (nan if not simulated or failed)."""
-        for m, t in zip(self.multiples, self.measuring_times_s):
+        for m, t in zip(self.multiples, self.measuring_times_s, strict=True):
             if m == multiple:
                 return t
         return float("nan")
@@ -156,7 +156,7 @@ class LocalSensitivity:
             row = {"key": k.key, "nominal": k.nominal, "standard_uncertainty": k.standard_uncertainty,
                    "relative_uncertainty": k.standard_uncertainty / abs(k.nominal) if k.nominal else None,
                    "elasticity": k.elasticity}
-            for m, t in zip(k.multiples, k.measuring_times_s):
+            for m, t in zip(k.multiples, k.measuring_times_s, strict=True):
                 row[f"T_at_{m:+g}u_s"] = t
             for name, tol in (("down", k.down), ("up", k.up)):
                 row[f"tolerance_{name}_relative"] = tol.relative_change
@@ -332,7 +332,7 @@ def local_sensitivity(problem: Problem, engine: StudyEngine, *, schedule=None, k
         proposals = [(s, _next_change(s, relative_precision)) for s in active]
         cases = [Case.of({s.key: s.value(h)}, key=s.key, change=s.direction * h) for s, h in proposals]
         res = run(cases, f"tolerance round {round_no}")
-        for (s, h), c in zip(proposals, res.cases):
+        for (s, h), c in zip(proposals, res.cases, strict=True):
             s.evaluated[h] = (c.figure("measuring_time_s"), c.status)
             _advance(s, threshold, relative_precision)
     out = []
@@ -501,7 +501,7 @@ def global_design(inputs: UncertainInputs, method: str, n: int, seed: int | None
     d = len(inputs.keys)
     names = list(inputs.keys)
     group_of = {}
-    for name, g in zip(inputs.group_names, inputs.groups):
+    for name, g in zip(inputs.group_names, inputs.groups, strict=True):
         for i in g:
             group_of[i] = name
     salib: dict[str, Any] = {"num_vars": d, "names": names}
@@ -560,7 +560,7 @@ def global_cases(problem: Problem, inputs: UncertainInputs, method: str, n: int,
         if count:
             clipped[key] = count
         values[:, j] = col
-    cases = tuple(Case.of({k: float(v) for k, v in zip(inputs.keys, row)}, index=i) for i, row in enumerate(values))
+    cases = tuple(Case.of({k: float(v) for k, v in zip(inputs.keys, row, strict=True)}, index=i) for i, row in enumerate(values))
     for case in cases:
         try:
             case.resolve(problem)

@@ -197,7 +197,7 @@ class StudyStore:
                 "n_reused", "n_computed")
         out = []
         for row in self._db.execute(f"SELECT {', '.join(cols)} FROM runs ORDER BY run_id"):
-            item = dict(zip(cols, row))
+            item = dict(zip(cols, row, strict=True))
             item["definition"] = json.loads(item["definition"])
             item["provenance"] = json.loads(item["provenance"])
             out.append(item)

@@ -164,7 +164,7 @@ def grid_design(axes: Sequence[Axis]) -> SweepDesign:
     keys = [a.key for a in axes]
     if len(set(keys)) != len(keys):
         raise OptionError(f"--vary: {next(k for k in keys if keys.count(k) > 1)} is varied twice")
-    cases = tuple(Case.of(dict(zip(keys, point)), index=i, point=tuple(point))
+    cases = tuple(Case.of(dict(zip(keys, point, strict=True)), index=i, point=tuple(point))
                   for i, point in enumerate(itertools.product(*(a.values for a in axes))))
     return SweepDesign(tuple(axes), "grid", 0, None, cases)
 
@@ -206,7 +206,7 @@ def sample_design(axes: Sequence[Axis], n: int, design: str, seed: int | None) -
     lo = np.array([a.bounds[0] for a in axes])
     hi = np.array([a.bounds[1] for a in axes])
     points = qmc.scale(unit, lo, hi)
-    cases = tuple(Case.of({k: float(v) for k, v in zip(keys, row)}, index=i, point=tuple(map(float, row)))
+    cases = tuple(Case.of({k: float(v) for k, v in zip(keys, row, strict=True)}, index=i, point=tuple(map(float, row)))
                   for i, row in enumerate(points))
     return SweepDesign(tuple(axes), design, n, seed, cases)
 

@@ -49,8 +49,8 @@ def tolerance_study(problem: Problem, plan: VerificationPlan | None = None,
                                 options=SimulationOptions.from_problem(problem, rtol=r, atol=ratio * r))
                 for r in rtols]
     ref = outcomes[-1]
-    figs = [compared(figures_of(o, r), o, ref) for r, o in zip(rtols, outcomes)]
-    by_rtol = dict(zip(rtols, outcomes))
+    figs = [compared(figures_of(o, r), o, ref) for r, o in zip(rtols, outcomes, strict=True)]
+    by_rtol = dict(zip(rtols, outcomes, strict=True))
     own, reference = by_rtol[problem.simulation.rtol], by_rtol[plan.reference_rtol]
     change = (abs(own.window.duration_s - reference.window.duration_s) / reference.window.duration_s
               if own.ok and reference.ok and reference.window.duration_s > 0 else float("nan"))
@@ -81,7 +81,7 @@ def _grid(problem: Problem, key: str, cells: Sequence[int], own: int, plan: Veri
     ref = outcomes[-1]
     a, b = plan.transient_window_s
     figs = []
-    for n, o in zip(cells, outcomes):
+    for n, o in zip(cells, outcomes, strict=True):
         fig = compared(figures_of(o, n), o, ref)
         if o.ok and ref.ok:
             # the measuring time of a constant voltage is set by a quasi-static balance, the same on
@@ -101,7 +101,7 @@ def _grid(problem: Problem, key: str, cells: Sequence[int], own: int, plan: Veri
             key, f"dp transient on {own} cells",
             f"max |dp - dp({finest} cells)| over {a:g}-{b:g} s (the start-up transient, where the gas columns "
             f"matter) < {plan.transient_dp_limit_pa:g} Pa on the problem's grid; by grid: "
-            + ", ".join(f"{n} cells {f.max_ddp_transient_pa:.3g} Pa" for n, f in zip(cells[:-1], figs[:-1])),
+            + ", ".join(f"{n} cells {f.max_ddp_transient_pa:.3g} Pa" for n, f in zip(cells[:-1], figs[:-1], strict=True)),
             own_err, plan.transient_dp_limit_pa, own_err < plan.transient_dp_limit_pa))
     coarse = figs[:-1]
     # convergence: each refinement brings the series closer to the finest grid's (needs at
@@ -165,7 +165,7 @@ def settings_study(problem: Problem, plan: VerificationPlan | None = None,
         figs += grid_figs
         outcomes += grid_runs
         # the spread over the output steps (the problem's settings included); nan if a run failed
-        times = np.array([f.measuring_time_s for (_, change), f in zip(cases, grid_figs)
+        times = np.array([f.measuring_time_s for (_, change), f in zip(cases, grid_figs, strict=True)
                           if set(change) <= {"output_step_s"}])
         spread = float((times.max() - times.min()) / times.max()) if np.all(times > 0) else float("nan")
         listed = ", ".join(f"{h:g}" for h in sorted({sim.output_step_s, *plan.settings_output_steps_s}))

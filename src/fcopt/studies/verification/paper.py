@@ -16,7 +16,7 @@ from fcopt.studies.verification.runner import SimulationRunner
 
 
 def _steps(values: list[float]) -> list[float]:
-    return [b - a for a, b in zip(values[:-1], values[1:])]
+    return [b - a for a, b in zip(values[:-1], values[1:], strict=True)]
 
 
 # ---- Fig. 6: the control voltage ---------------------------------------------------------------
@@ -35,7 +35,7 @@ def voltage_study(problem: Problem, plan: VerificationPlan | None = None,
     motor = problem.motor
     outcomes = [runner.simulate(f"{u:g} V", problem, voltage_v=u) for u in volts]
     figs = [figures_of(o, u, max_force_n=motor.max_force_n, force_width_n=problem.smoothing.force_width_n)
-            for u, o in zip(volts, outcomes)]
+            for u, o in zip(volts, outcomes, strict=True)]
     m, noise = plan.velocity_margin_m_per_s, plan.velocity_noise_m_per_s
     starts = [f.start_up_time_s for f in figs]
     spread = (max(starts) - min(starts)) / min(starts) if all(math.isfinite(t) for t in starts) else float("nan")
@@ -93,9 +93,9 @@ def rise_time_study(problem: Problem, plan: VerificationPlan | None = None,
     outcomes = [runner.simulate(f"{rt:g} s", problem.replace(**{"motor.ramp_rise_time_s": rt})) for rt in rises]
     own = problem.motor.ramp_rise_time_s
     ref = outcomes[rises.index(own)] if own in rises else outcomes[0]
-    figs = [compared(figures_of(o, rt), o, ref) for rt, o in zip(rises, outcomes)]
+    figs = [compared(figures_of(o, rt), o, ref) for rt, o in zip(rises, outcomes, strict=True)]
     acc = [f.start_up_acceleration_m_per_s2 for f in figs]
-    gains = [a / b - 1.0 for a, b in zip(acc[:-1], acc[1:])]
+    gains = [a / b - 1.0 for a, b in zip(acc[:-1], acc[1:], strict=True)]
     smallest = min(gains) if gains else float("nan")
     ends = [f.end_velocity_m_per_s for f in figs]
     spread = max(ends) - min(ends)
@@ -135,12 +135,12 @@ def flow_study(problem: Problem, plan: VerificationPlan | None = None, runner: S
     u = plan.flow_voltage_v
     outcomes = [runner.simulate(f"{q:g} m3/h", problem.replace(**{"flow.flow_m3_per_h": q}), voltage_v=u)
                 for q in flows]
-    figs = [figures_of(o, q, dp_window_s=plan.dp_window_s) for q, o in zip(flows, outcomes)]
+    figs = [figures_of(o, q, dp_window_s=plan.dp_window_s) for q, o in zip(flows, outcomes, strict=True)]
     m = plan.dp_margin_pa
     classes = [_dp_class(f.mean_dp_pa, m) for f in figs]
     # violations: a class that falls back along the flows, a lowest flow that is not negative, a
     # highest flow that is not positive, a failed run
-    violations = (sum(1 for x, y in zip(classes[:-1], classes[1:]) if y < x) + (classes[0] != -1)
+    violations = (sum(1 for x, y in zip(classes[:-1], classes[1:], strict=True) if y < x) + (classes[0] != -1)
                   + (classes[-1] != 1) + sum(1 for f in figs if f.error))
     names = {-1: "negative", 0: "near zero", 1: "positive"}
     a, b = plan.dp_window_s
@@ -148,7 +148,7 @@ def flow_study(problem: Problem, plan: VerificationPlan | None = None, runner: S
         make_check("flow", "dp sign follows the flow",
                    f"mean dp over {a:g}-{b:g} s is negative (< -{m:g} Pa) at the lowest flow, positive (> {m:g} Pa) at "
                    "the highest, and never falls back to a lower class along the flows (paper Fig. 8); classes: "
-                   + ", ".join(f"{f.label} {names[c]}" for f, c in zip(figs, classes)) + "; violations",
+                   + ", ".join(f"{f.label} {names[c]}" for f, c in zip(figs, classes, strict=True)) + "; violations",
                    float(violations), 0.0, violations == 0),
     )
     notes = (f"constant {u:g} V at every flow; the flow enters as a parameter of one built plant (its scaling "
