@@ -245,7 +245,9 @@ def plot_tornado(local, *, ax=None, multiples: Sequence[float] = (3.0, 1.0)):
     ax = _axes(ax, figsize=(8.0, 0.45 * len(keys) + 1.6))
     t0 = local.nominal_measuring_time_s
     y = np.arange(len(keys))[::-1]
-    shades = {m: a for m, a in zip(sorted(multiples, reverse=True), (0.35, 0.9, 1.0), strict=True)}
+    # the widest multiple drawn faintest, so the narrower bars stay visible on top of it
+    ordered = sorted(multiples, reverse=True)
+    shades = {m: 0.35 + 0.65 * i / max(len(ordered) - 1, 1) for i, m in enumerate(ordered)}
     for m in sorted(multiples, reverse=True):
         lo = np.array([k.at(-m) for k in keys])
         hi = np.array([k.at(m) for k in keys])
