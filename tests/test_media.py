@@ -20,7 +20,7 @@ COOLPROP_FLUIDS = {
     "natural-gas-typical": ("Methane&Ethane&Propane&Nitrogen&CarbonDioxide", [0.90, 0.05, 0.01, 0.03, 0.01]),
 }
 
-# Working box of the Flow Comparator (DESIGN.md): 1-90 bar, 0-40 degC.
+# Working box of the Flow Comparator: 1-90 bar, 0-40 degC.
 BOX_T_K = np.linspace(273.15, 313.15, 6)
 BOX_P_PA = np.linspace(1e5, 90e5, 10)
 
@@ -400,7 +400,7 @@ def test_methane_critical_flow_factor_matches_coolprop_and_design_claim():
         # 1e-4 relative: ISO 9300 tabulates C* to 4-5 digits (measured agreement ~4e-6)
         assert ours == pytest.approx(ref, rel=1e-4), p0
         ratios[p0] = ours / ideal_critical_flow_factor(gamma0) - 1
-    # DESIGN.md: real-gas C* of methane at 15 degC is 6 % above ideal at 50 bar, 12 % at 90 bar.
+    # Expected size: real-gas C* of methane at 15 degC is 6 % above ideal at 50 bar, 12 % at 90 bar.
     # Measured: +6.05 % and +11.93 %; the claim is to the nearest percent, hence +-0.5 %.
     assert ratios[50e5] == pytest.approx(0.06, abs=0.005)
     assert ratios[90e5] == pytest.approx(0.12, abs=0.005)
@@ -462,7 +462,7 @@ def test_air_near_coolprop_air_at_one_bar():
 
 
 def test_air_real_critical_flow_factor_at_one_bar_is_near_ideal():
-    # DESIGN.md: for air at 1 bar the ideal C* is within 0.1 % of the real-gas value
+    # Expected size: for air at 1 bar the ideal C* is within 0.1 % of the real-gas value
     # (measured +0.06 % with CoolProp's Air at 20 degC).
     cp = pytest.importorskip("CoolProp")
     state = cp.AbstractState("HEOS", "Air")

@@ -6,9 +6,10 @@ from dataclasses import replace
 
 
 from fcopt.errors import SolverError
-from fcopt.plant import PlantConfig, build_plant, steady_initial_state
+from fcopt.plant import PlantConfig, steady_initial_state
 from fcopt.problem import Problem
 from fcopt.simulate import SimulationOptions, SimulationResult, Simulator, simulate_problem
+from fcopt.simulate.cache import SimulatorCache
 
 
 class RigRuns:
@@ -29,24 +30,16 @@ class RigRuns:
             cfg = replace(cfg, cells_per_volume=cells_per_volume)
         if cells_pipe is not None:
             cfg = replace(cfg, cells_pipe=cells_pipe)
-        self.plant = build_plant(problem, cfg)
+        self._cache = SimulatorCache(problem)
+        self.plant = self._cache.plant(cfg)
         self.p = self.plant.parameters(problem)
         self.options = options or SimulationOptions.from_problem(problem)
         self.initial = steady_initial_state(self.plant, self.p, s0_m=problem.cylinder.start_position_m)
-        self._simulators: dict = {}
         self.n_runs = 0
-
-    def _key(self, schedule):
-        knots = getattr(schedule, "knots", None)
-        return (type(schedule).__name__, getattr(schedule, "by", None), knots,
-                getattr(schedule, "slew_rate_v_per_s", None))
 
     def simulator(self, schedule) -> Simulator:
         """A built simulator for the schedule's structure (built once per structure)."""
-        key = self._key(schedule)
-        if key not in self._simulators:
-            self._simulators[key] = Simulator(self.plant, schedule, self.options)
-        return self._simulators[key]
+        return self._cache.simulator(self.plant, schedule, self.options)
 
     def run(self, schedule) -> SimulationResult:
         """Simulate one schedule from the steady initial state."""

@@ -136,38 +136,30 @@ def plant_signature(problem: Problem) -> str:
     return json.dumps({"config": config, "constants": constants}, sort_keys=True)
 
 
-def _schedule_structure(schedule) -> tuple:
-    """What a built simulator depends on: the schedule's kind and knots (voltages are run-time)."""
-    return (type(schedule).__name__, getattr(schedule, "by", None), getattr(schedule, "knots", None))
-
-
-@dataclass
-class _Rig:
-    plant: Any
-    simulators: dict = field(default_factory=dict)
-
-
 class RigCache:
-    """Built plants (by :func:`plant_signature`) and their simulators, least recently used out.
+    """A :class:`fcopt.simulate.cache.SimulatorCache` per rig (by :func:`plant_signature`),
+    least recently used out.
 
     Parameters
     ----------
-    max_plants : plants kept (a 8-cell plant with its simulators holds a few MB).
+    max_plants : rigs kept (a 8-cell plant with its simulators holds a few MB).
     """
 
     def __init__(self, max_plants: int = 8):
         self.max_plants = max_plants
-        self._rigs: OrderedDict[str, _Rig] = OrderedDict()
+        self._rigs: OrderedDict[str, Any] = OrderedDict()
         self.builds = 0
         self.hits = 0
 
-    def _rig(self, problem: Problem) -> _Rig:
-        from fcopt.plant import build_plant
+    def _rig(self, problem: Problem):
+        from fcopt.plant import PlantConfig
+        from fcopt.simulate.cache import SimulatorCache
 
         sig = plant_signature(problem)
         rig = self._rigs.get(sig)
         if rig is None:
-            rig = _Rig(build_plant(problem))
+            rig = SimulatorCache(problem)
+            rig.plant(PlantConfig.from_problem(problem))
             self._rigs[sig] = rig
             self.builds += 1
             while len(self._rigs) > self.max_plants:
@@ -179,18 +171,15 @@ class RigCache:
 
     def simulate(self, problem: Problem, schedule):
         """:func:`fcopt.simulate.simulate_problem` with a cached plant and simulator."""
-        from fcopt.plant import steady_initial_state
-        from fcopt.simulate import SimulationOptions, Simulator, simulate_problem
+        from fcopt.plant import PlantConfig, steady_initial_state
+        from fcopt.simulate import SimulationOptions, simulate_problem
 
         rig = self._rig(problem)
-        p = rig.plant.parameters(problem)
-        options = SimulationOptions.from_problem(problem)
-        key = (_schedule_structure(schedule), options)
-        simulator = rig.simulators.get(key)
-        if simulator is None:
-            simulator = rig.simulators[key] = Simulator(rig.plant, schedule, options)
-        initial = steady_initial_state(rig.plant, p, s0_m=problem.cylinder.start_position_m)
-        return simulate_problem(problem, schedule, plant=rig.plant, simulator=simulator, initial=initial, p=p)
+        plant = rig.plant(PlantConfig.from_problem(problem))
+        p = plant.parameters(problem)
+        simulator = rig.simulator(plant, schedule, SimulationOptions.from_problem(problem))
+        initial = steady_initial_state(plant, p, s0_m=problem.cylinder.start_position_m)
+        return simulate_problem(problem, schedule, plant=plant, simulator=simulator, initial=initial, p=p)
 
     def clear(self) -> None:
         """Forget every build."""

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 from typing import Callable
 
 from fcopt.errors import FcoptError
-from fcopt.plant import InitialState, Plant, PlantConfig, build_plant
+from fcopt.plant import InitialState, Plant, PlantConfig
 from fcopt.problem import Problem
-from fcopt.simulate import ConstantVoltage, SimulationOptions, Simulator, simulate_problem
+from fcopt.simulate import ConstantVoltage, SimulationOptions, simulate_problem
+from fcopt.simulate.cache import SimulatorCache
 
 #: progress(done_runs, total_runs, label), called after every simulation of a study
 VerificationProgress = Callable[[int, int, str], None]
@@ -79,8 +80,7 @@ class SimulationRunner:
         self.progress = progress
         self.total = total
         self.done = 0
-        self._plants: dict[PlantConfig, Plant] = {p.config: p for p in plants}
-        self._simulators: dict = {}
+        self._cache = SimulatorCache(problem, plants)
 
     def tick(self, label: str) -> None:
         """Count one run (made or failed) and report progress."""
@@ -93,15 +93,7 @@ class SimulationRunner:
         grid = self.problem.grid
         cfg = PlantConfig.from_problem(self.problem, cells_per_volume=cells_per_volume or grid.cells_per_volume,
                                        cells_pipe=cells_pipe or grid.cells_pipe)
-        if cfg not in self._plants:
-            self._plants[cfg] = build_plant(self.problem, cfg)
-        return self._plants[cfg]
-
-    def _simulator(self, plant: Plant, options: SimulationOptions, schedule) -> Simulator:
-        key = (plant.config, options, type(schedule).__name__)
-        if key not in self._simulators:
-            self._simulators[key] = Simulator(plant, schedule, options)
-        return self._simulators[key]
+        return self._cache.plant(cfg)
 
     def simulate(self, label: str, problem: Problem, *, voltage_v: float | None = None,
                  options: SimulationOptions | None = None, initial: InitialState | None = None) -> RunOutcome:
@@ -114,7 +106,7 @@ class SimulationRunner:
             plant = self.plant(cells_per_volume=problem.grid.cells_per_volume, cells_pipe=problem.grid.cells_pipe)
             options = options or SimulationOptions.from_problem(problem)
             schedule = ConstantVoltage(problem.baseline.voltage_v if voltage_v is None else voltage_v)
-            simulator = self._simulator(plant, options, schedule)
+            simulator = self._cache.simulator(plant, schedule, options)
             result = simulate_problem(problem, schedule, plant=plant, simulator=simulator, p=plant.parameters(problem),
                                       initial=initial)
             return RunOutcome(label=label, result=result)
