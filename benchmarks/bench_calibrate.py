@@ -1,6 +1,6 @@
 """Benchmark: ``fcopt calibrate PROBLEM --compare baseline,best-constant,optimal`` by stage.
 
-The issue's target: the whole comparison on prototype-116 in under a minute on 2 cores. The
+The target: the whole comparison on prototype-116 in under a minute on 2 cores. The
 stages, measured in one run: the optimum (``optimize_problem``, which also finds the best
 constant voltage), and for each profile its simulation at the calibration's tolerances and its
 calibration (readings, data reduction, GUM, adaptive Monte Carlo, corrections). The ratio

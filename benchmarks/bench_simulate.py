@@ -36,7 +36,8 @@ from fcopt.simulate.simulator import output_series
 from fcopt.studies.verification import event_segments, radau_functions, radau_replay
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Targets of the issue.
+#: Targets: simulated seconds per wall second (CVODES), and how many times faster CVODES is than
+#: scipy's Radau on the same run.
 TARGET_REALTIME = 100.0
 TARGET_RATIO = 20.0
 #: Largest relative difference of the measuring times of the two integrators: both run at rtol
