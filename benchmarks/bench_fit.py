@@ -79,7 +79,7 @@ def write_log(kind: str, rows: int, path: Path) -> Path:
 
 def child(kind: str, path: str) -> None:
     """Read and fit one log; print one JSON line with the timings and memory."""
-    from fcopt.fit.laws import check_fit, fit_laws
+    from fcopt.fit.lawfit import check_fit, fit_laws
     from fcopt.fit.logs import read_log
     from fcopt.problem import load_problem
 

@@ -21,7 +21,7 @@ from fcopt.errors import DataFileError, InputError
 from fcopt.fit import synthetic
 from fcopt.fit.dynamic import (DEFAULT_PARAMETERS, DynamicOptions, _model_switches, _voltage_schedule,
                                fit_dynamic)
-from fcopt.fit.laws import check_fit
+from fcopt.fit.lawfit import check_fit
 from fcopt.fit.logs import read_log
 from fcopt.plant import build_plant, steady_initial_state
 from fcopt.problem import load_problem

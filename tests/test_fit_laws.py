@@ -20,7 +20,8 @@ from fcopt.components import turbine
 from fcopt.errors import DataFileError, InputError, VerificationError
 from fcopt.fit import synthetic
 from fcopt.fit.export import check_fragment, fit_summary, fitted_toml, write_fit_folder
-from fcopt.fit.laws import LAWS, check_fit, fit_law, fit_laws
+from fcopt.fit.lawfit import check_fit, fit_law, fit_laws
+from fcopt.fit.laws import LAWS
 from fcopt.fit.logs import read_log
 from fcopt.problem import load_problem
 

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 
 from fcopt.cli import app
 from fcopt.fit import synthetic
-from fcopt.fit.laws import LAWS, fit_laws, fragment_refusals
+from fcopt.fit.lawfit import fit_laws, fragment_refusals
+from fcopt.fit.laws import LAWS
 from fcopt.fit.logs import read_log, write_log
 from fcopt.problem import load_problem
 

@@ -2,7 +2,7 @@
 
 Like :mod:`fcopt.plots`: every function takes ``ax=`` (or ``axes=``), returns what it drew
 on, imports matplotlib lazily (Agg backend) and reads result objects only
-(:class:`fcopt.fit.laws.LawFit`, :class:`fcopt.fit.dynamic.DynamicFit`).
+(:class:`fcopt.fit.lawfit.LawFit`, :class:`fcopt.fit.dynamic.DynamicFit`).
 """
 
 from __future__ import annotations

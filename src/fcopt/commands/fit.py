@@ -107,7 +107,7 @@ def fit(
     fitted.toml fragment for --params, report.txt and plots.
     """
     from fcopt.fit.export import fitted_parameters, write_fit_folder
-    from fcopt.fit.laws import check_fit, fit_laws, fragment_refusals
+    from fcopt.fit.lawfit import check_fit, fit_laws, fragment_refusals
     from fcopt.fit.logs import read_logs
     from fcopt.plots_fit import save_fit_plots
 

@@ -37,7 +37,9 @@ from fcopt.fit.report import fit_report
 from fcopt.fit.result import StudentizedResiduals
 from fcopt.fit.dynamic import DEFAULT_PARAMETERS, DynamicFit, DynamicOptions, RunFit, fit_dynamic
 from fcopt.fit.export import fit_summary, fitted_toml, write_fit_folder
-from fcopt.fit.laws import LAWS, FittedParameter, Law, LawFit, check_fit, fit_law, fit_laws, fragment_refusals
+from fcopt.fit.lawfit import LawFit, check_fit, fit_law, fit_laws, fragment_refusals
+from fcopt.fit.laws import LAWS, Law
+from fcopt.fit.parameters import FittedParameter
 from fcopt.fit.logs import LOG_KINDS, Log, read_log, read_logs, write_log
 
 __all__ = [

@@ -57,7 +57,7 @@ from fcopt.errors import DataFileError, InputError
 from fcopt.fit.core import FitResult, least_squares
 from fcopt.fit.report import studentized_text
 from fcopt.fit.result import MAX_SUMMARY_OUTLIERS
-from fcopt.fit.laws import FittedParameter, propagate, schema_bounds, schema_field, schema_unit
+from fcopt.fit.parameters import FittedParameter, propagate, schema_bounds, schema_field, schema_unit
 from fcopt.fit.logs import Log
 from fcopt.problem import Problem, parse_override, with_values
 

@@ -6,7 +6,7 @@ fitted values depend on (the turbine's ``coeff_b`` normalises eq. 18, the motor'
 turns alpha·c into c), each marked as held, so that merging it into a problem with other
 values reproduces the fitted laws. It is checked against the problem schema before it is
 written (a fitted value outside a key's allowed range is a :class:`VerificationError`, exit
-code 3). It is not written when :func:`fcopt.fit.laws.fragment_refusals` finds a value on a
+code 3). It is not written when :func:`fcopt.fit.lawfit.fragment_refusals` finds a value on a
 bound the data push it against or a strictly positive quantity with a relative standard
 error above 100 %, unless forced; ``fit.json``, ``report.txt`` and the plots are written
 either way. Quantities without a problem key (motor products without a current log, valve
@@ -21,7 +21,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from fcopt.errors import InputError, ProblemFileError, VerificationError
-from fcopt.fit.laws import FittedParameter, fragment_refusals, is_problem_key
+from fcopt.fit.lawfit import fragment_refusals
+from fcopt.fit.parameters import FittedParameter, is_problem_key
 from fcopt.problem import Problem, with_values
 from fcopt.results import provenance, write_json, write_result_folder
 
@@ -179,7 +180,7 @@ def write_fit_folder(out_dir: str | Path, fits: Sequence, *, kind: str, problem:
                      force: bool = False) -> Path:
     """Write ``fit.json``, ``fitted.toml``, ``report.txt`` and (through ``plots(folder)``) the figures.
 
-    ``fitted.toml`` is left out when :func:`fcopt.fit.laws.fragment_refusals` finds reasons
+    ``fitted.toml`` is left out when :func:`fcopt.fit.lawfit.fragment_refusals` finds reasons
     against it, unless ``force``; the rest is written either way, so that the report and the
     plots show what went wrong. The folder is written completely or not at all
     (:func:`fcopt.results.write_result_folder`).
