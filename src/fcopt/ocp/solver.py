@@ -145,7 +145,7 @@ class IterationCallback(ca.Callback):
         return ca.Sparsity.dense(n, 1) if n != 1 else ca.Sparsity.dense(1, 1)
 
     def eval(self, arg: list) -> list:
-        if interrupt.requested():   # Ctrl-C recorded elsewhere: stop IPOPT here
+        if interrupt.requested():   # Ctrl-C recorded (also by InterruptGuard while we ran): stop IPOPT here
             return [1]
         try:
             if self.hook is None or self.solver is None:
@@ -164,7 +164,7 @@ class IterationCallback(ca.Callback):
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt too: re-raised after the solve
             self.error = exc
             return [1]
-        return [1 if stop is True else 0]
+        return [1 if stop is True or interrupt.requested() else 0]
 
 
 class InterruptGuard:
@@ -175,14 +175,18 @@ class InterruptGuard:
     a failed solve like any other. Inside the guard, SIGINT goes to the previous handler as
     before (so IPOPT still stops at once), and the guard notes when that handler raised
     KeyboardInterrupt, so that the caller can raise it again after the solve
-    (``interrupted``). Outside the main thread signals cannot be handled; the guard does
-    nothing there.
+    (``interrupted``). A SIGINT that lands while the iteration callback's own Python code
+    runs is only recorded (:func:`fcopt.interrupt.request`): an exception escaping the callback
+    would make CasADi print a warning; the callback returns "stop" instead, at once or at the
+    next iteration. Outside the main thread signals cannot be handled; the guard does nothing
+    there.
     """
 
     def __init__(self) -> None:
         self.interrupted = False
         self._previous: Any = None
         self._installed = False
+        self._recorded = False
 
     def __enter__(self) -> InterruptGuard:
         if threading.current_thread() is threading.main_thread():
@@ -192,6 +196,10 @@ class InterruptGuard:
         return self
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if _inside_callback(frame):
+            self.interrupted = self._recorded = True
+            interrupt.request()
+            return
         try:
             if callable(self._previous):
                 self._previous(signum, frame)
@@ -204,6 +212,18 @@ class InterruptGuard:
     def __exit__(self, *exc: object) -> None:
         if self._installed:
             signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
+        if self._recorded:
+            interrupt.clear()       # handled by the solve's KeyboardInterrupt: a later solve starts afresh
+
+
+def _inside_callback(frame: FrameType | None) -> bool:
+    """True if ``frame`` or a caller of it runs :meth:`IterationCallback.eval`."""
+    code = IterationCallback.eval.__code__
+    while frame is not None:
+        if frame.f_code is code:
+            return True
+        frame = frame.f_back
+    return False
 
 
 @dataclass(frozen=True)
