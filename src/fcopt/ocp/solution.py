@@ -227,6 +227,11 @@ class Solution:
         :class:`ConstraintTable` labelling the entries of ``x``.
     p
         The NLP parameter vector (runtime values) of this solve.
+    lam_p
+        Multipliers of the NLP parameters as CasADi returns them: minus the derivative of the
+        scaled NLP's Lagrangian with respect to ``p`` at the solution, so that
+        ``dJ*/dp = -objective_scale x lam_p`` (the envelope theorem; see
+        :mod:`fcopt.ocp.sensitivity`). None when not computed.
     """
 
     phases: tuple[PhaseSolution, ...]
@@ -240,6 +245,7 @@ class Solution:
     constraints: ConstraintTable
     variables: ConstraintTable
     p: np.ndarray
+    lam_p: np.ndarray | None = None
 
     @property
     def success(self) -> bool:

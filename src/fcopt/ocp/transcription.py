@@ -492,6 +492,16 @@ class Transcription:
         raise InputError(f"unknown {kind} {name!r}")
 
     @property
+    def nlp_variables(self) -> ca.MX:
+        """The (scaled) NLP variable vector ``w`` as an MX symbol."""
+        return self._w
+
+    @property
+    def nlp_parameters(self) -> ca.MX:
+        """The NLP parameter vector (runtime values, :attr:`runtime_names`) as an MX symbol."""
+        return self._pnlp
+
+    @property
     def parameter_symbols(self) -> ca.MX:
         """All parameters as the dynamics see them (declaration order, unscaled)."""
         return self._p_full
@@ -655,7 +665,7 @@ class Transcription:
             else:
                 params[prm.name] = float(p[k_r])
                 k_r += 1
-        arrays = {k: np.asarray(res[k]).ravel().copy() for k in ("x", "lam_x", "g", "lam_g")}
+        arrays = {k: np.asarray(res[k]).ravel().copy() for k in ("x", "lam_x", "g", "lam_g", "lam_p")}
         for a in arrays.values():
             a.setflags(write=False)
         return Solution(
