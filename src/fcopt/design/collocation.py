@@ -218,10 +218,18 @@ class MeasuringTimeOCP:
     relaxed_duration_s : build the relaxed problem instead (see :func:`relaxed_guess`): a
         measuring phase of this fixed length whose band half-width is minimised.
     plant : a built plant of the optimisation grid's structure to reuse.
+    ipopt_options : IPOPT options over :data:`IPOPT_OPTIONS` (e.g. a tighter ``tol``).
     """
 
+    #: Rig coefficients of the plant's parameter vector that this class also reads as constants
+    #: (state bounds, the leak budget's piston area, the valve-shut bound): a change of one of
+    #: them changes more than the NLP parameters. ``tests/test_studies_optimum.py`` checks that
+    #: every other parameter key enters the NLP through its parameter vector only.
+    PROBLEM_CONSTANT_KEYS: tuple[str, ...] = ("cylinder.diameter_m", "cylinder.stroke_m", "cylinder.dead_length_m",
+                                              "check_valve.area_m2", "check_valve.zeta", "flow.flow_m3_per_h")
+
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None, plant=None):
+                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
         self.problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
@@ -306,7 +314,8 @@ class MeasuringTimeOCP:
         t0 = time.perf_counter()
         # structured exact derivatives (per-interval SX blocks, a fraction of a second) unless the
         # compiled, cached NLP is asked for (--jit)
-        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS,
+        self.ipopt_options = {**IPOPT_OPTIONS, **(ipopt_options or {})}
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=self.ipopt_options,
                                   jit=settings.jit, derivatives="mx" if settings.jit else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])

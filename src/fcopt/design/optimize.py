@@ -46,6 +46,8 @@ class OptimizeResult:
         times, NLP size, mesh, max |dp| between nodes; shooting: simulations, wall time).
     shooting : the shape search, when it ran.
     wall_time_s : the whole command.
+    session : the :class:`~fcopt.design.collocation.CollocationSession` that found the optimum
+        (collocation; its NLP and solution, for parametric studies), else None.
     """
 
     problem: Problem
@@ -62,6 +64,7 @@ class OptimizeResult:
     solver: dict
     shooting: ShootingResult | None
     wall_time_s: float
+    session: Any = None
 
     def summary(self) -> dict:
         """JSON-safe summary with provenance (``summary.json``)."""
@@ -172,7 +175,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     best_coarse = best_constant_voltage(coarse)
     best = replace(best_coarse, measuring_time_s=runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)))
     bound = kinematic_bound(runs)
-    shooting = None
+    shooting = session = None
 
     def verify(profile, predicted=float("nan"), between_nodes=float("nan")):
         say("verify", {})
@@ -207,7 +210,8 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
                           verified=report.verified, verification=report, profile_time=profile_time,
                           profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,
-                          bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0)
+                          bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0,
+                          session=session)
 
 
 def _refuse_unknown(options: dict[str, Any], method: str) -> None:

@@ -44,6 +44,11 @@ DEGENERACY_RATIO = 100.0
 #: LICQ is taken to fail when the smallest singular value of the active Jacobian is below this
 #: fraction of the largest (the square root of the rounding level: the check squares A).
 LICQ_RCOND = 1e-8
+#: Regularisation of the KKT system's (2, 2) block, relative to the active Jacobian's largest
+#: squared singular value: small against every nonzero singular value it is meant to keep.
+KKT_REGULARISATION = 1e-18
+#: Smallest singular values of the active Jacobian examined for a rank deficiency.
+RANK_PROBE = 40
 
 
 @dataclass(frozen=True)
@@ -72,10 +77,11 @@ class SensitivityConditions:
     strict_complementarity : no weakly active inequality.
     smallest_active_multiplier, smallest_inactive_slack : how clearly the active set is decided.
     n_active_rows, n_free_variables : size of the active Jacobian (rows over free columns).
-    sigma_min, sigma_max : its extreme singular values; ``licq`` when
-        ``sigma_min > LICQ_RCOND sigma_max``.
-    kkt_residual : relative residual of the sensitivity solve (inf when the KKT matrix is
-        singular).
+    sigma_min, sigma_max : its extreme singular values; ``rank_deficiency`` counts those below
+        ``LICQ_RCOND sigma_max``; ``licq`` when there are none.
+    kkt_residual : relative residual of the linearised active rows after the sensitivity solve
+        (inf when the KKT matrix is singular): small also without LICQ when the dependent
+        active rows are consistent.
     envelope_mismatch : largest difference of dJ*/dp by the envelope theorem and by the primal
         sensitivity, over the largest |dJ*/dp|: the two are independent routes.
     """
@@ -93,6 +99,7 @@ class SensitivityConditions:
     n_free_variables: int
     sigma_min: float
     sigma_max: float
+    rank_deficiency: int
     licq: bool
     kkt_residual: float
     envelope_mismatch: float
@@ -151,29 +158,29 @@ def _sides(value: np.ndarray, lower: np.ndarray, upper: np.ndarray, lam: np.ndar
     return np.abs(slack)
 
 
-def _extreme_singular_values(a: sp.csc_matrix) -> tuple[float, float]:
-    """(sigma_min, sigma_max) of a sparse matrix with at least as many columns as rows."""
+def _active_jacobian_rank(a: sp.csc_matrix) -> tuple[float, float, int]:
+    """(sigma_min, sigma_max, rank deficiency) of the active Jacobian (rows: constraints).
+
+    The singular values are those of the Gram matrix ``A A'`` (eigenvalues, square-rooted): all
+    of them for a small matrix, else the largest and the :data:`RANK_PROBE` smallest by
+    shift-invert Lanczos on ``A A' + eps I`` (a sparse factorisation; the small shift keeps it
+    factorisable when A is rank-deficient). The deficiency counts singular values below
+    ``LICQ_RCOND x sigma_max`` (of those examined: a lower bound for a large matrix).
+    """
     m = a.shape[0]
     if m == 0:
-        return float("inf"), float("inf")
+        return float("inf"), float("inf"), 0
     gram = (a @ a.T).tocsc()
-    if m > a.shape[1]:   # more active rows than free variables: rank-deficient
-        return 0.0, float(np.sqrt(max(_eig(gram, "LA"), 0.0)))
-    if m <= 400:
-        ev = np.linalg.eigvalsh(gram.toarray())
-        return float(np.sqrt(max(ev[0], 0.0))), float(np.sqrt(max(ev[-1], 0.0)))
-    big = _eig(gram, "LA")
-    try:
-        small = _eig(gram, "LM", sigma=0.0)   # shift-invert: a factorisation of the Gram matrix
-    except (RuntimeError, ValueError, spla.ArpackNoConvergence):
-        small = 0.0                          # singular (the factorisation failed)
-    return float(np.sqrt(max(small, 0.0))), float(np.sqrt(max(big, 0.0)))
-
-
-def _eig(m: sp.spmatrix, which: str, sigma: float | None = None) -> float:
-    vals = spla.eigsh(m, k=1, which=which, sigma=sigma, return_eigenvectors=False, tol=1e-10,
-                      v0=np.ones(m.shape[0]))
-    return float(vals[0])
+    if m <= 1500:
+        ev = np.sqrt(np.maximum(np.linalg.eigvalsh(gram.toarray()), 0.0))
+    else:
+        top = spla.eigsh(gram, k=1, which="LA", return_eigenvectors=False, tol=1e-8)
+        shift = -1e-14 * float(top[0])
+        low = spla.eigsh(gram, k=min(RANK_PROBE, m - 2), sigma=shift, which="LM", return_eigenvectors=False,
+                         tol=1e-10)
+        ev = np.sqrt(np.maximum(np.r_[low, top], 0.0))
+    smax = float(ev.max())
+    return float(ev.min()), smax, int(np.sum(ev < LICQ_RCOND * smax))
 
 
 def parametric_sensitivity(
@@ -214,7 +221,8 @@ def parametric_sensitivity(
     tiny = np.finfo(float).tiny
 
     def classify(slack, lam, mask):
-        r = np.abs(lam) / np.maximum(slack, tiny)
+        with np.errstate(over="ignore", divide="ignore"):
+            r = np.abs(lam) / np.maximum(slack, tiny)
         active = mask & (r >= 1.0)
         weak = mask & (r > 1.0 / DEGENERACY_RATIO) & (r < DEGENERACY_RATIO)
         return active, weak, r
@@ -249,18 +257,25 @@ def parametric_sensitivity(
     free = np.flatnonzero(~(fixed_w | act_w))
     a = jac[rows][:, free].tocsc()
     h = hess[free][:, free]
-    kkt = sp.bmat([[h, a.T], [a, None]], format="csc")
+    sig_min, sig_max, deficiency = _active_jacobian_rank(a)
+    # [H A'; A -delta I]: with LICQ, delta -> 0 is the exact KKT system; without it (dependent
+    # active rows, e.g. a path constraint at more nodes of a boundary arc than the arc has
+    # controls) the small delta picks the least-squares multipliers, and the residual of the
+    # active rows below tells whether the dependent rows are consistent
+    delta = KKT_REGULARISATION * max(sig_max, 1.0) ** 2
+    kkt = sp.bmat([[h, a.T], [a, -delta * sp.identity(rows.size)]], format="csc")
     rhs = -np.vstack([l_wp[free], g_p[rows]])
     dw = np.zeros((n_w, n_p))
     try:
-        sol = spla.splu(kkt).solve(rhs)
-        resid = float(np.linalg.norm(kkt @ sol - rhs) / max(np.linalg.norm(rhs), tiny))
-        if not np.isfinite(resid):
+        step = spla.splu(kkt).solve(rhs)
+        if not np.all(np.isfinite(step)):
             raise RuntimeError("non-finite solution")
-        dw[free] = sol[:free.size]
+        dw[free] = step[:free.size]
+        # the linearised active rows must hold: A dw + g_p = 0
+        resid = float(np.linalg.norm(a @ step[:free.size] + g_p[rows])
+                      / max(np.linalg.norm(g_p[rows]) + np.linalg.norm(l_wp[free]), tiny))
     except RuntimeError:   # SuperLU: "Factor is exactly singular"
         resid = float("inf")
-    sig_min, sig_max = _extreme_singular_values(a)
     kkt_gradient = scale * (f_w @ dw + f_p)
     big = max(float(np.max(np.abs(envelope))) if envelope.size else 0.0, tiny)
     mismatch = float(np.max(np.abs(kkt_gradient - envelope)) / big) if envelope.size else 0.0
@@ -284,7 +299,7 @@ def parametric_sensitivity(
         smallest_active_multiplier=float(act_mult.min()) if act_mult.size else float("inf"),
         smallest_inactive_slack=float(inact_slack.min()) if inact_slack.size else float("inf"),
         n_active_rows=int(rows.size), n_free_variables=int(free.size), sigma_min=sig_min, sigma_max=sig_max,
-        licq=bool(rows.size <= free.size and sig_min > LICQ_RCOND * sig_max),
+        rank_deficiency=deficiency, licq=bool(deficiency == 0),
         kkt_residual=resid, envelope_mismatch=mismatch)
     return ParametricSensitivity(
         names=tuple(tr.runtime_names), p=p.copy(), objective=float(solution.objective),
@@ -292,5 +307,5 @@ def parametric_sensitivity(
         values=MappingProxyType(values), gradients=MappingProxyType(gradients), conditions=cond, dw_dp=dw)
 
 
-__all__ = ["DEGENERACY_RATIO", "LICQ_RCOND", "InequalityRow", "ParametricSensitivity", "SensitivityConditions",
+__all__ = ["DEGENERACY_RATIO", "KKT_REGULARISATION", "LICQ_RCOND", "RANK_PROBE", "InequalityRow", "ParametricSensitivity", "SensitivityConditions",
            "parametric_sensitivity"]
