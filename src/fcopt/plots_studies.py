@@ -332,6 +332,28 @@ def plot_global_indices(glob, *, ax=None):
     return ax
 
 
+def plot_optimum_elasticities(result, *, ax=None, n: int = 15):
+    """Elasticities p/T* dT*/dp of the optimum (the ``n`` largest), with the central differences
+    of the re-optimisations as markers where they were checked."""
+    keys = [k for k in result.keys if k.elasticity != 0][:n]
+    ax = _axes(ax, figsize=(8.0, 0.42 * max(len(keys), 1) + 1.8))
+    y = np.arange(len(keys))[::-1]
+    e = np.array([k.elasticity for k in keys])
+    ax.barh(y, e, height=0.6, color=np.where(e >= 0, "tab:orange", "tab:blue"), label="dT*/dp (envelope + penalty)")
+    checked = [(yy, k) for yy, k in zip(y, keys, strict=True) if k.check is not None]
+    if checked:
+        ax.plot([k.check.dT_dp_central * k.value / result.nlp_measuring_time_s for _, k in checked],
+                [yy for yy, _ in checked], "kD", ms=5, label="central differences of re-optimisation")
+    ax.axvline(0.0, color="k", lw=1)
+    ax.set_yticks(y, [k.key for k in keys], fontsize="small")
+    ax.set_xlabel("elasticity of the optimal measuring time  p/T* · dT*/dp")
+    ax.set_title(f"{result.problem.name}: T* = {result.nlp_measuring_time_s:.3f} s (NLP), "
+                 f"{result.verified_measuring_time_s:.3f} s verified")
+    ax.grid(True, axis="x", alpha=0.3)
+    ax.legend(loc="lower right", fontsize="x-small")
+    return ax
+
+
 def save_sensitivity_plots(local, glob, out_dir: Path | str) -> list[Path]:
     """``tornado.png`` and ``tolerances.png`` (local), ``global.png`` (global); those present."""
     plt = _plt()
@@ -350,6 +372,6 @@ def save_sensitivity_plots(local, glob, out_dir: Path | str) -> list[Path]:
     return paths
 
 
-__all__ = ["FIGURE_LABELS", "MAX_SERIES", "plot_global_indices", "plot_sample_plane", "plot_sweep_heatmap", "plot_sweep_line",
+__all__ = ["FIGURE_LABELS", "MAX_SERIES", "plot_global_indices", "plot_optimum_elasticities", "plot_sample_plane", "plot_sweep_heatmap", "plot_sweep_line",
            "plot_sweep_scatter", "plot_sweep_series", "plot_tolerances", "plot_tornado", "save_sensitivity_plots",
            "save_sweep_plots"]

@@ -36,8 +36,14 @@ def sensitivity(
     constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="A constant control "
                                                               "voltage in V (default, without --profile: the "
                                                               "[baseline] voltage)")] = None,
+    optimal: Annotated[bool, typer.Option("--optimal", help="Sensitivity of the optimum instead: dT*/dp of the "
+                                          "optimal measuring time from the NLP's parametric sensitivity (envelope "
+                                          "theorem), checked by re-optimisation")] = False,
+    fd_keys: Annotated[int, typer.Option("--fd-keys", min=0, help="--optimal: keys (largest elasticities) checked "
+                                         "by central differences of warm-started re-optimisation")] = 5,
     keys: Annotated[Optional[list[str]], typer.Option("--keys", help="Coefficients to study, comma-separated or "
-                                                      "repeated (default: every key of [uncertainty])")] = None,
+                                                      "repeated (default: every key of [uncertainty]; with "
+                                                      "--optimal every NLP parameter)")] = None,
     multiples: Annotated[str, typer.Option("--multiples", help="Multiples of the standard uncertainty, each "
                                            "simulated both ways")] = "1,2,3",
     loss: Annotated[float, typer.Option("--loss", help="Share of the measuring time whose loss defines a "
@@ -59,13 +65,17 @@ def sensitivity(
     quiet: QuietOpt = False,
     json_: JsonOpt = False,
 ):
-    """Sensitivity of a fixed profile's measuring time to the rig coefficients.
+    """Sensitivity of a fixed profile's measuring time to the rig coefficients (or, with
+    --optimal, of the optimal measuring time).
 
     One at a time: T at +-1, 2, 3 standard uncertainties and each coefficient's tolerance (the
     smallest change each way that costs --loss of T), tornado plot, table sorted by tolerance.
     With --global: Sobol' or Morris indices over the [uncertainty] section or a fit's
     covariance (--params fitted.toml with its fit.json). Writes sensitivity.json,
     sensitivity.md, sensitivity.csv, cases.csv/.parquet, plots and study.sqlite (resumable).
+    With --optimal: dT*/dp of the verified optimum for every NLP parameter (envelope theorem,
+    strict complementarity and LICQ checked, central differences of re-optimisation for the
+    --fd-keys largest); writes sensitivity.json/.md/.csv, elasticities.png and optimum/.
     """
     from fcopt.plots_studies import save_sensitivity_plots
     from fcopt.results import provenance
@@ -77,6 +87,12 @@ def sensitivity(
 
     if profile is not None and constant_voltage is not None:
         raise OptionError("--profile and --constant-voltage: give one of them, not both")
+    if optimal:
+        if profile is not None or constant_voltage is not None:
+            raise OptionError("--optimal: the profile is the optimum's; drop --profile/--constant-voltage")
+        if global_ is not GlobalMethod.none:
+            raise OptionError("--optimal with --global: run the global study on a fixed profile (--profile)")
+        return _optimal(problem, set_, params, _split(keys) or None, fd_keys, out, quiet, json_)
     if not local and global_ is GlobalMethod.none:
         raise OptionError("--no-local without --global: nothing to do")
     try:
@@ -149,6 +165,75 @@ def sensitivity(
     tightest = local_result.by_tolerance()[0] if local_result and local_result.keys else None
     extra = f" tightest={tightest.key}" if tightest is not None else ""
     result_line(f"simulations={n_sim}{extra} results={folder}")
+
+
+def _optimal(problem: Path, set_, params, keys, fd_keys: int, out, quiet: bool, json_: bool) -> None:
+    """``--optimal``: dT*/dp of the verified optimum (:mod:`fcopt.studies.optimum`)."""
+    from fcopt.commands._common import Stages, claim_folder
+    from fcopt.errors import VerificationError
+    from fcopt.plots_studies import plot_optimum_elasticities
+    from fcopt.plots import _plt
+    from fcopt.results import provenance
+    from fcopt.studies.export import write_json_file, write_table_csv, write_text
+    from fcopt.studies.optimum import _resolve_keys, optimum_sensitivity
+
+    prob = load(problem, set_, params)
+    _resolve_keys(prob, keys)                     # a key that is no NLP parameter: exit 2 before any work
+    texts = {"baseline": "simulating the baseline", "best-constant": "searching the best constant voltage",
+             "collocation": "optimising (collocation)", "verify": "verifying the optimum by simulation"}
+    with claim_folder(out, "sensitivity-optimal", prob) as folder, Stages("sensitivity", quiet or json_) as stages:
+        def progress(stage: str, info: dict) -> None:
+            if stage == "ipopt":
+                return
+            text = info.get("message", "") if stage in ("sensitivity",) else texts.get(stage, stage)
+            stages.stage(text)
+
+        result = optimum_sensitivity(prob, keys=keys, fd_keys=fd_keys, progress=progress)
+        stages.stage("writing results")
+        opt = result.optimize_result
+        summary = {"command": "sensitivity", "mode": "optimal", **result.summary(),
+                   "provenance": provenance(prob, solver={"collocation": result.settings["collocation"],
+                                                          "tight_ipopt": result.settings["tight_ipopt"]},
+                                            discretisation=opt.solver.get("discretisation", {}),
+                                            wall_time_s=result.timing["total"])}
+
+        def write(tmp: Path) -> None:
+            write_json_file(tmp / "sensitivity.json", summary)
+            write_text(tmp / "sensitivity.md", f"# fcopt sensitivity --optimal {prob.name}\n\n{result.markdown()}\n")
+            write_table_csv(result.table(), tmp / "sensitivity.csv")
+            (tmp / "optimum").mkdir()
+            opt.write(tmp / "optimum", run=folder.name)
+            plt = _plt()
+            ax = plot_optimum_elasticities(result)
+            ax.figure.tight_layout()
+            ax.figure.savefig(tmp / "elasticities.png", dpi=120)
+            plt.close(ax.figure)
+
+        folder.commit(write)
+    if json_:
+        print_json(folder.path, "sensitivity.json")
+    elif not quiet:
+        c = result.conditions
+        table = Table(title=f"fcopt sensitivity --optimal {prob.name}: T* = {result.nlp_measuring_time_s:.4f} s (NLP), "
+                            f"{result.verified_measuring_time_s:.4f} s verified", title_justify="left")
+        for col in ("key", "value", "dT*/dp", "elasticity", "FD check"):
+            table.add_column(col, justify="left" if col in ("key", "FD check") else "right", no_wrap=col != "FD check")
+        for k in result.keys[:max(10, fd_keys)]:
+            ch = k.check
+            table.add_row(k.key, f"{k.value:.6g}", f"{k.dT_dp:.4g}", f"{k.elasticity:.4g}",
+                          "–" if ch is None else f"{'ok' if ch.agrees else 'DIFFERS'} ({100 * ch.error_T:.2f} %)"
+                          + (f": {ch.note}" if ch.note else ""))
+        table.caption = (f"strict complementarity {'holds' if c.strict_complementarity else 'fails'} "
+                         f"({c.n_weakly_active} weakly active), LICQ {'holds' if c.licq else 'fails'} (rank deficiency "
+                         f"{c.rank_deficiency}); all {len(result.keys)} keys and the conditions: sensitivity.md")
+        console.print(table)
+    if not json_:
+        top = result.keys[0] if result.keys else None
+        extra = f" largest={top.key} elasticity={top.elasticity:.4g}" if top is not None else ""
+        result_line(f"measuring_time_s={result.verified_measuring_time_s:.4f} checks_agree="
+                    f"{str(result.all_agree).lower()}{extra} results={folder.path}")
+    if not result.verified:
+        raise VerificationError(f"optimum not verified: {opt.verification.message} (results kept in {folder.path})")
 
 
 def register(app: typer.Typer) -> None:

@@ -7,11 +7,19 @@ coefficients and the initial state as its parameter vector ``p``, so its optimum
 1. The verified optimum (:func:`~fcopt.design.optimize.optimize_problem`) is solved again on
    its own mesh to a tight tolerance (:data:`TIGHT_IPOPT`), warm-started from itself.
 2. :func:`fcopt.ocp.sensitivity.parametric_sensitivity` gives ``dJ*/dp`` by the envelope
-   theorem (the multipliers of the parameters) and ``dT*/dp`` by the primal sensitivity of the
-   KKT system, with strict complementarity and LICQ checked. The objective is
-   ``J = -T + W``, ``W = dp_weight_s x`` the integral of ``(dp/dp_max)^2`` over the window: the
-   envelope theorem gives ``dJ*/dp``, which is ``-dT*/dp`` only up to ``dW*/dp``; the primal
-   sensitivity gives ``dT*/dp`` itself (and so ``dW*/dp = dJ*/dp + dT*/dp``).
+   theorem (the multipliers of the parameters) and the primal sensitivity ``dw*/dp`` of the
+   KKT system, with strict complementarity and LICQ checked. The objective is ``J = -T + W``,
+   ``W = dp_weight_s x`` the integral of ``(dp/dp_max)^2`` over the window, so
+
+       dT*/dp = -dJ*/dp + dW*/dp
+
+   with ``dJ*/dp`` from the envelope theorem (exact for the NLP) and the penalty's ``dW*/dp``
+   (``W* ~ 3e-4 s`` on prototype-116) from the primal sensitivity. The primal sensitivity alone
+   (``dT_dp_kkt``) is reported too: where weakly active inequalities and a dependent active row
+   leave the active set of the KKT system uncertain, its ``dw*/dp`` errs along directions that
+   change T and J alike; the penalty's small gradient makes that error small in ``dW*/dp``
+   (on prototype-116 the pure primal dT*/dp is off by up to 12 % of the central differences,
+   the combination by at most 1 % for the five largest).
 3. A problem key reaches ``p`` directly (its own entry) and through the initial state, the
    steady state of the held piston, which depends on most coefficients: ``dp/dkey`` is a
    central difference of that map (:data:`MAP_STEP`, a root solve per side, no
@@ -95,8 +103,8 @@ class DifferenceCheck:
     status : IPOPT's status of each re-solve; ``iterations`` their iterations.
     dT_dp_central, dT_dp_forward, dT_dp_backward : difference quotients of T* (per key unit).
     dJ_dp_central : central difference of J*.
-    error_T, error_J : relative differences of the primal-sensitivity dT*/dp and of the
-        envelope-theorem dJ*/dp from the central differences.
+    error_T, error_J : relative differences of the reported dT*/dp and of the envelope-theorem
+        dJ*/dp from the central differences; ``error_T_kkt`` of the primal sensitivity alone.
     agrees : ``error_T <= AGREEMENT`` and ``error_J <= AGREEMENT``.
     note : why not (empty when it agrees).
     wall_time_s : both re-solves.
@@ -113,6 +121,7 @@ class DifferenceCheck:
     dJ_dp_central: float
     error_T: float
     error_J: float
+    error_T_kkt: float
     agrees: bool
     note: str
     wall_time_s: float
@@ -128,11 +137,10 @@ class OptimumKeySensitivity:
     Attributes
     ----------
     key, value : the problem key and its value.
-    dT_dp : dT*/dp of the NLP's measuring time, by the primal sensitivity (s per key unit).
-    dJ_dp : dJ*/dp of the NLP objective, by the envelope theorem (lam_p); ``-dJ_dp`` is what the
-        envelope theorem alone says of T (exact for the objective, off by the penalty's dW*/dp).
-    dJ_dp_kkt : dJ*/dp through the primal sensitivity (a cross-check of ``dJ_dp``).
-    dW_dp : dW*/dp of the penalty, ``dJ_dp + dT_dp``.
+    dT_dp : dT*/dp of the NLP's measuring time (s per key unit): ``-dJ_dp + dW_dp``.
+    dJ_dp : dJ*/dp of the NLP objective, by the envelope theorem (lam_p).
+    dW_dp : dW*/dp of the penalty through the primal sensitivity (``dJ_dp_kkt + dT_dp_kkt``).
+    dT_dp_kkt, dJ_dp_kkt : dT*/dp and dJ*/dp through the primal sensitivity alone.
     elasticity : ``value / T* x dT_dp`` (relative change of T* per relative change of the key).
     elasticity_envelope : ``-value / T* x dJ_dp``.
     via_initial_state : share of ``dT_dp`` that comes through the initial state.
@@ -145,8 +153,9 @@ class OptimumKeySensitivity:
     value: float
     dT_dp: float
     dJ_dp: float
-    dJ_dp_kkt: float
     dW_dp: float
+    dT_dp_kkt: float
+    dJ_dp_kkt: float
     elasticity: float
     elasticity_envelope: float
     via_initial_state: float
@@ -177,6 +186,7 @@ class OptimumSensitivity:
     nlp_gradient : dT*/dp and dJ*/dp by NLP parameter name (the initial state included).
     optimum : the optimisation's summary (``OptimizeResult.summary()``).
     settings : steps, tolerances, IPOPT options; ``timing`` in s.
+    optimize_result : the :class:`~fcopt.design.optimize.OptimizeResult` itself.
     """
 
     problem: Problem
@@ -193,6 +203,7 @@ class OptimumSensitivity:
     optimum: dict
     settings: dict
     timing: dict
+    optimize_result: object = None
 
     @property
     def checked(self) -> tuple[OptimumKeySensitivity, ...]:
@@ -233,12 +244,13 @@ class OptimumSensitivity:
             c = k.check
             rows.append({"key": k.key, "value": k.value, "dT_dp": k.dT_dp, "elasticity": k.elasticity,
                          "dJ_dp_envelope": k.dJ_dp, "elasticity_envelope": k.elasticity_envelope,
-                         "dW_dp": k.dW_dp, "via_initial_state": k.via_initial_state,
+                         "dW_dp": k.dW_dp, "dT_dp_kkt": k.dT_dp_kkt, "via_initial_state": k.via_initial_state,
                          "standard_uncertainty": k.standard_uncertainty, "dT_per_u_s": k.dT_per_u_s,
                          "fd_dT_dp": None if c is None else c.dT_dp_central,
                          "fd_dJ_dp": None if c is None else c.dJ_dp_central,
                          "fd_error_T": None if c is None else c.error_T,
                          "fd_error_J": None if c is None else c.error_J,
+                         "fd_error_T_kkt": None if c is None else c.error_T_kkt,
                          "fd_agrees": None if c is None else c.agrees, "fd_note": None if c is None else c.note})
         return rows
 
@@ -259,7 +271,8 @@ class OptimumSensitivity:
         for k in self.keys:
             ch = k.check
             fd = ("–" if ch is None else
-                  f"{'✓' if ch.agrees else '✗'} dT {100 * ch.error_T:.2f} %, dJ {100 * ch.error_J:.2f} %"
+                  f"{'✓' if ch.agrees else '✗'} dT {100 * ch.error_T:.2f} %, dJ {100 * ch.error_J:.2f} % "
+                  f"(KKT alone: dT {100 * ch.error_T_kkt:.1f} %)"
                   + (f" ({ch.note})" if ch.note else ""))
             per_u = f"{k.dT_per_u_s:.4g}" if math.isfinite(k.dT_per_u_s) else "–"
             lines.append(f"| {k.key} | {k.value:.6g} | {k.dT_dp:.5g} | {k.elasticity:.4g} | "
@@ -336,8 +349,8 @@ def _rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b != 0 else (0.0 if a == 0 else math.inf)
 
 
-def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: float, t0: float,
-           conditions) -> DifferenceCheck:
+def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: float, dT_kkt: float,
+           t0: float, conditions) -> DifferenceCheck:
     """Central differences of T* and J* by re-optimisation from ``sol`` at value -+ h."""
     h = FD_STEP * abs(value) if value != 0 else FD_STEP
     start = time.perf_counter()
@@ -370,7 +383,7 @@ def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: 
         step=h, measuring_time_s=(t_lo, t_hi), objective=(lo.objective, hi.objective),
         status=(lo.stats.status, hi.stats.status), iterations=(lo.stats.iterations, hi.stats.iterations),
         dT_dp_central=central, dT_dp_forward=fwd, dT_dp_backward=bwd, dJ_dp_central=dj, error_T=err_t,
-        error_J=err_j, agrees=bool(ok), note=note, wall_time_s=time.perf_counter() - start)
+        error_J=err_j, error_T_kkt=_rel(dT_kkt, central), agrees=bool(ok), note=note, wall_time_s=time.perf_counter() - start)
 
 
 def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, fd_keys: int = FD_KEYS,
@@ -421,13 +434,15 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
     for key in key_list:
         value = float(problem.get(key))
         dp = pmap.derivative(key, value)
-        dT, dJ, dJk = float(g_t @ dp), float(g_j @ dp), float(g_jk @ dp)
-        via_x0 = float(g_t[n_plant:] @ dp[n_plant:])
+        dTk, dJ, dJk = float(g_t @ dp), float(g_j @ dp), float(g_jk @ dp)
+        dW = dJk + dTk
+        dT = -dJ + dW
+        via_x0 = float((g_jk[n_plant:] + g_t[n_plant:] - g_j[n_plant:]) @ dp[n_plant:])
         try:
             u = float(problem.uncertainty.get(key).value(problem))
         except KeyError:
             u = math.nan
-        rows.append(dict(key=key, value=value, dT_dp=dT, dJ_dp=dJ, dJ_dp_kkt=dJk, dW_dp=dJ + dT,
+        rows.append(dict(key=key, value=value, dT_dp=dT, dJ_dp=dJ, dW_dp=dW, dT_dp_kkt=dTk, dJ_dp_kkt=dJk,
                          elasticity=value / t0 * dT, elasticity_envelope=-value / t0 * dJ,
                          via_initial_state=via_x0 / dT if dT != 0 else 0.0, standard_uncertainty=u,
                          dT_per_u_s=dT * u))
@@ -438,7 +453,8 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
         check = None
         if i < fd_keys and r["elasticity"] != 0:
             say("sensitivity", {"message": f"finite-difference check {i + 1}/{min(fd_keys, len(rows))}: {r['key']}"})
-            check = _check(mt, pmap, sol, r["key"], r["value"], r["dT_dp"], r["dJ_dp"], t0, ps.conditions)
+            check = _check(mt, pmap, sol, r["key"], r["value"], r["dT_dp"], r["dJ_dp"], r["dT_dp_kkt"], t0,
+                           ps.conditions)
         out.append(OptimumKeySensitivity(**r, check=check))
     t_fd = time.perf_counter() - t_start - t_opt - t_tight - t_sens - t_chain
     settings = {"tight_ipopt": {**mt.ipopt_options}, "map_step": MAP_STEP, "fd_step": FD_STEP, "fd_keys": fd_keys,
@@ -450,10 +466,12 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
         nlp_measuring_time_s=t0, nlp_measuring_time_default_tol_s=float(session.sol.durations[2]),
         nlp_objective=float(sol.objective), penalty_s=float(sol.objective) + t0, conditions=ps.conditions,
         keys=tuple(out), excluded=excluded,
-        nlp_gradient={n: {"dT_dp": float(a), "dJ_dp": float(b)} for n, a, b in zip(ps.names, g_t, g_j, strict=True)},
+        nlp_gradient={n: {"dT_dp": float(-b + c + a), "dJ_dp": float(b), "dT_dp_kkt": float(a), "dJ_dp_kkt": float(c)}
+                      for n, a, b, c in zip(ps.names, g_t, g_j, g_jk, strict=True)},
         optimum=res.summary(), settings=settings,
         timing={"optimize": t_opt, "tight_resolve": t_tight, "kkt": t_sens, "chain_rule": t_chain,
-                "fd_checks": t_fd, "total": time.perf_counter() - t_start})
+                "fd_checks": t_fd, "total": time.perf_counter() - t_start},
+        optimize_result=res)
 
 
 __all__ = ["AGREEMENT", "FD_KEYS", "FD_STEP", "MAP_STEP", "TIGHT_IPOPT", "DifferenceCheck", "OptimumKeySensitivity",
