@@ -386,7 +386,7 @@ def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: 
         error_J=err_j, error_T_kkt=_rel(dT_kkt, central), agrees=bool(ok), note=note, wall_time_s=time.perf_counter() - start)
 
 
-def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, fd_keys: int = FD_KEYS,
+def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, fd_keys: int | Sequence[str] = FD_KEYS,
                         options: dict | None = None, progress: Callable[[str, dict], None] | None = None,
                         optimum=None) -> OptimumSensitivity:
     """dT*/dp of the verified optimum for every rig coefficient that is an NLP parameter.
@@ -395,7 +395,8 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
     ----------
     problem : the problem.
     keys : the coefficients (default: every NLP parameter, :func:`nlp_parameter_keys`).
-    fd_keys : how many of the largest |elasticities| to check by re-optimisation (0: none).
+    fd_keys : how many of the largest |elasticities| to check by re-optimisation (0: none), or
+        the keys to check.
     options : collocation options (as ``fcopt optimize``).
     progress : callback(stage, info), as :func:`optimize_problem`'s.
     optimum : an :class:`~fcopt.design.optimize.OptimizeResult` by collocation to reuse.
@@ -405,6 +406,10 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
     from fcopt.ocp.sensitivity import parametric_sensitivity
 
     key_list, excluded = _resolve_keys(problem, keys)
+    if not isinstance(fd_keys, int):
+        unknown = [k for k in fd_keys if k not in key_list]
+        if unknown:
+            raise InputError(f"fd_keys: {unknown[0]} is not among the keys studied")
     say = progress or (lambda stage, info: None)
     t_start = time.perf_counter()
     res = optimum if optimum is not None else optimize_problem(problem, method="collocation", progress=say,
@@ -448,16 +453,21 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
                          dT_per_u_s=dT * u))
     rows.sort(key=lambda r: -abs(r["elasticity"]))
     t_chain = time.perf_counter() - t_start - t_opt - t_tight - t_sens
+    if isinstance(fd_keys, int):
+        to_check = [r["key"] for r in rows if r["elasticity"] != 0][:fd_keys]
+    else:
+        to_check = list(fd_keys)
     out = []
-    for i, r in enumerate(rows):
+    for r in rows:
         check = None
-        if i < fd_keys and r["elasticity"] != 0:
-            say("sensitivity", {"message": f"finite-difference check {i + 1}/{min(fd_keys, len(rows))}: {r['key']}"})
+        if r["key"] in to_check:
+            say("sensitivity", {"message": f"finite-difference check {to_check.index(r['key']) + 1}/{len(to_check)}: "
+                                           f"{r['key']}"})
             check = _check(mt, pmap, sol, r["key"], r["value"], r["dT_dp"], r["dJ_dp"], r["dT_dp_kkt"], t0,
                            ps.conditions)
         out.append(OptimumKeySensitivity(**r, check=check))
     t_fd = time.perf_counter() - t_start - t_opt - t_tight - t_sens - t_chain
-    settings = {"tight_ipopt": {**mt.ipopt_options}, "map_step": MAP_STEP, "fd_step": FD_STEP, "fd_keys": fd_keys,
+    settings = {"tight_ipopt": {**mt.ipopt_options}, "map_step": MAP_STEP, "fd_step": FD_STEP, "fd_keys": to_check,
                 "agreement": AGREEMENT, "collocation": base.settings.to_dict(),
                 "intervals": [ph.n_intervals for ph in mt.ocp.phases], "n_variables": mt.nlp.n_variables,
                 "n_constraints": mt.nlp.n_constraints, "tight_iterations": sol.stats.iterations}
