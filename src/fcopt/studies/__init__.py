@@ -17,6 +17,7 @@ from fcopt.studies.cases import Case, case_key  # noqa: E402
 from fcopt.studies.engine import CaseResult, StudyEngine, StudyProgress, StudyResult  # noqa: E402
 from fcopt.studies.sensitivity import (GlobalSensitivity, KeySensitivity, LocalSensitivity,  # noqa: E402
                                        global_sensitivity, local_sensitivity)
+from fcopt.studies.optimum import OptimumSensitivity, nlp_parameter_keys, optimum_sensitivity  # noqa: E402
 from fcopt.studies.store import StudyStore  # noqa: E402
 from fcopt.studies.sweep import SweepDesign, SweepResult, make_design, run_sweep  # noqa: E402
 from fcopt.studies.tasks import (FunctionTask, OptimizeTask, SimulateTask, TaskOutput, make_task,  # noqa: E402
@@ -24,6 +25,6 @@ from fcopt.studies.tasks import (FunctionTask, OptimizeTask, SimulateTask, TaskO
 from fcopt.studies.uncertainty import uncertain_inputs, with_fit_uncertainty  # noqa: E402
 
 __all__ += ["Case", "CaseResult", "FunctionTask", "GlobalSensitivity", "KeySensitivity", "LocalSensitivity",
-            "OptimizeTask", "SimulateTask", "StudyEngine", "StudyProgress", "StudyResult", "StudyStore",
+            "OptimizeTask", "OptimumSensitivity", "SimulateTask", "StudyEngine", "StudyProgress", "StudyResult", "StudyStore",
             "SweepDesign", "SweepResult", "TaskOutput", "case_key", "global_sensitivity", "local_sensitivity",
-            "make_design", "make_task", "register_task", "run_sweep", "uncertain_inputs", "with_fit_uncertainty"]
+            "make_design", "make_task", "nlp_parameter_keys", "optimum_sensitivity", "register_task", "run_sweep", "uncertain_inputs", "with_fit_uncertainty"]

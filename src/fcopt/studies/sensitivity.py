@@ -11,8 +11,8 @@
   keys are sampled jointly and get one index per group.
 
 The sensitivity of the optimum itself (dT*/dp from the NLP's parametric sensitivity by the
-envelope theorem) needs the optimiser's multipliers and is not here yet; it will be a third
-function beside these two, returning one :class:`KeySensitivity` per NLP parameter.
+envelope theorem, the profile re-optimised for every rig) is
+:func:`fcopt.studies.optimum.optimum_sensitivity`.
 """
 
 from __future__ import annotations
