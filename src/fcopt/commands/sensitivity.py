@@ -205,7 +205,6 @@ def _optimal(problem: Path, set_, params, keys, fd_keys: int, out, quiet: bool, 
             opt.write(tmp / "optimum", run=folder.name)
             plt = _plt()
             ax = plot_optimum_elasticities(result)
-            ax.figure.tight_layout()
             ax.figure.savefig(tmp / "elasticities.png", dpi=120)
             plt.close(ax.figure)
 
