@@ -276,7 +276,7 @@ class OptimumSensitivity:
                   + (f" ({ch.note})" if ch.note else ""))
             per_u = f"{k.dT_per_u_s:.4g}" if math.isfinite(k.dT_per_u_s) else "–"
             lines.append(f"| {k.key} | {k.value:.6g} | {k.dT_dp:.5g} | {k.elasticity:.4g} | "
-                         f"{k.elasticity_envelope:.4g} | {100 * k.via_initial_state:.0f} % | {per_u} | {fd} |")
+                         f"{k.elasticity_envelope:.4g} | {round(100 * k.via_initial_state) + 0} % | {per_u} | {fd} |")
         lines += ["", "Conditions at the solution:", "",
                   f"- strict complementarity: {'holds' if c.strict_complementarity else 'fails'} "
                   f"({c.n_active} of {c.n_inequality} inequalities active, {c.n_weakly_active} weakly active; "
