@@ -112,6 +112,27 @@ def test_measuring_run_duration_sensitivity_against_resolves(form: str) -> None:
     assert not ps.conditions.licq and ps.conditions.rank_deficiency > 0
 
 
+def test_bang_bang_kink_is_flagged_and_the_envelope_is_analytic() -> None:
+    """Minimum-time double integrator from (x0, v0) = (-4, 0): t_f = -v0 + 2 sqrt(v0^2/2 - x0),
+    so dt_f/dx0 = -0.5 and dt_f/dv0 = -1. The discrete switch sits on a mesh point and cannot
+    move off it: one active row too many (LICQ fails), one-sided differences in v0 of -0.95 and
+    -1.05. The envelope gives the analytic values; the primal sensitivity is off and the
+    conditions say so (the linearised active rows cannot all hold)."""
+    from test_ocp import double_integrator
+
+    pb = double_integrator(20).build()
+    sol = pb.solve(x0=[-4.0, 0.0])
+    ps = parametric_sensitivity(pb, sol, {"t_f": lambda s: s.duration("move")})
+    np.testing.assert_allclose(ps.objective_gradient, [-0.5, -1.0], atol=1e-5)
+    c = ps.conditions
+    assert not c.licq and c.n_active_rows > c.n_free_variables
+    assert c.kkt_residual > 1e-3 and c.envelope_mismatch > 1e-2 and not c.ok
+    h = 1e-4
+    t = [pb.solve(x0=[-4.0, s * h], guess=sol).durations[0] for s in (-1, 1)]
+    forward, backward = (t[1] - sol.durations[0]) / h, (sol.durations[0] - t[0]) / h
+    assert forward - backward > 0.05          # a kink, not rounding (measured 0.0999)
+
+
 def test_quantities_must_be_scalar_and_lam_p_present() -> None:
     pb = lq(4).build()
     sol = pb.solve(x0=[1.0])

@@ -29,6 +29,7 @@ from fcopt.ocp.refine import (
     refine,
     split_intervals,
 )
+from fcopt.ocp.sensitivity import ParametricSensitivity, SensitivityConditions, parametric_sensitivity
 from fcopt.ocp.solution import (
     ConstraintLabel,
     ConstraintRow,
@@ -61,6 +62,7 @@ __all__ = [
     "LINEAR_SOLVERS",
     "MeshError",
     "Parameter",
+    "ParametricSensitivity",
     "PathConstraint",
     "Phase",
     "PhaseSolution",
@@ -68,6 +70,7 @@ __all__ = [
     "RefinementResult",
     "RefinementStep",
     "RuntimeParameter",
+    "SensitivityConditions",
     "Solution",
     "SolverStats",
     "State",
@@ -77,6 +80,7 @@ __all__ = [
     "collocation",
     "collocation_points",
     "mesh_errors",
+    "parametric_sensitivity",
     "refine",
     "split_intervals",
 ]
