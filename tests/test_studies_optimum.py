@@ -40,8 +40,9 @@ def _nlp_fingerprint(mt, w, p):
 
 def test_nlp_parameter_keys_change_only_the_parameter_vector(problem_116):
     """For every key called an NLP parameter, the NLP built for a changed value is the nominal
-    NLP: the same objective and constraints at the same (w, p), the same bounds. A key read as a
-    constant too (the piston diameter: the leak budget's area) changes them, so the check can fail."""
+    NLP: the same objective and constraints at the same (w, p) and the same bounds, except the
+    bounds of the variables a bound key declares. The flow, read as a constant too (the
+    valve-shut bound), changes more, so the check can fail."""
     keys, excluded = nlp_parameter_keys(problem_116)
     assert set(keys) | set(excluded) == set(PARAMETER_KEYS) and not set(keys) & set(excluded)
     settings = CollocationSettings()
@@ -50,12 +51,23 @@ def test_nlp_parameter_keys_change_only_the_parameter_vector(problem_116):
     rng = np.random.default_rng(0)
     w = rng.uniform(-0.5, 1.5, base.nlp.n_variables)
     p = base.nlp.parameter_vector(x0=np.zeros(base.plant.nx))
-    ref = _nlp_fingerprint(base, w, p)
-    for key in [*keys, "cylinder.diameter_m"]:
+    f0, g0, lbx0, ubx0, lbg0, ubg0 = _nlp_fingerprint(base, w, p)
+    v = base.nlp.variables
+    for key in [*keys, "flow.flow_m3_per_h"]:
         other = MeasuringTimeOCP(_changed(problem_116, key), settings, base.meshes, plant=base.plant)
-        same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(ref, _nlp_fingerprint(other, w, p),
-                                                                         strict=True))
-        assert same == (key != "cylinder.diameter_m"), key
+        f, g, lbx, ubx, lbg, ubg = _nlp_fingerprint(other, w, p)
+        functions = np.array_equal(f, f0, equal_nan=True) and np.array_equal(g, g0, equal_nan=True)
+        rows = np.array_equal(lbg, lbg0) and np.array_equal(ubg, ubg0)
+        declared = MeasuringTimeOCP.BOUND_KEYS.get(key)
+        mask = ((v.name == declared[0]) & (v.component == declared[1]) if declared
+                else np.zeros(v.name.size, bool))
+        changed = (lbx != lbx0) | (ubx != ubx0)
+        if key == "flow.flow_m3_per_h":
+            assert not (functions and rows and not changed.any()), key
+        else:
+            assert functions and rows, key
+            assert not np.any(changed & ~mask), key
+            assert changed.any() == bool(declared), key
 
 
 @pytest.fixture(scope="module")
@@ -103,12 +115,12 @@ def test_conditions_are_reported(optimum_116):
     # the primal sensitivity's dJ*/dp agrees with the envelope theorem (measured 0.05 %)
     assert c.envelope_mismatch < 0.01
     md = optimum_116.markdown()
-    assert "strict complementarity" in md and "LICQ" in md and "cylinder.diameter_m" in md
+    assert "strict complementarity" in md and "LICQ" in md and "flow.flow_m3_per_h" in md
 
 
 def test_keys_that_are_not_nlp_parameters_are_refused(problem_116):
     with pytest.raises(InputError, match="not an NLP parameter"):
-        optimum_sensitivity(problem_116, keys=["cylinder.diameter_m"])
+        optimum_sensitivity(problem_116, keys=["gas.inlet_pressure_pa"])
     with pytest.raises(InputError, match="not a coefficient of the plant model"):
         optimum_sensitivity(problem_116, keys=["limits.dp_max_pa"])
     with pytest.raises(InputError, match="not among the keys"):
@@ -116,7 +128,7 @@ def test_keys_that_are_not_nlp_parameters_are_refused(problem_116):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--keys", "cylinder.stroke_m"], "not an NLP parameter"),
+    (["--keys", "flow.flow_m3_per_h"], "not an NLP parameter"),
     (["--profile", "p.csv"], "drop --profile"),
     (["--global", "morris"], "fixed profile"),
 ])

@@ -222,11 +222,20 @@ class MeasuringTimeOCP:
     """
 
     #: Rig coefficients of the plant's parameter vector that this class also reads as constants
-    #: (state bounds, the leak budget's piston area, the valve-shut bound): a change of one of
-    #: them changes more than the NLP parameters. ``tests/test_studies_optimum.py`` checks that
-    #: every other parameter key enters the NLP through its parameter vector only.
-    PROBLEM_CONSTANT_KEYS: tuple[str, ...] = ("cylinder.diameter_m", "cylinder.stroke_m", "cylinder.dead_length_m",
-                                              "check_valve.area_m2", "check_valve.zeta", "flow.flow_m3_per_h")
+    #: (the nominal flow sets the valve-shut bound and, in the default mesh, the interval count):
+    #: a change of one of them changes more than the NLP parameters.
+    PROBLEM_CONSTANT_KEYS: tuple[str, ...] = ("flow.flow_m3_per_h",)
+    #: Rig coefficients that this class also uses for variable bounds, and nothing else: the
+    #: (kind, name) of the variables they bound (the stroke and dead length the piston
+    #: position's, the valve's area and zeta the valve-shut bound on its plate). Where those
+    #: bounds are inactive at an optimum, the key moves it through the parameter vector alone.
+    #: ``tests/test_studies_optimum.py`` checks both lists: every other parameter key enters the
+    #: NLP through its parameter vector only (on a given mesh: the default mesh's interval count
+    #: also reads the diameter).
+    BOUND_KEYS: dict[str, tuple[str, str]] = {"cylinder.stroke_m": ("state", "s"),
+                                              "cylinder.dead_length_m": ("state", "s"),
+                                              "check_valve.area_m2": ("state", "valve"),
+                                              "check_valve.zeta": ("state", "valve")}
 
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
                  relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
@@ -409,12 +418,16 @@ class MeasuringTimeOCP:
                 lambda s: (s.final("measure")[i_q] - s.initial("measure")[i_q]) / s.duration("measure")
                 - s.parameter("meter_mean")))
         if lim.max_leak_fraction < 1.0:
-            area = np.pi / 4.0 * problem.cylinder.diameter_m ** 2
+            from fcopt.plant import PARAMETER_KEYS
+
+            i_d = PARAMETER_KEYS.index("cylinder.diameter_m")
             budget = settings.validity_share * lim.max_leak_fraction
 
             def leak_margin(s):
                 # leaked volume against the budget's share of the swept volume, both over the
-                # nominal volume flow (s): |V_leak| <= budget x A x (s_end - s_start)
+                # nominal volume flow (s): |V_leak| <= budget x A x (s_end - s_start); the area
+                # from the parameter vector, so that the diameter stays an NLP parameter
+                area = np.pi / 4.0 * s.p[i_d] ** 2
                 v_n = _PlantSymbols.volume_flow_nominal(s.p[:n_p])
                 leaked = s.final("measure")[i_l] - s.initial("measure")[i_l]
                 swept = area * (s.final("measure")[i_s] - s.initial("measure")[i_s]) / v_n

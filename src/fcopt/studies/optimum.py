@@ -28,9 +28,9 @@ coefficients and the initial state as its parameter vector ``p``, so its optimum
    re-optimisations check both derivatives (:data:`FD_STEP`, agreement within
    :data:`AGREEMENT`, or the reason why not).
 
-Only keys that enter the NLP through ``p`` alone are NLP parameters (:func:`nlp_parameter_keys`);
-the others (the build's reference state, geometry that also sets bounds) are listed with the
-reason. The derivatives are of the NLP's T* on its coarse optimisation grid; the verified
+Only keys that enter the NLP through ``p`` alone are NLP parameters (:func:`nlp_parameter_keys`):
+not the build's reference state, and keys that also set variable bounds only where those bounds
+are inactive at the optimum; the others are listed with the reason. The derivatives are of the NLP's T* on its coarse optimisation grid; the verified
 measuring time (simulation on the problem's grid) differs from it by the verification's spread.
 """
 
@@ -72,7 +72,9 @@ def nlp_parameter_keys(problem: Problem | None = None) -> tuple[tuple[str, ...],
     own entry and the initial state): the plant build must not read it as a constant
     (:data:`fcopt.studies.tasks.BUILD_REFERENCE_KEYS`) and neither may the measuring-time NLP
     (:attr:`MeasuringTimeOCP.PROBLEM_CONSTANT_KEYS
-    <fcopt.design.collocation.MeasuringTimeOCP.PROBLEM_CONSTANT_KEYS>`).
+    <fcopt.design.collocation.MeasuringTimeOCP.PROBLEM_CONSTANT_KEYS>`). Keys that also set
+    variable bounds (:attr:`~fcopt.design.collocation.MeasuringTimeOCP.BOUND_KEYS`) are listed
+    here; :func:`optimum_sensitivity` keeps them only where those bounds are inactive.
     """
     from fcopt.design.collocation import MeasuringTimeOCP
     from fcopt.plant import PARAMETER_KEYS
@@ -84,11 +86,27 @@ def nlp_parameter_keys(problem: Problem | None = None) -> tuple[tuple[str, ...],
             excluded[k] = ("the plant build also reads it (the scaling of the states, the real-gas start and the "
                            "nozzle throat are set at the nominal supply state and flow)")
         elif k in MeasuringTimeOCP.PROBLEM_CONSTANT_KEYS:
-            excluded[k] = ("the measuring-time NLP also reads it as a constant (state bounds, the leak budget's piston "
-                           "area or the valve-shut bound)")
+            excluded[k] = "the measuring-time NLP also reads it as a constant"
         else:
             keys.append(k)
     return tuple(keys), excluded
+
+
+def _active_bound(sol, kind: str, name: str) -> str:
+    """Why the bounds of the variables (kind, name) are not inactive at ``sol`` ("" if they are)."""
+    from fcopt.ocp.sensitivity import DEGENERACY_RATIO
+
+    v = sol.variables
+    sel = (v.name == kind) & (v.component == name) & (v.lower < v.upper)
+    x, lam = sol.x[sel], sol.lam_x[sel]
+    slack = np.minimum(x - v.lower[sel], v.upper[sel] - x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.isfinite(slack), np.abs(lam) / np.maximum(slack, np.finfo(float).tiny), 0.0)
+    n = int(np.sum(r > 1.0 / DEGENERACY_RATIO))
+    if n == 0:
+        return ""
+    return (f"it also sets the bounds of {kind} {name}, active or weakly active at {n} node(s) of the optimum "
+            f"(a change of the bound moves T* too)")
 
 
 @dataclass(frozen=True)
@@ -427,6 +445,15 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
     if not sol.stats.success:
         raise InputError(f"{problem.name}: the tight re-solve of the optimum failed ({sol.stats.status})")
     t_tight = time.perf_counter() - t_start - t_opt
+    for key in [k for k in key_list if k in MeasuringTimeOCP.BOUND_KEYS]:
+        why = _active_bound(sol, *MeasuringTimeOCP.BOUND_KEYS[key])
+        if why:
+            key_list.remove(key)
+            excluded[key] = why
+    if not isinstance(fd_keys, int):
+        dropped = [k for k in fd_keys if k not in key_list]
+        if dropped:
+            raise InputError(f"fd_keys: {dropped[0]} is not an NLP parameter at this optimum: {excluded[dropped[0]]}")
     say("sensitivity", {"message": "parametric sensitivity (KKT system, active-set checks)"})
     ps = parametric_sensitivity(mt.nlp, sol, {"T": lambda s: s.duration("measure")})
     t0 = float(sol.durations[2])
