@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcopt.errors import InputError, ProblemFileError
+from fcopt.errors import InputError, ProblemFileError, SolverError
 from fcopt.problem import Problem
 
 #: IPOPT options of the tight re-solves: tol 1e-9 resolves T* to ~1e-8 s (the default 1e-6 leaves
@@ -375,7 +375,14 @@ def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: 
     start = time.perf_counter()
     res = []
     for s in (-1, +1):
-        params, x0 = pmap.vector(key, value + s * h)
+        try:
+            params, x0 = pmap.vector(key, value + s * h)
+        except ProblemFileError as exc:   # the end of the key's valid range or a cross-check
+            nan = math.nan
+            return DifferenceCheck(step=h, measuring_time_s=(nan, nan), objective=(nan, nan), status=("", ""),
+                                   iterations=(0, 0), dT_dp_central=nan, dT_dp_forward=nan, dT_dp_backward=nan,
+                                   dJ_dp_central=nan, error_T=nan, error_J=nan, error_T_kkt=nan, agrees=False,
+                                   note=f"no central difference: {exc}", wall_time_s=time.perf_counter() - start)
         res.append(mt.nlp.solve(params=params, x0=x0, guess=sol))
     lo, hi = res
     t_lo, t_hi = lo.durations[2], hi.durations[2]
@@ -402,11 +409,12 @@ def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: 
         step=h, measuring_time_s=(t_lo, t_hi), objective=(lo.objective, hi.objective),
         status=(lo.stats.status, hi.stats.status), iterations=(lo.stats.iterations, hi.stats.iterations),
         dT_dp_central=central, dT_dp_forward=fwd, dT_dp_backward=bwd, dJ_dp_central=dj, error_T=err_t,
-        error_J=err_j, error_T_kkt=_rel(dT_kkt, central), agrees=bool(ok), note=note, wall_time_s=time.perf_counter() - start)
+        error_J=err_j, error_T_kkt=_rel(dT_kkt, central), agrees=bool(ok), note=note,
+        wall_time_s=time.perf_counter() - start)
 
 
-def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, fd_keys: int | Sequence[str] = FD_KEYS,
-                        options: dict | None = None, progress: Callable[[str, dict], None] | None = None,
+def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None,
+                        fd_keys: int | Sequence[str] = FD_KEYS, options: dict | None = None, progress: Callable[[str, dict], None] | None = None,
                         optimum=None) -> OptimumSensitivity:
     """dT*/dp of the verified optimum for every rig coefficient that is an NLP parameter.
 
@@ -444,7 +452,8 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None, 
     params, x0 = pmap.vector()
     sol = mt.nlp.solve(params=params, x0=x0, guess=session.sol)
     if not sol.stats.success:
-        raise InputError(f"{problem.name}: the tight re-solve of the optimum failed ({sol.stats.status})")
+        raise SolverError(f"{problem.name}: the tight re-solve of the optimum (tol {TIGHT_IPOPT['tol']:g}) failed "
+                          f"({sol.stats.status})")
     t_tight = time.perf_counter() - t_start - t_opt
     for key in [k for k in key_list if k in MeasuringTimeOCP.BOUND_KEYS]:
         why = _active_bound(sol, *MeasuringTimeOCP.BOUND_KEYS[key])
