@@ -76,7 +76,8 @@ def optimum_116(problem_116):
     (~40 s): the largest elasticity, and a key whose derivative comes mostly through the
     initial state (the chain rule through the steady state)."""
     return optimum_sensitivity(problem_116, keys=["check_valve.time_constant_s", "motor.max_force_n",
-                                                  "upstream.pipe_diameter_m", "piston.rolling_coefficient"],
+                                                  "upstream.pipe_diameter_m", "cylinder.stroke_m",
+                                                  "check_valve.area_m2"],
                                fd_keys=["check_valve.time_constant_s", "upstream.pipe_diameter_m"])
 
 
@@ -104,6 +105,15 @@ def test_optimum_sensitivity_agrees_with_re_optimisation(optimum_116):
     pipe = next(k for k in r.keys if k.key == "upstream.pipe_diameter_m")
     assert abs(pipe.via_initial_state) > 1.0
     assert pipe.check.error_J < AGREEMENT
+
+
+def test_bound_keys_count_where_their_bounds_are_inactive(optimum_116):
+    """The stroke bounds the piston position, never reached (the window ends at the end of
+    measurement); the valve's area sets the valve-shut bound, weakly active at the start of
+    the window (measured: 3 nodes), so it is not an NLP parameter at this optimum."""
+    keys = [k.key for k in optimum_116.keys]
+    assert "cylinder.stroke_m" in keys and "check_valve.area_m2" not in keys
+    assert "weakly active" in optimum_116.excluded["check_valve.area_m2"]
 
 
 def test_conditions_are_reported(optimum_116):

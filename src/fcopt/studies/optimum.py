@@ -101,7 +101,7 @@ def _active_bound(sol, kind: str, name: str) -> str:
     sel = (v.name == kind) & (v.component == name) & (v.lower < v.upper)
     x, lam = sol.x[sel], sol.lam_x[sel]
     slack = np.minimum(x - v.lower[sel], v.upper[sel] - x)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         r = np.where(np.isfinite(slack), np.abs(lam) / np.maximum(slack, np.finfo(float).tiny), 0.0)
     n = int(np.sum(r > 1.0 / DEGENERACY_RATIO))
     if n == 0:
