@@ -18,9 +18,8 @@ coefficients and the initial state as its parameter vector ``p``, so its optimum
    (``dT_dp_kkt``) is reported too: where weakly active inequalities and a dependent active row
    leave the active set of the KKT system uncertain, its ``dw*/dp`` errs along directions that
    change T and J alike; the penalty's small gradient makes that error small in ``dW*/dp``
-   (on prototype-116, eight keys checked, the pure primal dT*/dp is off by up to 12 % of the
-   central differences, the combination by at most 1 % but for the piston mass, whose forward
-   and backward differences themselves differ by 7 %).
+   (on prototype-116, nine keys checked, the pure primal dT*/dp is off by up to 12 % of the
+   central differences, the combination by at most 0.5 %).
 3. A problem key reaches ``p`` directly (its own entry) and through the initial state, the
    steady state of the held piston, which depends on most coefficients: ``dp/dkey`` is a
    central difference of that map (:data:`MAP_STEP`, a root solve per side, no
