@@ -141,12 +141,19 @@ def test_keys_that_are_not_nlp_parameters_are_refused(problem_116):
     (["--keys", "flow.flow_m3_per_h"], "not an NLP parameter"),
     (["--profile", "p.csv"], "drop --profile"),
     (["--global", "morris"], "fixed profile"),
+    (["--workers", "2"], "drop --workers"),
 ])
 def test_optimal_bad_input_exits_2(tmp_path, extra, message):
+    """Refused before any work: nothing is written."""
     res = runner.invoke(app, ["sensitivity", P116, "--optimal", *extra, "--out", str(tmp_path / "s")])
     assert res.exit_code == 2, res.output
     assert message in res.output and "Traceback" not in res.output
     assert not (tmp_path / "s").exists()
+
+
+def test_fd_keys_needs_optimal(tmp_path):
+    res = runner.invoke(app, ["sensitivity", P116, "--fd-keys", "3", "--out", str(tmp_path / "s")])
+    assert res.exit_code == 2 and "only with --optimal" in res.output
 
 
 @pytest.mark.slow

@@ -39,8 +39,9 @@ def sensitivity(
     optimal: Annotated[bool, typer.Option("--optimal", help="Sensitivity of the optimum instead: dT*/dp of the "
                                           "optimal measuring time from the NLP's parametric sensitivity (envelope "
                                           "theorem), checked by re-optimisation")] = False,
-    fd_keys: Annotated[int, typer.Option("--fd-keys", min=0, help="--optimal: keys (largest elasticities) checked "
-                                         "by central differences of warm-started re-optimisation")] = 5,
+    fd_keys: Annotated[Optional[int], typer.Option("--fd-keys", min=0, help="--optimal: keys (largest "
+                                                   "elasticities) checked by central differences of warm-started "
+                                                   "re-optimisation (default 5)")] = None,
     keys: Annotated[Optional[list[str]], typer.Option("--keys", help="Coefficients to study, comma-separated or "
                                                       "repeated (default: every key of [uncertainty]; with "
                                                       "--optimal every NLP parameter)")] = None,
@@ -92,7 +93,13 @@ def sensitivity(
             raise OptionError("--optimal: the profile is the optimum's; drop --profile/--constant-voltage")
         if global_ is not GlobalMethod.none:
             raise OptionError("--optimal with --global: run the global study on a fixed profile (--profile)")
-        return _optimal(problem, set_, params, _split(keys) or None, fd_keys, out, quiet, json_)
+        if workers is not None or scheduler is not None:
+            raise OptionError("--optimal runs in this process (one optimisation, warm-started re-solves); drop "
+                              "--workers/--scheduler")
+        return _optimal(problem, set_, params, _split(keys) or None, 5 if fd_keys is None else fd_keys, out, quiet,
+                        json_)
+    if fd_keys is not None:
+        raise OptionError("--fd-keys: only with --optimal")
     if not local and global_ is GlobalMethod.none:
         raise OptionError("--no-local without --global: nothing to do")
     try:
