@@ -8,10 +8,10 @@ runtime parameters (rig coefficients, initial states):
   ``L = f + lam_g' g + lam_x' w`` (bounds do not depend on ``p``). CasADi returns ``-dL/dp`` as
   ``lam_p``. No second derivatives, no linear solve.
 - **Primal sensitivity.** Differentiating the KKT conditions with the active set held,
-  ``[H A'; A 0] [dw; dlam] = -[L_wp; g_p]`` (``H`` the Hessian of the Lagrangian, ``A`` the
-  Jacobian of the equality and active rows over the variables off their bounds) gives
-  ``dw*/dp``, and with it the derivative of any other quantity ``q(w, p)`` at the optimum,
-  e.g. a duration when the objective also carries a penalty.
+  ``[H A'; A -delta I] [dw; dlam] = -[L_wp; g_p]`` (``H`` the Hessian of the Lagrangian, ``A``
+  the Jacobian of the equality and active rows over the variables off their bounds, ``delta``
+  a tiny regularisation) gives ``dw*/dp``, and with it the derivative of any other quantity
+  ``q(w, p)`` at the optimum, e.g. a duration when the objective also carries a penalty.
 
 Both hold where the optimum moves smoothly with ``p``: linear independence of the active
 constraints' gradients (LICQ: unique multipliers) and strict complementarity (no inequality
@@ -45,7 +45,9 @@ DEGENERACY_RATIO = 100.0
 #: fraction of the largest (the square root of the rounding level: the check squares A).
 LICQ_RCOND = 1e-8
 #: Regularisation of the KKT system's (2, 2) block, relative to the active Jacobian's largest
-#: squared singular value: small against every nonzero singular value it is meant to keep.
+#: squared singular value: small against every nonzero singular value it is meant to keep. On
+#: the prototype-116 optimum 1e-12 moved dT*/dp by 11 %, 1e-15 by 0.05 %; 1e-18 and 1e-21 agree
+#: to 1e-6 and with central differences of re-solves.
 KKT_REGULARISATION = 1e-18
 #: Smallest singular values of the active Jacobian examined for a rank deficiency.
 RANK_PROBE = 40
@@ -132,6 +134,7 @@ class ParametricSensitivity:
     values : each requested quantity at the optimum.
     gradients : d q*/dp of each requested quantity, through the primal sensitivity.
     conditions : the checks of :class:`SensitivityConditions`.
+    dw_dp : dw*/dp of the scaled NLP variables (n_w x n_p).
     """
 
     names: tuple[str, ...]
@@ -176,8 +179,11 @@ def _active_jacobian_rank(a: sp.csc_matrix) -> tuple[float, float, int]:
     else:
         top = spla.eigsh(gram, k=1, which="LA", return_eigenvectors=False, tol=1e-8)
         shift = -1e-14 * float(top[0])
-        low = spla.eigsh(gram, k=min(RANK_PROBE, m - 2), sigma=shift, which="LM", return_eigenvectors=False,
-                         tol=1e-10)
+        try:
+            low = spla.eigsh(gram, k=min(RANK_PROBE, m - 2), sigma=shift, which="LM", return_eigenvectors=False,
+                             tol=1e-10)
+        except spla.ArpackNoConvergence as exc:   # the converged ones still bound the deficiency
+            low = exc.eigenvalues
         ev = np.sqrt(np.maximum(np.r_[low, top], 0.0))
     smax = float(ev.max())
     return float(ev.min()), smax, int(np.sum(ev < LICQ_RCOND * smax))
