@@ -218,10 +218,27 @@ class MeasuringTimeOCP:
     relaxed_duration_s : build the relaxed problem instead (see :func:`relaxed_guess`): a
         measuring phase of this fixed length whose band half-width is minimised.
     plant : a built plant of the optimisation grid's structure to reuse.
+    ipopt_options : IPOPT options over :data:`IPOPT_OPTIONS` (e.g. a tighter ``tol``).
     """
 
+    #: Rig coefficients of the plant's parameter vector that this class also reads as constants
+    #: (the nominal flow sets the valve-shut bound and, in the default mesh, the interval count):
+    #: a change of one of them changes more than the NLP parameters.
+    PROBLEM_CONSTANT_KEYS: tuple[str, ...] = ("flow.flow_m3_per_h",)
+    #: Rig coefficients that this class also uses for variable bounds, and nothing else: the
+    #: (kind, name) of the variables they bound (the stroke and dead length the piston
+    #: position's, the valve's area and zeta the valve-shut bound on its plate). Where those
+    #: bounds are inactive at an optimum, the key moves it through the parameter vector alone.
+    #: ``tests/test_studies_optimum.py`` checks both lists: every other parameter key enters the
+    #: NLP through its parameter vector only (on a given mesh: the default mesh's interval count
+    #: also reads the diameter).
+    BOUND_KEYS: dict[str, tuple[str, str]] = {"cylinder.stroke_m": ("state", "s"),
+                                              "cylinder.dead_length_m": ("state", "s"),
+                                              "check_valve.area_m2": ("state", "valve"),
+                                              "check_valve.zeta": ("state", "valve")}
+
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None, plant=None):
+                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
         self.problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
@@ -306,7 +323,8 @@ class MeasuringTimeOCP:
         t0 = time.perf_counter()
         # structured exact derivatives (per-interval SX blocks, a fraction of a second) unless the
         # compiled, cached NLP is asked for (--jit)
-        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS,
+        self.ipopt_options = {**IPOPT_OPTIONS, **(ipopt_options or {})}
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=self.ipopt_options,
                                   jit=settings.jit, derivatives="mx" if settings.jit else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
@@ -400,12 +418,16 @@ class MeasuringTimeOCP:
                 lambda s: (s.final("measure")[i_q] - s.initial("measure")[i_q]) / s.duration("measure")
                 - s.parameter("meter_mean")))
         if lim.max_leak_fraction < 1.0:
-            area = np.pi / 4.0 * problem.cylinder.diameter_m ** 2
+            from fcopt.plant import PARAMETER_KEYS
+
+            i_d = PARAMETER_KEYS.index("cylinder.diameter_m")
             budget = settings.validity_share * lim.max_leak_fraction
 
             def leak_margin(s):
                 # leaked volume against the budget's share of the swept volume, both over the
-                # nominal volume flow (s): |V_leak| <= budget x A x (s_end - s_start)
+                # nominal volume flow (s): |V_leak| <= budget x A x (s_end - s_start); the area
+                # from the parameter vector, so that the diameter stays an NLP parameter
+                area = np.pi / 4.0 * s.p[i_d] ** 2
                 v_n = _PlantSymbols.volume_flow_nominal(s.p[:n_p])
                 leaked = s.final("measure")[i_l] - s.initial("measure")[i_l]
                 swept = area * (s.final("measure")[i_s] - s.initial("measure")[i_s]) / v_n
