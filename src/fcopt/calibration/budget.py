@@ -38,6 +38,11 @@ from fcopt.errors import InputError
 COVERAGE_FACTOR = 2.0
 
 
+def _sqrt(x):
+    """sqrt of a number or of a CasADi expression (the budget is also built on an optimiser's symbols)."""
+    return ca.sqrt(x) if isinstance(x, (ca.SX, ca.MX)) else math.sqrt(x)
+
+
 @dataclass(frozen=True)
 class Quantity:
     """One input quantity of the data reduction.
@@ -68,8 +73,11 @@ class Quantity:
 
     @property
     def u(self) -> float:
-        """Standard uncertainty (JCGM 100 4.3.7 for the rectangular, 4.3.9 for the triangular part)."""
-        return math.sqrt(self.u_normal ** 2 + self.half_width ** 2 / 3.0 + self.triangular_half_width ** 2 / 6.0)
+        """Standard uncertainty (JCGM 100 4.3.7 for the rectangular, 4.3.9 for the triangular part).
+
+        A CasADi expression when the parts are (see :func:`window_quantities`).
+        """
+        return _sqrt(self.u_normal ** 2 + self.half_width ** 2 / 3.0 + self.triangular_half_width ** 2 / 6.0)
 
     @property
     def distribution(self) -> str:
@@ -133,6 +141,23 @@ def _leak_noise_u(data: ReductionData, corrections: Corrections, record: Calibra
 def budget_quantities(readings: Readings, record: CalibrationRecord, meter_pulses_per_m3: float,
                       instruments: Instruments, corrections: Corrections, data: ReductionData) -> list[Quantity]:
     """The input quantities of one run's data reduction (see :class:`Quantity`)."""
+    noise_u = _leak_noise_u(data, corrections, record, instruments) if corrections.leakage != "none" else 0.0
+    return window_quantities(readings, record, meter_pulses_per_m3, instruments, corrections,
+                             pulses_in_window=float(data.pulses_in_window), leak_noise_u=noise_u)
+
+
+def window_quantities(readings, record, meter_pulses_per_m3: float, instruments: Instruments,
+                      corrections: Corrections, *, pulses_in_window, leak_noise_u) -> list[Quantity]:
+    """The quantities of :func:`budget_quantities` from a window's readings, numbers or CasADi expressions.
+
+    ``readings`` needs the attributes of :class:`Readings` the budget uses (trigger times and
+    positions, p and T at the triggers and their means, ``n_window_samples``) and ``record``
+    the geometry and leakage coefficients of :class:`CalibrationRecord`; their values may be
+    expressions of an optimiser's variables, which makes every value and u an expression too
+    (the differentiable budget of :mod:`fcopt.design.uncertainty_objective`).
+    ``leak_noise_u`` is the leak volume's uncertainty from the noise of the samples it
+    integrates.
+    """
     ins = instruments.section
     res_t = ins.counter_resolution_s / 2.0
     res_s = ins.position_resolution_m / 2.0
@@ -160,24 +185,26 @@ def budget_quantities(readings: Readings, record: CalibrationRecord, meter_pulse
               Quantity("pulse_last", "time stamp of the first pulse after the end", "s", readings.last_pulse_s,
                        half_width=res_t, kind="random", source="[instruments] counter_resolution_s")]
     else:
-        q.append(Quantity("pulse_count", "pulses counted between the triggers", "-", float(data.pulses_in_window),
+        q.append(Quantity("pulse_count", "pulses counted between the triggers", "-", pulses_in_window,
                           triangular_half_width=1.0, kind="random",
                           source="unknown rotor phase at both triggers (±1 pulse, triangular)"))
     if corrections.density:
         p_rel, p_noise, t_u, t_noise = ins.pressure_u_rel, ins.pressure_noise_rel, ins.temperature_u_k, \
             ins.temperature_noise_k
-        n = max(readings.n_window_samples, 1)
+        n = readings.n_window_samples
+        n = max(n, 1) if isinstance(n, (int, float)) else n
+        n_text = str(n) if isinstance(n, (int, float)) else "n"
         pm, pcs, pce = readings.meter_pressure_mean_pa, readings.cylinder_pressure_start_pa, \
             readings.cylinder_pressure_end_pa
         q += [
             Quantity("meter_pressure_mean", "meter pressure, mean over the window", "Pa", pm,
-                     p_noise * pm / math.sqrt(n), kind="random",
-                     source=f"[instruments] pressure_noise_rel / sqrt({n})"),
+                     p_noise * pm / _sqrt(n), kind="random",
+                     source=f"[instruments] pressure_noise_rel / sqrt({n_text})"),
             Quantity("meter_pressure_offset", "calibration error of the meter's pressure sensor", "Pa", 0.0, p_rel * pm,
                      source="[instruments] pressure_u_rel"),
             Quantity("meter_temperature_mean", "meter temperature, mean over the window", "K",
-                     readings.meter_temperature_mean_k, t_noise / math.sqrt(n), kind="random",
-                     source=f"[instruments] temperature_noise_k / sqrt({n})"),
+                     readings.meter_temperature_mean_k, t_noise / _sqrt(n), kind="random",
+                     source=f"[instruments] temperature_noise_k / sqrt({n_text})"),
             Quantity("meter_temperature_offset", "calibration error of the meter's temperature sensor", "K", 0.0, t_u,
                      source="[instruments] temperature_u_k"),
             Quantity("cylinder_pressure_start", "cylinder pressure at the start trigger", "Pa", pcs, p_noise * pcs,
@@ -214,7 +241,7 @@ def budget_quantities(readings: Readings, record: CalibrationRecord, meter_pulse
             ]
     lk = record.leakage
     lu, ls = instruments.leakage_u, instruments.leakage_u_source
-    noise_u = _leak_noise_u(data, corrections, record, instruments) if corrections.leakage != "none" else 0.0
+    noise_u = leak_noise_u
     if corrections.leakage == "dp":
         q += [
             Quantity("dp_offset", "zero error of the Δp sensor", "Pa", 0.0, ins.dp_u_pa,
@@ -305,7 +332,7 @@ def gum_budget(fun: ReductionFunction, quantities: Sequence[Quantity]) -> GumBud
                      u_random=rand, u_systematic=syst)
 
 
-def gum_variance_expression(q: dict, u: dict, data: ReductionData, corrections: Corrections):
+def gum_variance_expression(q: dict, u: dict, data: ReductionData, corrections: Corrections, leak=None):
     """f and u(f)^2 of the GUM as CasADi expressions: the differentiable form of the budget.
 
     ``q`` maps every quantity name to a CasADi scalar (an SX or MX symbol, or an expression of
@@ -313,14 +340,22 @@ def gum_variance_expression(q: dict, u: dict, data: ReductionData, corrections: 
     expressions). The sensitivities are the exact derivatives of :func:`reduce` with respect
     to ``q``, so the returned u(f)^2 = sum_i (df/dq_i u_i)^2 can itself be differentiated,
     e.g. by an optimiser that minimises u(f) over a profile whose window edges, positions and
-    Δp samples are its variables.
+    Δp samples are its variables. ``leak`` replaces the leak volume's sum over the samples as
+    in :func:`~fcopt.calibration.reduction.reduce` (an optimiser integrates it instead).
     """
-    from fcopt.calibration.reduction import reduce
+    from fcopt.calibration.reduction import leak_volume_m3, reduce
 
     names = list(q)
-    x = ca.vertcat(*[q[n] for n in names])
-    f = reduce(q, data, corrections)["f"]
-    grad = ca.jacobian(f, x)
+    # differentiate with respect to symbols standing for the quantities, then substitute
+    # their expressions: the sensitivities are then those of the data reduction itself
+    # whatever the quantities are expressions of
+    sym = ca.MX.sym("q", len(names)) if any(isinstance(q[n], ca.MX) for n in names) else ca.SX.sym("q", len(names))
+    qs = {n: sym[i] for i, n in enumerate(names)}
+    f = reduce(qs, data, corrections, leak or leak_volume_m3)["f"]
+    grad = ca.jacobian(f, sym)
+    kind = type(sym)
+    values = kind(ca.vertcat(*[q[n] for n in names]))
+    f, grad = ca.substitute([kind(f), grad], [sym], [values])
     return f, ca.sumsqr(grad * ca.horzcat(*[u.get(n, 0.0) for n in names]))
 
 
