@@ -112,22 +112,26 @@ class CalibrationRecord:
         keep = np.append(np.diff(t) > 0, True)
         series = {name: np.asarray(tr[name], dtype=float)[keep] for name in SERIES}
         w = result.window
-        up = prob.upstream
         return cls(t_s=t[keep], series=series, window_start_s=w.start_s, window_end_s=w.end_s,
                    window_start_position_m=w.start_position_m, window_end_position_m=w.end_position_m,
-                   bore_diameter_m=prob.cylinder.diameter_m, dead_length_m=prob.cylinder.dead_length_m,
-                   pipe_volume_m3=math.pi / 4.0 * up.pipe_diameter_m ** 2 * up.pipe_length_m,
-                   medium=prob.gas.medium,
-                   leakage={"a": prob.leakage.a_m3_per_s_sqrt_pa, "b": prob.leakage.b_m3_per_s,
-                            "c": prob.leakage.sensor_c_m_s, "d": prob.leakage.sensor_d_m2,
-                            "dp_width_pa": prob.smoothing.dp_width_pa},
-                   description=f"{prob.name}, {result.schedule.describe()}")
+                   **rig_constants(prob), description=f"{prob.name}, {result.schedule.describe()}")
 
     def replace_series(self, **changes) -> "CalibrationRecord":
         """Copy with some series replaced (tests)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values["series"] = {**self.series, **changes}
         return CalibrationRecord(**values)
+
+
+def rig_constants(prob) -> dict:
+    """The rig's numbers a record carries besides its series (geometry, gas, leakage law)."""
+    up = prob.upstream
+    return {"bore_diameter_m": prob.cylinder.diameter_m, "dead_length_m": prob.cylinder.dead_length_m,
+            "pipe_volume_m3": math.pi / 4.0 * up.pipe_diameter_m ** 2 * up.pipe_length_m,
+            "medium": prob.gas.medium,
+            "leakage": {"a": prob.leakage.a_m3_per_s_sqrt_pa, "b": prob.leakage.b_m3_per_s,
+                        "c": prob.leakage.sensor_c_m_s, "d": prob.leakage.sensor_d_m2,
+                        "dp_width_pa": prob.smoothing.dp_width_pa}}
 
 
 def trapezoid_weights(t_s: np.ndarray, start_s: float, end_s: float) -> np.ndarray:
