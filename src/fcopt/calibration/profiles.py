@@ -4,7 +4,8 @@ Profiles are named as on the command line: ``baseline`` (the problem's constant 
 ``best-constant`` (the constant voltage with the longest measuring time, searched as
 ``fcopt optimize`` does), ``optimal`` (the verified optimum of
 :func:`fcopt.design.optimize.optimize_problem`, replayed by piston position: the inverter
-follows the position), or the path of a voltage-profile CSV.
+follows the position), ``optimal-uncertainty`` (the verified optimum of ``fcopt optimize
+--objective uncertainty``, which minimises u(f)), or the path of a voltage-profile CSV.
 
 Every profile is simulated with tighter integrator tolerances than the problem's (at most
 ``rtol = 1e-8``, ``atol = 1e-7``): the calibration compares the meter's volume with the
@@ -28,7 +29,7 @@ from fcopt.errors import FcoptError, InputError, VerificationError
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult, read_voltage_profile, simulate_problem
 
-NAMED_PROFILES = ("baseline", "best-constant", "optimal")
+NAMED_PROFILES = ("baseline", "best-constant", "optimal", "optimal-uncertainty")
 
 #: Integrator tolerances of a calibration run (upper bounds on the problem's).
 CALIBRATION_RTOL = 1e-8
@@ -61,6 +62,7 @@ class ProfileSource:
         self.say = progress or (lambda message: None)
         self.optimize_options = optimize_options
         self._optimum = None
+        self._optimum_u = None
         self._best = None
 
     def sharing(self, problem: Problem) -> "ProfileSource":
@@ -75,7 +77,7 @@ class ProfileSource:
             raise InputError(f"ProfileSource.sharing: the problems differ in [{'], ['.join(changed)}], which the "
                              f"profiles depend on")
         other = ProfileSource(problem, self.say, self.optimize_options)
-        other._optimum, other._best = self._optimum, self._best
+        other._optimum, other._optimum_u, other._best = self._optimum, self._optimum_u, self._best
         return other
 
     def optimum(self):
@@ -88,6 +90,18 @@ class ProfileSource:
                                              progress=lambda stage, info: self.say(f"optimize: {stage}")
                                              if stage != "ipopt" else None)
         return self._optimum
+
+    def optimum_uncertainty(self):
+        """The verified optimum for u(f) (``fcopt optimize --objective uncertainty``), computed on first use."""
+        if self._optimum_u is None:
+            from fcopt.design.optimize import optimize_problem
+
+            self.say("optimising the profile for u(f) (fcopt optimize --objective uncertainty)")
+            options = {**(self.optimize_options or {}), "objective": "uncertainty"}
+            self._optimum_u = optimize_problem(self.problem, options=options,
+                                               progress=lambda stage, info: self.say(f"optimize: {stage}")
+                                               if stage != "ipopt" else None)
+        return self._optimum_u
 
     def best_constant_voltage(self) -> float:
         """The best constant voltage: from the optimum if it was computed, else by the same search."""
@@ -119,9 +133,16 @@ class ProfileSource:
             if not opt.verified:
                 raise VerificationError(f"optimal profile not verified: {opt.verification.message}")
             return Profile(name, opt.profile_position, f"optimum by position, verified {opt.measuring_time_s:.3f} s")
+        if name == "optimal-uncertainty":
+            opt = self.optimum_uncertainty()
+            if not opt.verified:
+                raise VerificationError(f"u(f)-optimal profile not verified: {opt.verification.message}")
+            return Profile(name, opt.profile_position, f"optimum for u(f) by position, verified "
+                                                       f"{opt.measuring_time_s:.3f} s")
         path = Path(name)
         if path.suffix.lower() != ".csv" and not path.exists():
-            raise InputError(f"--compare {name!r}: expected baseline, best-constant, optimal or a voltage-profile CSV")
+            raise InputError(f"--compare {name!r}: expected baseline, best-constant, optimal, optimal-uncertainty or a "
+                             f"voltage-profile CSV")
         return Profile(path.name, read_voltage_profile(path, min_voltage_v=inv.min_voltage_v,
                                                        max_voltage_v=inv.max_voltage_v), f"from {path}")
 
@@ -176,7 +197,8 @@ def compare_profiles(problem: Problem, names: Sequence[str], *, instruments: Ins
         raise InputError("--compare: expected a comma-separated list, e.g. baseline,best-constant,optimal")
     source = source or ProfileSource(problem, progress, optimize_options)
     # read every CSV before any long computation, so a bad file fails at once (exit code 2)
-    ready = {i: source.resolve(n) for i, n in enumerate(names) if n not in ("best-constant", "optimal")}
+    ready = {i: source.resolve(n) for i, n in enumerate(names)
+             if n not in ("best-constant", "optimal", "optimal-uncertainty")}
     # the optimum carries the best constant voltage: compute it first when both are asked for
     order = sorted(range(len(names)), key=lambda i: 0 if names[i] == "optimal" else 1)
     done: dict[int, ComparisonRow] = {}

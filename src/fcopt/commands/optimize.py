@@ -15,7 +15,7 @@ from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, Quie
                                     result_line)
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.shooting import SHOOTING_BUDGET
-from fcopt.errors import VerificationError
+from fcopt.errors import InputError, VerificationError
 
 
 _SETTINGS = CollocationSettings()
@@ -26,6 +26,13 @@ class Method(str, Enum):
 
     collocation = "collocation"
     shooting = "shooting"
+
+
+class Objective(str, Enum):
+    """What the optimum is best at."""
+
+    time = "time"
+    uncertainty = "uncertainty"
 
 
 class _ProgressView:
@@ -69,6 +76,7 @@ class _ProgressView:
             text = {"baseline": "simulating the baseline",
                     "best-constant": "searching the best constant voltage over the inverter range",
                     "verify": "verifying by simulation (problem grid, finer grid, profile by position)",
+                    "calibrate": "calibrating the verified profile (fcopt calibrate: GUM and Monte Carlo)",
                     "writing": "writing results"}.get(stage)
             self.stage = text or f"{stage}: {info.get('message', info.get('stage', ''))}"
         if self.live is not None:
@@ -92,6 +100,10 @@ def optimize(
     out: OutOpt = None,
     method: Annotated[Method, typer.Option("--method", help="collocation (direct collocation + IPOPT) or shooting "
                                            "(the paper's peak-return-ramp shape tuned by simulations)")] = Method.collocation,
+    objective: Annotated[Objective, typer.Option("--objective", help="time: the longest measuring time; "
+                                                 "uncertainty: the smallest u(f) of the calibration (budget of "
+                                                 "`fcopt calibrate`), same window constraints; collocation "
+                                                 "only")] = Objective.time,
     shooting_budget: Annotated[Optional[int], typer.Option("--shooting-budget", min=10, help="Simulations the "
                                                            "shooting search may run (--method shooting; default "
                                                            f"{SHOOTING_BUDGET})")] = None,
@@ -113,7 +125,8 @@ def optimize(
     quiet: QuietOpt = False,
     json_: JsonOpt = False,
 ):
-    """Find the control-voltage profile that keeps |dp| <= dp_max longest; verify it by simulation."""
+    """Find the control-voltage profile that keeps |dp| <= dp_max longest (or, with --objective uncertainty,
+    that calibrates with the smallest u(f)); verify it by simulation."""
     from fcopt.design.collocation import check_options
     from fcopt.design.optimize import optimize_problem
     from fcopt.plots import save_optimize_plots
@@ -121,8 +134,13 @@ def optimize(
 
     prob = load(problem, set_, params)
     given = {"margin_pa": margin_pa, "max_refinements": max_refinements}
+    if objective is Objective.uncertainty and method is Method.shooting:
+        raise InputError("--objective uncertainty: needs --method collocation (the shape search maximises the "
+                         "measuring time)")
     options = ({"max_simulations": shooting_budget or SHOOTING_BUDGET} if method is Method.shooting else
                {"jit": jit, "linear_solver": linear_solver, **{k: v for k, v in given.items() if v is not None}})
+    if objective is Objective.uncertainty:
+        options["objective"] = objective.value
     if method is Method.collocation:
         check_options(options)
     check_output_size(prob, columns=len(CSV_COLUMNS), files="trajectory.csv and baseline.csv each")
@@ -142,7 +160,8 @@ def optimize(
     elif not quiet:
         _print_tables(result, s, prob, method, verbose)
     if not json_:
-        result_line(f"measuring_time_s={result.measuring_time_s:.4f} verified={str(result.verified).lower()} "
+        u_f = f" u_f={result.calibration['u_f']:.3e}" if result.calibration is not None else ""
+        result_line(f"measuring_time_s={result.measuring_time_s:.4f} verified={str(result.verified).lower()}{u_f} "
                     f"results={folder.path}")
     if not result.verified:
         raise VerificationError(f"optimum not verified: {result.verification.message} (results kept in "
@@ -171,9 +190,13 @@ def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
                             f"{result.bound.bound_with_leak_s:.3f} s with leakage at the band edge"
          if s["fraction_of_kinematic_bound"] is not None else "–"),
     ]
+    if result.objective == "uncertainty":
+        rows += _uncertainty_rows(result)
     if not result.verified:
         rows.append(("verification", result.verification.message))
-    console.print(figures_table(f"fcopt optimize {prob.name} (--method {method.value})", rows))
+    title = f"fcopt optimize {prob.name} (--method {method.value}" + (
+        ", --objective uncertainty)" if result.objective == "uncertainty" else ")")
+    console.print(figures_table(title, rows))
     if not verbose:
         console.print(f"wall time {result.wall_time_s:.1f} s; --verbose for the verification runs and the solver "
                       f"figures", highlight=False, soft_wrap=True)
@@ -191,6 +214,24 @@ def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
             rows.append((key.replace("_", " "), f"{value:.4g}" if isinstance(value, float) else str(value)))
     rows.append(("wall time", f"{result.wall_time_s:.1f} s"))
     console.print(figures_table("verification and solver", rows))
+
+
+def _uncertainty_rows(result) -> list[tuple[str, str]]:
+    """u(f) of the verified profile by `fcopt calibrate`, and the collocation's own figures."""
+    st = result.solver
+    rows = []
+    cal = result.calibration
+    if cal is not None:
+        top = ", ".join(f"{c['quantity']} {c['contribution'] * 1e6:.0f}" for c in cal["largest_contributions"][:3])
+        rows.append(("u(f), fcopt calibrate", f"{cal['u_f'] * 1e6:.1f}e-6 ({cal['uncertainty_method']}), bias "
+                                              f"{cal['bias'] * 1e6:+.0f}e-6, {cal['pulses']} pulse intervals; "
+                                              f"largest (1e-6): {top}"))
+    stage = st.get("time_stage") or {}
+    if "predicted_u_f" in st:
+        rows.append(("u(f), collocation model", f"{st['predicted_u_f'] * 1e6:.1f}e-6 (from the time optimum's "
+                                                f"{stage.get('predicted_u_f', float('nan')) * 1e6:.1f}e-6 at "
+                                                f"{stage.get('predicted_measuring_time_s', float('nan')):.3f} s)"))
+    return rows
 
 
 def register(app: typer.Typer) -> None:

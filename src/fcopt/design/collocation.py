@@ -17,6 +17,12 @@ In every phase the motor stays inside the range its law was fitted over: the vol
 ``[motor] law_min_voltage_v .. law_max_voltage_v`` (and the inverter's range and slew limit) and
 the slip within ``law_min_slip .. law_max_slip``; the thrust limit is part of the law.
 
+The objective is the measuring time (``objective = "time"``, the default) or the calibration's
+standard uncertainty u(f) (``"uncertainty"``): the budget of ``fcopt calibrate`` on the window's
+edge values and a few integrals carried as extra states
+(:mod:`fcopt.design.uncertainty_objective`), solved warm from the time optimum, with every
+window condition kept.
+
 All durations are free (carried per interval, so the KKT system stays banded). Rig
 coefficients and the initial state are NLP parameters: one built solver serves every parameter
 set with the same structure.
@@ -56,6 +62,11 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
                  "tol": 1e-6, "max_iter": 400, "mumps_pivot_order": 0}
 
+import json as _json, os as _os  # noqa: E401
+UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, **_json.loads(_os.environ.get("UOPT", "{}"))}
+
+#: Objectives of the collocation problem.
+OBJECTIVES = ("time", "uncertainty")
 
 
 @dataclass(frozen=True)
@@ -92,6 +103,8 @@ class CollocationSettings:
     linear_solver : IPOPT's linear solver (MUMPS; SPRAL is the alternative).
     jit : compile the NLP with gcc and cache it (``--jit``).
     max_refinements : re-solves on a refined mesh while verification fails.
+    objective : "time" (maximise the measuring time) or "uncertainty" (minimise u(f) of the
+        calibration, :mod:`fcopt.design.uncertainty_objective`; the dp weight is not used).
     """
 
     cells_per_volume: int = 2
@@ -111,6 +124,7 @@ class CollocationSettings:
     linear_solver: str = "mumps"
     jit: bool = False
     max_refinements: int = 2
+    objective: str = "time"
 
     @classmethod
     def from_options(cls, options: dict | None) -> "CollocationSettings":
@@ -124,6 +138,8 @@ class CollocationSettings:
         settings = cls(**options)
         if not float(settings.margin_pa) >= 0:
             raise OptionError(f"margin_pa: expected a value >= 0, got {settings.margin_pa!r}")
+        if settings.objective not in OBJECTIVES:
+            raise OptionError(f"--objective {settings.objective!r}: expected one of {', '.join(OBJECTIVES)}")
         if not 0 < float(settings.validity_share) <= 1:
             raise OptionError(f"validity_share: expected a value in (0, 1], got {settings.validity_share!r}")
         return replace(settings, linear_solver=ocp.check_linear_solver(settings.linear_solver))
@@ -159,15 +175,17 @@ class _PlantSymbols:
 
     The state vector of the collocation problem is the plant's, followed by two integrals used
     by the valid window: the meter volume (over the nominal volume flow, in s) and the leaked
-    volume (over the nominal volume flow, in s).
+    volume (over the nominal volume flow, in s); with a ``budget``
+    (:class:`~fcopt.design.uncertainty_objective.UncertaintyBudget`), its integrals follow.
     """
 
     INTEGRALS = ("meter_volume", "leak_volume")
 
-    def __init__(self, plant, n_p: int, extra_p: int = 0):
+    def __init__(self, plant, n_p: int, extra_p: int = 0, budget=None):
         self.plant = plant
         nx = plant.nx
-        self.nx = nx + len(self.INTEGRALS)
+        self.budget_integrals = tuple(budget.integral_names) if budget is not None else ()
+        self.nx = nx + len(self.INTEGRALS) + len(self.budget_integrals)
         self.x = ca.SX.sym("x", self.nx)
         self.u = ca.SX.sym("u")
         self.p = ca.SX.sym("p", n_p + extra_p)
@@ -180,6 +198,8 @@ class _PlantSymbols:
             q_rel = y[self._row["meter_flow_m3_per_h"]] / (3600.0 * self.volume_flow_nominal(pp))
             leak_rel = y[self._row["leak_m3_per_s"]] / self.volume_flow_nominal(pp)
             xdot = ca.vertcat(plant.f(xp, self.u, pp, target), q_rel, leak_rel)
+            if budget is not None:
+                xdot = ca.vertcat(xdot, budget.integrands(y[self._row[budget.reading_output]]))
             self.f[key] = ca.Function(f"plant_valve_{key}", [self.x, self.u, self.p], [xdot])
             self.y[key] = y
 
@@ -205,6 +225,10 @@ class _PlantSymbols:
     @property
     def i_leak(self) -> int:
         return self.plant.nx + 1
+
+    @property
+    def i_budget(self) -> range:
+        return range(self.plant.nx + 2, self.nx)
 
 
 class MeasuringTimeOCP:
@@ -234,8 +258,20 @@ class MeasuringTimeOCP:
         lim, motor = problem.limits, problem.motor
         # one extra NLP parameter after the rig's: the band half-width (relaxed problem) or the
         # meter's mean flow over the window
-        sym = _PlantSymbols(plant, n_p, extra_p=1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0)
+        self.budget = None
+        if settings.objective == "uncertainty" and not self.relaxed:
+            from fcopt.design.uncertainty_objective import UncertaintyBudget
+
+            self.budget = UncertaintyBudget(problem)
+        sym = _PlantSymbols(plant, n_p, extra_p=1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0,
+                            budget=self.budget)
         self.sym = sym
+        self._n_p = n_p
+        if self.budget is not None:
+            from fcopt.design.uncertainty_objective import EDGE_OUTPUTS
+
+            self._edge_fun = sym.function("window_edges", ca.vertcat(*[sym.output(n) for n in EDGE_OUTPUTS]))
+            self._reading_fun = sym.function("budget_reading", sym.output(self.budget.reading_output))
         self.dp_solve_pa = lim.dp_max_pa - settings.margin_pa
         if self.dp_solve_pa <= 0:
             raise OptionError(f"margin_pa {settings.margin_pa:g}: must be below [limits] dp_max_pa {lim.dp_max_pa:g}")
@@ -251,6 +287,8 @@ class MeasuringTimeOCP:
             states.append(ocp.State(st.name, unit=st.unit, description=st.description, lower=lo, upper=hi))
         states.append(ocp.State("meter_volume", unit="s", description="meter volume over the nominal flow"))
         states.append(ocp.State("leak_volume", unit="s", description="leaked volume over the nominal flow"))
+        for name in sym.budget_integrals:
+            states.append(ocp.State(name, description="integral over time for the uncertainty budget"))
         u_lo, u_hi = usable_voltage_range(problem)
         controls = [ocp.Control("u", unit="V", description="inverter control voltage", lower=u_lo, upper=u_hi,
                                 ref0=u_lo, ref=u_hi, rate=problem.inverter.slew_rate_v_per_s)]
@@ -274,14 +312,15 @@ class MeasuringTimeOCP:
         plant_states = [st.name for st in plant.states]
         phases = [
             ocp.Phase("release", ocp.Duration(0.02, 5.0, 0.6), self.meshes[0], dynamics=sym.f["open"],
-                      runtime_initial=plant_states, initial={"meter_volume": 0.0, "leak_volume": 0.0},
+                      runtime_initial=plant_states, initial={"meter_volume": 0.0, "leak_volume": 0.0,
+                                                             **{n: 0.0 for n in sym.budget_integrals}},
                       path=[valve_open, motor_range]),
             ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[1], dynamics=sym.f["closed"],
                       path=[valve_closed, motor_range]),
             ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
                       ocp.Duration(0.05, 60.0, 3.0), self.meshes[2], dynamics=sym.f["closed"], path_at_ends=True,
                       path=measure_path, bounds=self._valve_shut_bound(problem, settings),
-                      lagrange=None if self.relaxed or settings.dp_weight_s <= 0 else
+                      lagrange=None if self.relaxed or self.budget is not None or settings.dp_weight_s <= 0 else
                       sym.function("dp_weight", settings.dp_weight_s * (dp / lim.dp_max_pa) ** 2)),
         ]
 
@@ -297,6 +336,8 @@ class MeasuringTimeOCP:
             boundary += self._window_boundary(problem, settings, plant, n_p)
         if self.relaxed:
             objective = lambda s: s.parameter("band_pa") / lim.dp_max_pa  # noqa: E731
+        elif self.budget is not None:
+            objective = self._uncertainty_objective
         else:
             objective = lambda s: -s.duration("measure")  # noqa: E731
         self.ocp = ocp.OCP(states, controls, sym.f["closed"], phases, parameters=params, objective=objective,
@@ -306,7 +347,8 @@ class MeasuringTimeOCP:
         t0 = time.perf_counter()
         # structured exact derivatives (per-interval SX blocks, a fraction of a second) unless the
         # compiled, cached NLP is asked for (--jit)
-        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS,
+        self.ipopt_options = IPOPT_OPTIONS if self.budget is None else UNCERTAINTY_IPOPT_OPTIONS
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=self.ipopt_options,
                                   jit=settings.jit, derivatives="mx" if settings.jit else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
@@ -417,6 +459,68 @@ class MeasuringTimeOCP:
             rows.append(ocp.BoundaryConstraint("start trigger passed", lambda s: s.initial("measure")[i_s],
                                                lower=lim.start_position_m, upper=np.inf))
         return rows
+
+    # -- the uncertainty objective -------------------------------------------------------------------
+    def _figures(self, x0, u0, xf, uf, p, t0, duration):
+        """:class:`~fcopt.design.uncertainty_objective.WindowFigures` of the measuring phase."""
+        from fcopt.design.uncertainty_objective import EDGE_OUTPUTS, WindowFigures
+
+        e0, ef = self._edge_fun(x0, u0, p), self._edge_fun(xf, uf, p)
+        edges = {}
+        for k, (a, b) in enumerate(EDGE_OUTPUTS.values()):
+            edges[a], edges[b] = e0[k], ef[k]
+        sym = self.sym
+        v_n = _PlantSymbols.volume_flow_nominal(p[:self._n_p])
+        integrals = {n: xf[i] - x0[i] for n, i in zip(sym.budget_integrals, sym.i_budget, strict=True)}
+        return WindowFigures(t_start_s=t0, t_end_s=t0 + duration, edges=edges,
+                             meter_volume_m3=(xf[sym.i_meter] - x0[sym.i_meter]) * v_n, integrals=integrals)
+
+    def _uncertainty_objective(self, s):
+        from fcopt.design.uncertainty_objective import U_REF
+
+        fig = self._figures(s.initial("measure"), s.initial_control("measure"), s.final("measure"),
+                            s.final_control("measure"), s.p, s.start_time("measure"), s.duration("measure"))
+        return self.budget.variance(fig)[1] / U_REF ** 2
+
+    def solution_figures(self, sol):
+        """The window figures of a solution (numbers); needs the budget's integral states."""
+        ph = sol.phase("measure")
+        pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]
+        x0, xf = ph.state(ph.t0), ph.state(ph.t_end)
+        u0, uf = ph.control(ph.t0), ph.control(ph.t_end)
+        fig = self._figures(ca.DM(x0), ca.DM(u0), ca.DM(xf), ca.DM(uf), ca.DM(pp), ph.t0, ph.duration)
+        num = lambda v: float(ca.evalf(v)) if isinstance(v, (ca.DM, ca.SX, ca.MX)) else float(v)  # noqa: E731
+        return replace(fig, t_start_s=num(fig.t_start_s), t_end_s=num(fig.t_end_s),
+                       edges={k: num(v) for k, v in fig.edges.items()}, meter_volume_m3=num(fig.meter_volume_m3),
+                       integrals={k: num(v) for k, v in fig.integrals.items()})
+
+    def with_budget_states(self, sol):
+        """A solution of the time problem extended by this problem's budget integrals (a warm start).
+
+        The integrands are evaluated at the solution's nodes and integrated by the trapezoidal
+        rule over all phases; the collocation then makes them exact.
+        """
+        names = self.sym.budget_integrals
+        pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]
+        n_old = sol.phases[0].states.shape[1]
+        total = np.zeros(len(names))
+        t_prev, g_prev = None, None
+        phases = []
+        for ph in sol.phases:
+            t = ph.node_time
+            X = np.hstack([ph.states, np.zeros((t.size, self.sym.nx - n_old))])
+            U = ph.control(t).reshape(t.size, -1)
+            reading = np.asarray(self._reading_fun.map(t.size)(X.T, U.T, pp)).ravel()
+            g = self.budget.integrand_values(reading)
+            cum = np.zeros((len(names), t.size))
+            for k in range(t.size):
+                if t_prev is not None:
+                    total = total + 0.5 * (g[:, k] + g_prev) * (t[k] - t_prev)
+                cum[:, k] = total
+                t_prev, g_prev = t[k], g[:, k]
+            X[:, n_old:] = cum.T
+            phases.append(replace(ph, states=X, state_names=tuple(ph.state_names) + tuple(names)))
+        return replace(sol, phases=tuple(phases))
 
     # -- solving and reading a solution ------------------------------------------------------------
     def solve(self, x0: np.ndarray, guess, callback=None):
@@ -558,7 +662,9 @@ class CollocationSession:
         return sol
 
     def first(self) -> CollocationResult:
-        """Build, find a guess by simulation, solve."""
+        """Build, find a guess by simulation, solve (for u(f): from the time optimum)."""
+        if self.settings.objective == "uncertainty":
+            return self._first_uncertainty()
         prob, settings = self.problem, self.settings
         self.mt = self._build(settings)
         cr = self._coarse_runs
@@ -608,6 +714,37 @@ class CollocationSession:
             if not self.sol.stats.success:
                 raise InfeasibleError(f"{prob.name}: {why}; and again from the relaxed problem's start "
                                       f"({self.sol.stats.status})")
+        return self._result()
+
+    def _first_uncertainty(self) -> CollocationResult:
+        """Solve the time problem, then minimise u(f) from its optimum (same constraints).
+
+        Starting from the time optimum, IPOPT's result can only lower u(f) on the collocation
+        model (it is a descent from a feasible point), so the time optimum is the figure to beat.
+        """
+        time_session = CollocationSession(self.problem, best_voltage_v=self.best_voltage_v, progress=self.say,
+                                          coarse_runs=self._coarse_runs,
+                                          **{**self.settings.to_dict(), "objective": "time"})
+        time_result = time_session.first()
+        self.opt_runs, self.init_x = time_session.opt_runs, time_session.init_x
+        self.build_time_s += time_session.build_time_s
+        self.solve_time_s += time_session.solve_time_s
+        self.iterations += time_session.iterations
+        self.mt = self._build(self.settings)
+        start = self.mt.with_budget_states(time_session.sol)
+        fig = self.mt.solution_figures(start)
+        self.time_stage = {"predicted_measuring_time_s": time_result.predicted_measuring_time_s,
+                           "predicted_u_f": self.mt.budget.u_f(fig), "iterations": time_session.iterations,
+                           "guess": time_session.guess_info.get("guess", "")}
+        self.guess_info = {"guess": "the time optimum (collocation)",
+                           "guess_measuring_time_s": time_result.predicted_measuring_time_s}
+        self.say("collocation", {"message": f"minimising u(f) from the time optimum ({time_result.predicted_measuring_time_s:.3f} s, "
+                                            f"u(f) {1e6 * self.time_stage['predicted_u_f']:.0f}e-6 predicted)"})
+        self.sol = self._solve(self.mt, start)
+        if not self.sol.stats.success:
+            raise InfeasibleError(f"{self.problem.name}: minimising u(f) from the time optimum did not converge "
+                                  f"({self.sol.stats.status}); most violated: "
+                                  f"{'; '.join(str(r) for r in self.sol.violations(3))}")
         return self._result()
 
     def can_refine(self) -> bool:
@@ -660,9 +797,11 @@ class CollocationSession:
             "durations_s": [float(d) for d in sol.durations],
             "max_abs_dp_between_nodes_pa": dp_nodes,
             "dp_solve_limit_pa": mt.dp_solve_pa,
+            "objective": mt.settings.objective,
+            **self._budget_stats(mt, sol),
             **self.guess_info,
             "history": list(self.history),
-            "settings": mt.settings.to_dict() | {"ipopt": IPOPT_OPTIONS},
+            "settings": mt.settings.to_dict() | {"ipopt": mt.ipopt_options},
             "discretisation": {"optimisation_cells_per_volume": mt.settings.cells_per_volume,
                                "optimisation_cells_pipe": mt.settings.cells_pipe,
                                "intervals": [ph.n_intervals for ph in mt.ocp.phases],
@@ -673,6 +812,16 @@ class CollocationSession:
         return CollocationResult(profile_time=mt.profile(sol), predicted_measuring_time_s=float(sol.durations[2]),
                                  durations_s=tuple(float(d) for d in sol.durations),
                                  max_abs_dp_between_nodes_pa=dp_nodes, stats=stats)
+
+    def _budget_stats(self, mt: MeasuringTimeOCP, sol) -> dict:
+        """The collocation's own u(f) and its largest contributions (objective "uncertainty")."""
+        if mt.budget is None:
+            return {}
+        fig = mt.solution_figures(sol)
+        top = list(mt.budget.contributions(fig).items())[:5]
+        return {"predicted_u_f": mt.budget.u_f(fig),
+                "predicted_contributions": [{"quantity": n, "contribution": c} for n, c in top],
+                "time_stage": getattr(self, "time_stage", None)}
 
     def relaxed(self, why: str, best_u: float):
         """The relaxed problem: the smallest achievable max |dp| over a short measurement.

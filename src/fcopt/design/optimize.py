@@ -4,6 +4,10 @@ Steps: baselines (nominal and best constant voltage), the kinematic bound, the o
 collocation or by the shooting search), verification by forward simulation, and the
 profiles by time and by piston position. Every optimum is verified before it is reported;
 a result that fails verification says so (``verified = False``) and the CLI exits with 3.
+
+With ``objective = "uncertainty"`` (collocation only) the optimum minimises the calibration's
+u(f) instead, and the verified profile is also calibrated as ``fcopt calibrate`` does it
+(replayed by piston position): its ``calibration`` is the u(f) that counts.
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ class OptimizeResult:
         times, NLP size, mesh, max |dp| between nodes; shooting: simulations, wall time).
     shooting : the shape search, when it ran.
     wall_time_s : the whole command.
+    objective : "time" or "uncertainty".
+    calibration : for the objective "uncertainty", the calibration of the verified profile by
+        position (``fcopt calibrate``'s u(f), bias, budget's largest contributions).
     """
 
     problem: Problem
@@ -62,6 +69,8 @@ class OptimizeResult:
     solver: dict
     shooting: ShootingResult | None
     wall_time_s: float
+    objective: str = "time"
+    calibration: dict | None = None
 
     def summary(self) -> dict:
         """JSON-safe summary with provenance (``summary.json``)."""
@@ -73,6 +82,7 @@ class OptimizeResult:
             "command": "optimize",
             "problem": self.problem.name,
             "method": self.method,
+            "objective": self.objective,
             "measuring_time_s": self.measuring_time_s,
             "verified": self.verified,
             "verification_message": self.verification.message,
@@ -105,6 +115,7 @@ class OptimizeResult:
                 "parameters": dict(zip(("u_peak_v", "peak_start_s", "peak_end_s", "u_return_v", "ramp_v_per_s"),
                                        self.shooting.profile.values().tolist(), strict=True)),
                 "n_simulations": self.shooting.n_simulations, "wall_time_s": self.shooting.wall_time_s},
+            **({"calibration": self.calibration} if self.calibration is not None else {}),
             "provenance": provenance(self.problem, solver=self.solver.get("settings", {}),
                                      discretisation=self.solver.get("discretisation", {}),
                                      wall_time_s=self.wall_time_s),
@@ -154,6 +165,9 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
 
     options = dict(options or {})
     if method == "shooting":
+        if options.pop("objective", "time") != "time":
+            raise OptionError("--objective uncertainty: needs --method collocation (the shape search maximises the "
+                              "measuring time)")
         budget = int(options.pop("max_simulations", SHOOTING_BUDGET))
         _refuse_unknown(options, "shooting")
         settings = CollocationSettings()
@@ -204,10 +218,30 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
                                            colloc.max_abs_dp_between_nodes_pa)
         profile_time = colloc.profile_time
         solver = colloc.stats
+    calibration = None
+    if settings.objective == "uncertainty" and report.verified:
+        say("calibrate", {})
+        calibration = calibrate_profile(problem, prof_pos, f"optimum for u(f) by position, verified "
+                                                           f"{report.measuring_time_s:.3f} s")
     return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
                           verified=report.verified, verification=report, profile_time=profile_time,
                           profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,
-                          bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0)
+                          bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0,
+                          objective=settings.objective, calibration=calibration)
+
+
+def calibrate_profile(problem: Problem, profile: VoltageProfile, note: str, seed: int = 0) -> dict:
+    """``fcopt calibrate`` of a profile (default instruments and corrections): the figures it reports."""
+    from fcopt.calibration.profiles import Profile, calibrate_problem
+
+    res, _ = calibrate_problem(problem, Profile("optimal-uncertainty", profile, note), seed=seed)
+    return {"u_f": res.u_f, "U_f_95": res.U_f_95, "uncertainty_method": res.comparison.use, "gum_u_f": res.gum.u_f,
+            "monte_carlo_u_f": res.monte_carlo.u_f, "u_random": res.gum.u_random, "f": res.f, "f_true": res.f_true,
+            "bias": res.bias, "measuring_time_s": res.measuring_time_s,
+            "pulses": res.evaluation.readings.pulse_intervals,
+            "largest_contributions": [{"quantity": r.quantity, "contribution": r.contribution}
+                                      for r in res.gum.largest(5)],
+            "seed": seed, "corrections": res.corrections.describe()}
 
 
 def _refuse_unknown(options: dict[str, Any], method: str) -> None:
