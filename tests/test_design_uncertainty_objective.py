@@ -1,0 +1,115 @@
+"""The differentiable u(f) of fcopt.design.uncertainty_objective against the calibration's budget."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from fcopt.calibration import CalibrationRecord, Instruments, TurbineMeter, calibrate_record
+from fcopt.calibration.reduction import Corrections
+from fcopt.design.uncertainty_objective import EDGE_OUTPUTS, UncertaintyBudget, WindowFigures
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _problem(*overrides):
+    from fcopt.problem import load_problem
+
+    return load_problem(ROOT / "problems" / "prototype-116.toml",
+                        overrides=["grid.cells_per_volume=2", "grid.cells_pipe=2", *overrides])
+
+
+@pytest.fixture(scope="module")
+def baseline_record():
+    """A calibration record of the coarse 116 m3/h baseline (dp crosses from the start-up into the band)."""
+    from fcopt.calibration import ProfileSource
+    from fcopt.calibration.profiles import simulate_for_calibration
+
+    prob = _problem()
+    sim = simulate_for_calibration(prob, ProfileSource(prob).resolve("baseline").schedule)
+    return prob, CalibrationRecord.from_simulation(sim)
+
+
+@pytest.mark.parametrize("leakage", ["dp", "sensor"])
+def test_differentiable_u_f_equals_the_calibration_budget(baseline_record, leakage):
+    prob, rec = baseline_record
+    corrections = Corrections(leakage=leakage)
+    res = calibrate_record(rec, TurbineMeter.from_problem(prob), Instruments.from_problem(prob), corrections,
+                           mc_max_draws=10000)
+    tr = res.evaluation.readings.triggers
+    budget = UncertaintyBudget(prob, corrections)
+    fig = budget.figures_from_record(rec, tr.start_s, tr.end_s)
+    # The figures read the true meter volume where the budget reads the rotor's pulses: the
+    # sensitivities carry a factor 1 + f, and f is +3e-3 on this record (the rotor's lag). The
+    # window's p and T means from the edges and the pulse edges at the triggers change only the
+    # small noise terms. 1 % bounds both; a wrong formula (a missing term, a factor 2 in a
+    # sensitivity, the leak law's slope) moves u(f) or a contribution by far more.
+    assert budget.u_f(fig) == pytest.approx(res.gum.u_f, rel=1e-2)
+    contributions = budget.contributions(fig)
+    # contributions below 1 % of u(f) are left out: on this window the integrated law nearly
+    # cancels (dp changes sign), and the noise of the budget's Δp readings moves such a sum
+    for row in res.gum.rows:
+        if row.contribution > 1e-2 * res.gum.u_f:
+            assert contributions[row.quantity] == pytest.approx(row.contribution, rel=1e-2), row.quantity
+    assert set(contributions) == {r.quantity for r in res.gum.rows}
+
+
+def _figure_vector(budget: UncertaintyBudget, fig: WindowFigures):
+    names = (["t_start_s", "t_end_s", "meter_volume_m3"] + [n for pair in EDGE_OUTPUTS.values() for n in pair]
+             + list(budget.integral_names))
+    values = np.array([fig.t_start_s, fig.t_end_s, fig.meter_volume_m3] + [fig.edges[n] for pair in
+                      EDGE_OUTPUTS.values() for n in pair] + [fig.integrals[n] for n in budget.integral_names])
+    x = ca.SX.sym("fig", len(names))
+    k = {n: x[i] for i, n in enumerate(names)}
+    sym = WindowFigures(t_start_s=k["t_start_s"], t_end_s=k["t_end_s"], meter_volume_m3=k["meter_volume_m3"],
+                        edges={n: k[n] for pair in EDGE_OUTPUTS.values() for n in pair},
+                        integrals={n: k[n] for n in budget.integral_names})
+    return names, values, x, sym
+
+
+def test_gradient_of_u_f_squared_equals_finite_differences(baseline_record):
+    prob, rec = baseline_record
+    budget = UncertaintyBudget(prob)
+    tr_start, tr_end = rec.window_start_s, rec.window_end_s
+    fig = budget.figures_from_record(rec, tr_start, tr_end)
+    names, x0, x, sym = _figure_vector(budget, fig)
+    _, var = budget.variance(sym)
+    fun = ca.Function("u2", [x], [var])
+    grad = ca.Function("du2", [x], [ca.gradient(var, x)])
+    g = np.asarray(grad(x0)).ravel()
+    v0 = float(fun(x0))
+    assert v0 == pytest.approx(budget.u_f(fig) ** 2, rel=1e-12)
+    checked = 0
+    for i, name in enumerate(names):
+        # central differences at three steps: truncation falls as h^2 (the budget is smooth),
+        # rounding grows as 1/h; the best of the three is within 1e-6 of an exact gradient
+        # (measured: <= 1.3e-7), a wrong derivative is off by far more at every step
+        errors = []
+        for rel in (1e-4, 1e-5, 1e-6):
+            h = rel * max(abs(x0[i]), 1e-3)
+            up, down = x0.copy(), x0.copy()
+            up[i] += h
+            down[i] -= h
+            fd = (float(fun(up)) - float(fun(down))) / (2 * h)
+            errors.append(abs(fd - g[i]) / max(abs(g[i]), 1e-300))
+        assert min(errors) < 1e-6, (name, errors)
+        checked += abs(g[i]) * max(abs(x0[i]), 1e-3) > 1e-3 * v0
+    # the figures that set u(f) on this window: the leak integrals and the window's length
+    assert checked >= 5
+
+
+def test_u_f_falls_with_the_leak_it_integrates(baseline_record):
+    """The leak coefficients' contribution scales with the integrated law, the Δp zero's with its slope."""
+    prob, rec = baseline_record
+    budget = UncertaintyBudget(prob)
+    fig = budget.figures_from_record(rec, rec.window_start_s, rec.window_end_s)
+    base = budget.contributions(fig)
+    halved = {**fig.integrals, "leak_a_sum": 0.5 * fig.integrals["leak_a_sum"],
+              "leak_a_slope": 0.5 * fig.integrals["leak_a_slope"], "leak_b_slope": 0.5 * fig.integrals["leak_b_slope"]}
+    c = budget.contributions(WindowFigures(fig.t_start_s, fig.t_end_s, fig.edges, fig.meter_volume_m3, halved))
+    assert c["leak_a"] == pytest.approx(0.5 * base["leak_a"], rel=1e-3)
+    assert c["dp_offset"] == pytest.approx(0.5 * base["dp_offset"], rel=1e-3)
+    assert c["leak_b"] == pytest.approx(base["leak_b"], rel=1e-3)
