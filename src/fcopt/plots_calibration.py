@@ -157,3 +157,52 @@ def save_comparison_plot(rows: Sequence, out_dir: Path) -> Path:
     ax.figure.savefig(path, dpi=120)
     plt.close(ax.figure)
     return path
+
+
+def plot_profiles_by_uncertainty(rows: Sequence, *, axes=None, top: int = 6):
+    """Profiles compared by their calibration: voltage, Δp with each window, and the budget's largest terms.
+
+    ``rows`` are :class:`fcopt.calibration.ComparisonRow` with results and simulations (e.g. the
+    time-optimal and the u(f)-optimal profile). Returns the three axes.
+    """
+    done = [r for r in rows if r.result is not None and r.simulation is not None]
+    if axes is None:
+        plt = _plt()
+        fig, axes = plt.subplots(1, 3, figsize=(13.5, 3.8), constrained_layout=True)
+    ax_u, ax_dp, ax_c = axes
+    for k, row in enumerate(done):
+        tr = row.simulation.trajectory
+        trig = row.result.evaluation.readings.triggers
+        color = f"C{k}"
+        ax_u.plot(tr.t_s, tr["u_v"], color=color, label=row.name)
+        ax_dp.plot(tr.t_s, tr["dp_pa"], color=color, lw=1, label=f"{row.name}: window {trig.duration_s:.2f} s")
+        ax_dp.axvspan(trig.start_s, trig.end_s, color=color, alpha=0.08)
+    dp_max = done[0].result.problem.limits.dp_max_pa if done and done[0].result.problem is not None else None
+    if dp_max is not None:
+        for sign in (-1, 1):
+            ax_dp.axhline(sign * dp_max, color="0.4", ls="--", lw=0.8)
+        ax_dp.set_ylim(-1.3 * dp_max, 1.3 * dp_max)
+    ax_u.set_xlabel("time since release / s")
+    ax_u.set_ylabel("control voltage / V")
+    ax_dp.set_xlabel("time since release / s")
+    ax_dp.set_ylabel("Δp across the piston / Pa")
+    for ax in (ax_u, ax_dp):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    names = []
+    for row in done:
+        for r in row.result.gum.rows[:top]:
+            if r.quantity not in names:
+                names.append(r.quantity)
+    y = np.arange(len(names))
+    width = 0.8 / max(len(done), 1)
+    for k, row in enumerate(done):
+        by_name = {r.quantity: r.contribution for r in row.result.gum.rows}
+        ax_c.barh(y + (k - 0.5 * (len(done) - 1)) * width, [1e6 * by_name.get(n, 0.0) for n in names], height=width,
+                  color=f"C{k}", label=f"{row.name}: u(f) = {1e6 * row.result.u_f:.0f}e-6")
+    ax_c.set_yticks(y, names, fontsize="small")
+    ax_c.invert_yaxis()
+    ax_c.set_xlabel("contribution |c u| to u(f) / 1e-6")
+    ax_c.grid(True, axis="x", alpha=0.3)
+    ax_c.legend(loc="lower right", fontsize="small")
+    return axes
