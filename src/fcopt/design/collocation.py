@@ -62,8 +62,14 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, VoltageProfile
 IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4,
                  "tol": 1e-6, "max_iter": 400, "mumps_pivot_order": 0}
 
-import json as _json, os as _os  # noqa: E401
-UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, **_json.loads(_os.environ.get("UOPT", "{}"))}
+#: IPOPT settings of the u(f) problem: those of the time problem with fewer iterations. Its
+#: objective is flat near the optimum (the last hundreds of iterations change u(f) by < 1e-3
+#: of itself) and the Δp sign changes it rewards are sharp, so IPOPT often stops short of its
+#: tolerance; a feasible iterate below the start's u(f) is kept (see ``ACCEPT_VIOLATION``) and
+#: verification decides.
+UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "max_iter": 300}
+#: Largest scaled constraint violation of an unconverged u(f) iterate that is kept.
+ACCEPT_VIOLATION = 1e-6
 
 #: Objectives of the collocation problem.
 OBJECTIVES = ("time", "uncertainty")
@@ -639,6 +645,7 @@ class CollocationSession:
         self.build_time_s = 0.0
         self.solve_time_s = 0.0
         self.iterations = 0
+        self.accepted: list[dict] = []
 
     def _hook(self, info):
         self.say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
@@ -722,6 +729,8 @@ class CollocationSession:
         Starting from the time optimum, IPOPT's result can only lower u(f) on the collocation
         model (it is a descent from a feasible point), so the time optimum is the figure to beat.
         """
+        from fcopt.design.uncertainty_objective import U_REF
+
         time_session = CollocationSession(self.problem, best_voltage_v=self.best_voltage_v, progress=self.say,
                                           coarse_runs=self._coarse_runs,
                                           **{**self.settings.to_dict(), "objective": "time"})
@@ -740,12 +749,26 @@ class CollocationSession:
                            "guess_measuring_time_s": time_result.predicted_measuring_time_s}
         self.say("collocation", {"message": f"minimising u(f) from the time optimum ({time_result.predicted_measuring_time_s:.3f} s, "
                                             f"u(f) {1e6 * self.time_stage['predicted_u_f']:.0f}e-6 predicted)"})
+        self.start_objective = (self.time_stage["predicted_u_f"] / U_REF) ** 2
         self.sol = self._solve(self.mt, start)
-        if not self.sol.stats.success:
+        if not self._usable(self.sol):
             raise InfeasibleError(f"{self.problem.name}: minimising u(f) from the time optimum did not converge "
                                   f"({self.sol.stats.status}); most violated: "
                                   f"{'; '.join(str(r) for r in self.sol.violations(3))}")
         return self._result()
+
+    def _usable(self, sol) -> bool:
+        """A converged solution, or (objective "uncertainty") a feasible iterate below the start's u(f)."""
+        if sol.stats.success:
+            return True
+        if self.settings.objective != "uncertainty":
+            return False
+        worst = sol.violations(1)
+        violation = worst[0].violation if worst else 0.0
+        usable = violation <= ACCEPT_VIOLATION and sol.objective < self.start_objective
+        self.accepted.append({"status": sol.stats.status, "max_violation": violation, "objective": sol.objective,
+                              "kept": usable})
+        return usable
 
     def can_refine(self) -> bool:
         """True while refinements are left."""
@@ -771,7 +794,7 @@ class CollocationSession:
         previous = self.sol
         self.mt = self._build(settings, meshes)
         self.sol = self._solve(self.mt, previous)
-        if not self.sol.stats.success:
+        if not self._usable(self.sol):
             raise InfeasibleError(f"{self.problem.name}: re-solve after refinement failed ({self.sol.stats.status})")
         return self._result(reason)
 
@@ -819,7 +842,7 @@ class CollocationSession:
             return {}
         fig = mt.solution_figures(sol)
         top = list(mt.budget.contributions(fig).items())[:5]
-        return {"predicted_u_f": mt.budget.u_f(fig),
+        return {"predicted_u_f": mt.budget.u_f(fig), "unconverged_iterates": list(self.accepted),
                 "predicted_contributions": [{"quantity": n, "contribution": c} for n, c in top],
                 "time_stage": getattr(self, "time_stage", None)}
 
