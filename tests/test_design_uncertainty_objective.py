@@ -113,3 +113,42 @@ def test_u_f_falls_with_the_leak_it_integrates(baseline_record):
     assert c["leak_a"] == pytest.approx(0.5 * base["leak_a"], rel=1e-3)
     assert c["dp_offset"] == pytest.approx(0.5 * base["dp_offset"], rel=1e-3)
     assert c["leak_b"] == pytest.approx(base["leak_b"], rel=1e-3)
+
+
+# ---- the optimum ----------------------------------------------------------------------------------
+
+#: A small collocation problem: coarse meshes (the measuring phase in ~0.25 s intervals).
+SMALL_MESH = {"intervals_release": 10, "intervals_accelerate": 5, "intervals_measure_min": 20,
+              "measure_interval_s": 0.25, "measure_start_intervals": 6}
+
+
+@pytest.mark.slow
+def test_uncertainty_optimum_lowers_the_models_u_f_on_a_small_problem():
+    from fcopt.design.collocation import CollocationSession
+
+    prob = _problem()
+    session = CollocationSession(prob, objective="uncertainty", **SMALL_MESH)
+    res = session.first()
+    st = res.stats
+    assert st["objective"] == "uncertainty"
+    # a descent from the time optimum under the same constraints: the model's u(f) can only fall
+    assert st["predicted_u_f"] < st["time_stage"]["predicted_u_f"]
+    # and the model's u(f) of a solution is the budget evaluated on that solution's figures
+    fig = session.mt.solution_figures(session.sol)
+    assert st["predicted_u_f"] == pytest.approx(session.mt.budget.u_f(fig), rel=1e-12)
+    from fcopt.design.uncertainty_objective import U_REF
+    assert (st["predicted_u_f"] / U_REF) ** 2 == pytest.approx(session.sol.objective, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_verified_uncertainty_optimum_calibrates_no_worse_than_the_time_optimum():
+    """The issue's criterion, end to end: u(f) by `fcopt calibrate` of both verified optima."""
+    from fcopt.design.optimize import calibrate_profile, optimize_problem
+
+    prob = _problem()
+    time_opt = optimize_problem(prob, options=SMALL_MESH)
+    u_opt = optimize_problem(prob, options={**SMALL_MESH, "objective": "uncertainty"})
+    assert time_opt.verified and u_opt.verified
+    assert u_opt.objective == "uncertainty" and u_opt.summary()["objective"] == "uncertainty"
+    time_cal = calibrate_profile(prob, time_opt.profile_position, "time optimum")
+    assert u_opt.calibration["u_f"] <= time_cal["u_f"]
