@@ -152,3 +152,26 @@ def test_verified_uncertainty_optimum_calibrates_no_worse_than_the_time_optimum(
     assert u_opt.objective == "uncertainty" and u_opt.summary()["objective"] == "uncertainty"
     time_cal = calibrate_profile(prob, time_opt.profile_position, "time optimum")
     assert u_opt.calibration["u_f"] <= time_cal["u_f"]
+
+
+def test_cli_refuses_the_uncertainty_objective_with_the_shape_search(tmp_path):
+    from typer.testing import CliRunner
+
+    from fcopt.cli import app
+
+    res = CliRunner().invoke(app, ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--method", "shooting",
+                                   "--objective", "uncertainty", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "--objective uncertainty" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
+    bad = CliRunner().invoke(app, ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--objective", "cost"])
+    assert bad.exit_code == 2
+
+
+def test_settings_refuse_an_unknown_objective():
+    from fcopt.design.collocation import CollocationSettings
+    from fcopt.errors import OptionError
+
+    assert CollocationSettings().objective == "time"
+    with pytest.raises(OptionError, match="objective"):
+        CollocationSettings.from_options({"objective": "cost"})
