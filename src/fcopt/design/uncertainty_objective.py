@@ -179,7 +179,9 @@ class UncertaintyBudget:
         if self.kind != "none":
             ins = self.instruments.section
             sigma = ins.dp_noise_pa if self.kind == "dp" else ins.flow_sensor_noise_m_per_s
-            noise_u = sigma * self.coef_ref * _sqrt(self.sample_step_s * fig.integrals["leak_slope_square"])
+            # an integral of a square; between an NLP's iterates the phase's difference of it can
+            # dip below 0, where the square root has no value
+            noise_u = sigma * self.coef_ref * _sqrt(self.sample_step_s * _positive(fig.integrals["leak_slope_square"]))
         return window_quantities(readings, self.rig, self.pulses_per_m3, self.instruments, self.corrections,
                                  pulses_in_window=self.pulses_per_m3 * fig.meter_volume_m3, leak_noise_u=noise_u)
 
@@ -225,3 +227,7 @@ class UncertaintyBudget:
 
 def _sqrt(x):
     return ca.sqrt(x) if isinstance(x, (ca.SX, ca.MX)) else math.sqrt(max(float(x), 0.0))
+
+
+def _positive(x, floor: float = 1e-12):
+    return ca.fmax(x, floor) if isinstance(x, (ca.SX, ca.MX)) else max(float(x), floor)
