@@ -147,7 +147,8 @@ def calibrate(
     optimal: Annotated[bool, typer.Option("--optimal", help="Calibrate with the verified optimal profile of `fcopt "
                                           "optimize`, replayed by piston position")] = False,
     compare: Annotated[Optional[str], typer.Option("--compare", help="Comma-separated profiles to compare: baseline, "
-                                                   "best-constant, optimal and/or voltage-profile CSVs")] = None,
+                                                   "best-constant, optimal, optimal-uncertainty (fcopt optimize "
+                                                   "--objective uncertainty) and/or voltage-profile CSVs")] = None,
     repeat: Annotated[int, typer.Option("--repeat", min=0, help="Also run N calibrations with independent sensor "
                                         "noise and rotor phase; compare their spread with the budget")] = 0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise, the rotor phase and the Monte Carlo "
