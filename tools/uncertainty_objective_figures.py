@@ -50,7 +50,7 @@ def _problem_part(name: str, figures: bool) -> list[str]:
              "largest contributions |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     model = {}
-    opt_u = source._optimum_u
+    opt_u = source.computed_optimum_uncertainty
     if opt_u is not None and "predicted_u_f" in opt_u.solver:
         model["optimal-uncertainty"] = opt_u.solver["predicted_u_f"]
         stage = opt_u.solver.get("time_stage") or {}

@@ -91,6 +91,11 @@ class ProfileSource:
                                              if stage != "ipopt" else None)
         return self._optimum
 
+    @property
+    def computed_optimum_uncertainty(self):
+        """The optimum for u(f) if it was computed (and succeeded), else None."""
+        return self._optimum_u
+
     def optimum_uncertainty(self):
         """The verified optimum for u(f) (``fcopt optimize --objective uncertainty``), computed on first use."""
         if self._optimum_u is None:
