@@ -222,7 +222,7 @@ class MeasuringTimeOCP:
 
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
                  relaxed_duration_s: float | None = None, plant=None):
-        self.problem = problem
+        self.problem = self.built_problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
         self.plant = plant = self._plant(problem, settings, plant)
@@ -421,7 +421,38 @@ class MeasuringTimeOCP:
     # -- solving and reading a solution ------------------------------------------------------------
     def solve(self, x0: np.ndarray, guess, callback=None):
         """Solve for the initial plant state ``x0`` (scaled) from ``guess``."""
-        return self.nlp.solve(x0=x0, guess=guess, callback=callback)
+        return self.nlp.solve(x0=x0, guess=guess, callback=callback, params=self._runtime_params())
+
+    def _runtime_params(self):
+        # the rig's parameters as last set (the build's unless retarget() changed them)
+        return dict(zip(self.plant.parameter_names, map(float, self.p), strict=True))
+
+    def retarget(self, problem: Problem) -> None:
+        """Serve another flow with the built solver: the problem's rig parameters become the
+        runtime parameters of the next solves.
+
+        Only the flow may differ from the built problem (the inlet state and the rig enter the
+        build as references too). The valve-shut bound, the one limit computed from the flow,
+        is reset for it; the state scaling and the mesh stay those of the build.
+        """
+        built = self.built_problem
+
+        def rest(prob):
+            d = {k: v for k, v in prob.to_dict().items() if k != "meta"}
+            d["flow"] = {k: v for k, v in d["flow"].items() if k != "flow_m3_per_h"}
+            return d
+
+        if rest(problem) != rest(built):
+            raise OptionError(f"retarget: {problem.name} differs from the built problem in more than the flow "
+                              "(a new structure or reference state needs a new build)")
+        bound = self._valve_shut_bound(built, self.settings)
+        self.p = self.plant.parameters(problem)
+        self.problem = problem
+        if bound:
+            # share x fraction x nominal mass flow over the open valve's flow: at the same inlet
+            # state it scales with the volume flow
+            ratio = problem.flow.flow_m3_per_h / built.flow.flow_m3_per_h
+            self.nlp.set_state_bounds("measure", "valve", -np.inf, min(bound["valve"][1] * ratio, 1.0))
 
     def profile(self, sol) -> VoltageProfile:
         """The optimal control as a profile by time (mesh-point knots, end held)."""

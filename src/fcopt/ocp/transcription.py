@@ -466,6 +466,23 @@ class Transcription:
         """The stacked path constraints of ``phase`` (None without any)."""
         return self._path[self.ocp.phase_index(phase)]
 
+    def set_state_bounds(self, phase: int | str, state: str, lower: float, upper: float) -> None:
+        """Replace the bounds of one state at every node of ``phase`` (unscaled values).
+
+        For bounds that depend on the operating point while the structure does not (a bound
+        computed from a runtime parameter): the built solver takes the bounds at each solve.
+        """
+        i = self.ocp.phase_index(phase)
+        names = [s.name for s in self.ocp.states]
+        if state not in names:
+            raise InputError(f"set_state_bounds: unknown state {state!r}; known: {names}")
+        j = names.index(state)
+        lo, hi = scaled_bounds(lower, upper, self.ocp.states[j])
+        g = self.grid.phases[i]
+        idx = g.offset_x + j + self.n_x * np.arange(g.n_nodes)
+        self._lbx[idx] = lo
+        self._ubx[idx] = hi
+
     def state_bounds(self, phase: int | str) -> tuple[np.ndarray, np.ndarray]:
         """Declared state bounds with the overrides of ``phase`` (unscaled)."""
         return phase_bounds(self.ocp.states, self.ocp.phases[self.ocp.phase_index(phase)])

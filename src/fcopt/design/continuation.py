@@ -1,0 +1,307 @@
+"""Continuation along the flow: one built measuring-time NLP serves a chain of flows.
+
+The rig's coefficients, the nozzle's volume flow and the initial state are runtime parameters
+of :class:`fcopt.design.collocation.MeasuringTimeOCP`, so a chain of operating points that
+differ only in the flow shares one build (:meth:`MeasuringTimeOCP.retarget` changes the
+parameters and the one flow-dependent bound). Each point starts from its solved neighbour
+(:class:`WarmStart`: states, voltage, phase durations and the meter's mean flow); the first
+point of a chain, and any point whose warm start fails, starts cold from simulated start-ups
+as :func:`fcopt.design.optimize.optimize_problem` does.
+
+The chain is built at its reference flow, the lowest of the chain: its measuring phase has the
+most intervals (the window is longest there), so the mesh is fine enough at every flow of the
+chain. Every optimum is verified by simulation on the point's own problem grid; a point whose
+continued optimum fails verification is solved again cold, with the mesh refinement of
+:class:`fcopt.design.collocation.CollocationSession`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+
+from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
+                                    usable_voltage_range)
+from fcopt.design.collocation import (CollocationSession, CollocationSettings, MeasuringTimeOCP, _guess_from,
+                                      candidate_guesses)
+from fcopt.design.runs import RigRuns
+from fcopt.design.verification import VerificationReport, verify_profile
+from fcopt.errors import InfeasibleError
+from fcopt.plant import steady_initial_state
+from fcopt.problem import Problem, with_values
+from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult, VoltageProfile
+
+#: Half-width (V) of the best-constant search around the neighbour's best voltage scaled by the
+#: flow ratio (the piston's velocity is about proportional to the voltage): the measuring
+#: time is non-zero on a band a few tenths of a volt wide, this holds it with room to spare.
+NEIGHBOUR_VOLTAGE_HALF_WIDTH_V = 0.3
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """A solved neighbour, as the start of the next point of a chain.
+
+    The next point starts from the neighbour's optimal voltage by time, scaled by the flow
+    ratio (the piston's velocity is about proportional to the voltage, and the gas velocity
+    to the flow), simulated on the chain's plant: a start that satisfies the dynamics exactly
+    and holds nearly the neighbour's window. (The neighbour's collocation states themselves are
+    a worse start: at the new flow their dp lies far outside the band; IPOPT then needs more
+    iterations than from the simulated start-ups of a cold start.)
+
+    Attributes
+    ----------
+    flow_m3_per_h : the neighbour's flow.
+    knots_s, voltages_v : its optimal voltage by time.
+    best_voltage_v : its best constant voltage (centre of the next search).
+    """
+
+    flow_m3_per_h: float
+    knots_s: tuple[float, ...]
+    voltages_v: tuple[float, ...]
+    best_voltage_v: float
+
+    def schedule(self, problem: Problem) -> VoltageProfile:
+        """The predicted profile at ``problem``'s flow (within the usable voltage range)."""
+        lo, hi = usable_voltage_range(problem)
+        ratio = problem.flow.flow_m3_per_h / self.flow_m3_per_h
+        u = np.clip(np.asarray(self.voltages_v) * ratio, lo, hi)
+        return VoltageProfile(by="time", knots=tuple(self.knots_s), voltages_v=tuple(float(v) for v in u))
+
+    def to_series(self) -> dict[str, np.ndarray]:
+        """Arrays for a study's store (see :meth:`from_series`)."""
+        return {"warm_knots_s": np.asarray(self.knots_s), "warm_voltages_v": np.asarray(self.voltages_v),
+                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v])}
+
+    @classmethod
+    def from_series(cls, series: Mapping[str, np.ndarray]) -> "WarmStart | None":
+        """The warm start stored by :meth:`to_series` (None if the series hold none)."""
+        if "warm_knots_s" not in series:
+            return None
+        flow, u_best = (float(v) for v in series["warm_scalars"])
+        return cls(flow, tuple(map(float, series["warm_knots_s"])), tuple(map(float, series["warm_voltages_v"])),
+                   u_best)
+
+
+class _ChainRuns(RigRuns):
+    """Simulations on the chain's built optimisation plant at one point's parameters.
+
+    The cold guesses must be states of the NLP's plant (its scaling is the build's), so they
+    are simulated with it, not with a plant built for the point.
+    """
+
+    def __init__(self, plant, problem: Problem):   # noqa: D107 - shares a plant instead of building one
+        self.problem = problem
+        self.plant = plant
+        self.p = plant.parameters(problem)
+        self.options = SimulationOptions.from_problem(problem)
+        self.initial = steady_initial_state(plant, self.p, s0_m=problem.cylinder.start_position_m)
+        self._simulators = {}
+        self.n_runs = 0
+
+    def retarget(self, problem: Problem) -> None:
+        """Another point of the chain (the built simulators are kept)."""
+        self.problem = problem
+        self.p = self.plant.parameters(problem)
+        self.initial = steady_initial_state(self.plant, self.p, s0_m=problem.cylinder.start_position_m)
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """One operating point of a chain.
+
+    Attributes
+    ----------
+    problem : the point's problem.
+    status : "ok", "unverified" (an optimum that failed verification) or "infeasible".
+    message : the diagnosis (verification failure or infeasibility), empty if ok.
+    best_constant : the best constant voltage (measuring time simulated on the problem grid).
+    bound : the kinematic bound.
+    measuring_time_s : the verified measuring time of the optimum (0 if infeasible).
+    predicted_measuring_time_s : the optimiser's (nan if infeasible).
+    verification : the verification report (None if infeasible).
+    simulation : the optimum simulated on the problem grid (None if infeasible).
+    profile_position : the optimum by piston position (None if infeasible).
+    start : "continued" (from the neighbour), "cold" or "cold after ..." (the warm start failed).
+    iterations, solve_time_s : IPOPT's, over the point's solves.
+    wall_time_s : the whole point.
+    warm : the warm start for the next point (None if infeasible).
+    solver : statistics of the last solve (JSON-safe).
+    """
+
+    problem: Problem
+    status: str
+    message: str
+    best_constant: BestConstantVoltage
+    bound: KinematicBound
+    measuring_time_s: float
+    predicted_measuring_time_s: float
+    verification: VerificationReport | None
+    simulation: SimulationResult | None
+    profile_position: VoltageProfile | None
+    start: str
+    iterations: int
+    solve_time_s: float
+    wall_time_s: float
+    warm: WarmStart | None
+    solver: dict
+
+
+def at_flow(problem: Problem, flow_m3_per_h: float) -> Problem:
+    """The problem at another flow."""
+    return with_values(problem, {"flow.flow_m3_per_h": float(flow_m3_per_h)}, origin="envelope flow")
+
+
+class FlowChain:
+    """The points of one chain of flows (same rig, inlet state and medium) on one built NLP.
+
+    Parameters
+    ----------
+    reference : the problem the NLP is built for; its flow should be the chain's lowest
+        (its mesh is then fine enough at every flow of the chain).
+    settings : collocation settings.
+    """
+
+    def __init__(self, reference: Problem, settings: CollocationSettings | None = None):
+        self.reference = reference
+        self.settings = settings or CollocationSettings()
+        t0 = time.perf_counter()
+        self.mt = MeasuringTimeOCP(reference, self.settings)
+        self.runs = _ChainRuns(self.mt.plant, reference)
+        self.build_time_s = time.perf_counter() - t0
+
+    # ---- pieces -----------------------------------------------------------------------------
+    def best_constant(self, problem: Problem, warm: WarmStart | None) -> tuple[BestConstantVoltage, RigRuns]:
+        """Best constant voltage on the optimisation grid, reported on the problem grid.
+
+        With a neighbour the search covers its best voltage scaled by the flow ratio
+        +- :data:`NEIGHBOUR_VOLTAGE_HALF_WIDTH_V`; if the best lies at an edge of that window
+        (or holds no window) the whole usable range is searched.
+        """
+        self.runs.retarget(problem)
+        best = None
+        if warm is not None:
+            centre = warm.best_voltage_v * problem.flow.flow_m3_per_h / warm.flow_m3_per_h
+            lo, hi = usable_voltage_range(problem)
+            a = max(lo, centre - NEIGHBOUR_VOLTAGE_HALF_WIDTH_V)
+            b = min(hi, centre + NEIGHBOUR_VOLTAGE_HALF_WIDTH_V)
+            if a < b:
+                best = best_constant_voltage(self.runs, lower_v=a, upper_v=b)
+                inner = (best.measuring_time_s > 0 and a + 0.02 < best.voltage_v < b - 0.02) or (
+                    best.measuring_time_s > 0 and (a <= lo or b >= hi))
+                if not inner:
+                    best = None
+        if best is None:
+            best = best_constant_voltage(self.runs)
+        fine = RigRuns(problem)
+        return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
+
+    def _cold_guess(self, best_u: float):
+        candidates = []
+        for sched in candidate_guesses(self.runs, best_u):
+            g = _guess_from(self.runs, sched)
+            if g is not None:
+                candidates.append((g[1], g[0], sched.describe()))
+        if not candidates:
+            return None
+        candidates.sort(key=lambda c: -c[0])
+        return candidates[0][1], candidates[0][2]
+
+    def solve(self, problem: Problem, guess):
+        """Solve the chain's NLP at ``problem``'s flow from ``guess``."""
+        self.mt.retarget(problem)
+        self.runs.retarget(problem)
+        return self.mt.solve(self.runs.initial.x, guess)
+
+    # ---- a point ------------------------------------------------------------------------------
+    def point(self, problem: Problem, warm: WarmStart | None = None, *, constant_only: bool = False) -> PointResult:
+        """Best constant voltage, kinematic bound and the verified optimum at ``problem``'s flow.
+
+        ``constant_only`` skips the optimisation (the headline's bisection of the constant
+        voltage needs the best constant only).
+        """
+        t0 = time.perf_counter()
+        best, fine = self.best_constant(problem, warm)
+        bound = kinematic_bound(fine)
+        common = dict(problem=problem, best_constant=best, bound=bound)
+        if constant_only:
+            return PointResult(**common, status="ok", message="", measuring_time_s=float("nan"),
+                               predicted_measuring_time_s=float("nan"), verification=None, simulation=None,
+                               profile_position=None, start="constant only", iterations=0, solve_time_s=0.0,
+                               wall_time_s=time.perf_counter() - t0, warm=None, solver={})
+        iterations, solve_time = 0, 0.0
+        sol, start = None, "cold"
+        if warm is not None:
+            self.runs.retarget(problem)
+            predicted_start = _guess_from(self.runs, warm.schedule(problem))
+            if predicted_start is None:
+                start = "cold (the neighbour's scaled profile holds no window here)"
+            else:
+                sol = self.solve(problem, predicted_start[0])
+                iterations += sol.stats.iterations
+                solve_time += sol.stats.solve_time
+                start = "continued"
+                if not sol.stats.success:
+                    start = f"cold after the warm start failed ({sol.stats.status})"
+                    sol = None
+        if sol is None:
+            cold = self._cold_guess(best.voltage_v)
+            if cold is not None:
+                sol = self.solve(problem, cold[0])
+                iterations += sol.stats.iterations
+                solve_time += sol.stats.solve_time
+                if not sol.stats.success:
+                    sol = None
+        report = simulation = prof_pos = None
+        if sol is not None:
+            profile = self.mt.profile(sol)
+            predicted = float(sol.durations[2])
+            report, simulation, prof_pos = verify_profile(problem, profile, runs=fine,
+                                                          predicted_measuring_time_s=predicted,
+                                                          between_nodes_dp_pa=self.mt.dp_between_nodes(sol))
+            solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
+                      "n_variables": self.mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in self.mt.ocp.phases],
+                      "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
+        if sol is None or not report.verified:
+            # the production path at this point: its own mesh, guesses, relaxed start and refinement
+            why = "no warm or simulated start converged" if sol is None else report.message
+            start = f"{start}; cold session ({why})"
+            try:
+                out = self._session(problem, best, fine)
+            except InfeasibleError as exc:
+                return PointResult(**common, status="infeasible", message=str(exc), measuring_time_s=0.0,
+                                   predicted_measuring_time_s=float("nan"), verification=None, simulation=None,
+                                   profile_position=None, start=start, iterations=iterations, solve_time_s=solve_time,
+                                   wall_time_s=time.perf_counter() - t0, warm=None, solver={})
+            report, simulation, prof_pos, predicted, session, session_profile = out
+            iterations += session.iterations
+            solve_time += session.solve_time_s
+            solver = {"status": session.sol.stats.status, "iterations": session.iterations,
+                      "n_variables": session.mt.nlp.n_variables, "refinements": session.refinements,
+                      "intervals": [ph.n_intervals for ph in session.mt.ocp.phases]}
+            profile = session_profile
+        warm_next = WarmStart(problem.flow.flow_m3_per_h, tuple(profile.knots), tuple(profile.voltages_v),
+                              best.voltage_v)
+        return PointResult(**common, status="ok" if report.verified else "unverified", message=report.message,
+                           measuring_time_s=report.measuring_time_s, predicted_measuring_time_s=predicted,
+                           verification=report, simulation=simulation, profile_position=prof_pos, start=start,
+                           iterations=iterations, solve_time_s=solve_time, wall_time_s=time.perf_counter() - t0,
+                           warm=warm_next, solver=solver)
+
+    def _session(self, problem: Problem, best: BestConstantVoltage, fine: RigRuns):
+        session = CollocationSession(problem, best_voltage_v=best.voltage_v, **self.settings.to_dict())
+        colloc = session.first()
+        report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine,
+                                               predicted_measuring_time_s=colloc.predicted_measuring_time_s,
+                                               between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
+        while not report.verified and session.can_refine():
+            colloc = session.refine(report.message)
+            report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine,
+                                                   predicted_measuring_time_s=colloc.predicted_measuring_time_s,
+                                                   between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
+        return report, sim, prof_pos, colloc.predicted_measuring_time_s, session, colloc.profile_time
+
+
+__all__ = ["FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]
