@@ -1,0 +1,621 @@
+"""The operating envelope of a rig: measuring times over flow x inlet pressure x medium.
+
+For every point: the best constant voltage, the verified optimal profile, the kinematic bound
+and a status (ok / unverified / infeasible, with the diagnosis). The points of one pressure
+and medium form a chain along the flow (:mod:`fcopt.design.continuation`): one built NLP per
+chain and worker, each point warm-started from its solved neighbour.
+
+On the studies engine every point is a case of its own (keyed by its values and the task, not
+by the warm start): the driver runs the chains in rounds, one point of every chain segment per
+round, and hands each point its neighbour's stored profile. A killed envelope resumes from the
+store: finished points are read back, their profiles seed the next round.
+
+Headline per pressure and medium: the highest flow at which the best constant voltage still
+gives a measuring time >= ``required_time_s``, and the highest at which the optimised profile
+does, by bisection on the flow once the grid brackets it (the measuring time falls with the flow:
+the gas velocity, which the piston must follow, rises with it). The limit is named from the
+point just above it: the kinematic bound (the motor's thrust against the stroke), an infeasible
+optimisation's diagnosis, or the dp band.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from fcopt.errors import OptionError
+from fcopt.problem import Problem
+from fcopt.studies.cases import Case, canonical_json
+from fcopt.studies.engine import CaseResult, StudyProgress
+from fcopt.studies.tasks import TaskOutput
+
+#: Keys an envelope varies.
+FLOW_KEY, PRESSURE_KEY, MEDIUM_KEY = "flow.flow_m3_per_h", "gas.inlet_pressure_pa", "gas.medium"
+#: Bisection rounds after the grid brackets a headline flow: the bracket shrinks by 2^5 = 32.
+BISECTION_STEPS = 5
+
+
+def point_id(medium: str, pressure_pa: float, flow_m3_per_h: float) -> str:
+    """Identity of an operating point (for warm starts and file names)."""
+    return f"{medium}|{float(pressure_pa)!r}|{float(flow_m3_per_h)!r}"
+
+
+def problem_point_id(problem: Problem) -> str:
+    """:func:`point_id` of a problem."""
+    return point_id(problem.gas.medium, problem.gas.inlet_pressure_pa, problem.flow.flow_m3_per_h)
+
+
+# ---- the task ----------------------------------------------------------------------------------
+
+#: Built chains of this process (a Dask worker keeps its own), by reference problem and settings.
+_CHAINS: dict[str, Any] = {}
+_MAX_CHAINS = 4
+
+
+def _chain(reference: Problem, options: Mapping[str, Any]):
+    from fcopt.design.collocation import CollocationSettings
+    from fcopt.design.continuation import FlowChain
+
+    key = canonical_json({"problem": {k: v for k, v in reference.to_dict().items() if k != "meta"},
+                          "options": dict(options)})
+    chain = _CHAINS.get(key)
+    if chain is None:
+        while len(_CHAINS) >= _MAX_CHAINS:
+            _CHAINS.pop(next(iter(_CHAINS)))
+        chain = _CHAINS[key] = FlowChain(reference, CollocationSettings.from_options(dict(options)))
+    return chain
+
+
+def point_figures(result, required_time_s: float) -> dict[str, Any]:
+    """The scalar figures of a :class:`fcopt.design.continuation.PointResult` (one row)."""
+    best, bound = result.best_constant, result.bound
+    t_opt = result.measuring_time_s
+    sim = result.simulation
+    w = sim.window if sim is not None else None
+    figures = {
+        "best_constant_voltage_v": best.voltage_v,
+        "best_constant_measuring_time_s": best.measuring_time_s,
+        "best_constant_search_edge": best.search_edge,
+        "kinematic_bound_s": bound.bound_s,
+        "gas_velocity_m_per_s": bound.gas_velocity_m_per_s,
+        "measuring_time_s": t_opt,
+        "predicted_measuring_time_s": result.predicted_measuring_time_s,
+        "verified": result.status == "ok" and math.isfinite(t_opt),
+        "meets_required_constant": bool(best.measuring_time_s >= required_time_s),
+        "meets_required_optimal": bool(math.isfinite(t_opt) and t_opt >= required_time_s and result.status == "ok"),
+        "gain_vs_best_constant": t_opt / best.measuring_time_s if best.measuring_time_s > 0 else None,
+        "fraction_of_kinematic_bound": t_opt / bound.bound_s if bound.bound_s > 0 else None,
+        "window_end_reason": w.end_reason if w is not None else "",
+        "max_abs_dp_window_pa": w.max_abs_dp_pa if w is not None else None,
+        "start": result.start,
+        "solver_iterations": result.iterations,
+        "solver_solve_time_s": result.solve_time_s,
+        "point_wall_time_s": result.wall_time_s,
+    }
+    if result.status == "infeasible":
+        figures["measuring_time_s"] = 0.0
+    return figures
+
+
+@dataclass(frozen=True)
+class EnvelopePointTask:
+    """One operating point of an envelope (see :class:`fcopt.design.continuation.FlowChain`).
+
+    Parameters
+    ----------
+    reference_flow_m3_per_h : flow the chains' NLPs are built at (the envelope's lowest).
+    required_time_s : the measuring time a calibration needs (for the figures ``meets_*``).
+    options : collocation options (:class:`fcopt.design.collocation.CollocationSettings`).
+    constant_only : compute the best constant voltage and the kinematic bound only.
+    robust : the hook for the robust profile's Monte Carlo p5; not available yet (raises).
+    warm : warm starts by :func:`point_id` (arrays of
+        :meth:`fcopt.design.continuation.WarmStart.to_series`); not part of the case key: a
+        warm start changes the path to the optimum, not the point.
+    """
+
+    reference_flow_m3_per_h: float
+    required_time_s: float
+    options: Mapping[str, Any] = field(default_factory=dict)
+    constant_only: bool = False
+    robust: bool = False
+    warm: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict, compare=False)
+    name: str = "envelope-point"
+
+    def __post_init__(self):
+        if self.robust:
+            raise OptionError("--robust: the robust profile is not available yet in the envelope")
+
+    def spec(self) -> dict:
+        """Task description for the case key (without the warm starts)."""
+        return {"task": self.name, "reference_flow_m3_per_h": float(self.reference_flow_m3_per_h),
+                "required_time_s": float(self.required_time_s), "options": dict(self.options),
+                "constant_only": bool(self.constant_only)}
+
+    def __call__(self, problem: Problem) -> TaskOutput:
+        from fcopt.design.continuation import WarmStart, at_flow
+
+        chain = _chain(at_flow(problem, self.reference_flow_m3_per_h), self.options)
+        stored = self.warm.get(problem_point_id(problem))
+        warm = WarmStart.from_series(stored) if stored else None
+        result = chain.point(problem, warm, constant_only=self.constant_only)
+        series = {}
+        if result.warm is not None:
+            series.update(result.warm.to_series())
+        if result.profile_position is not None:
+            series["profile_s_m"] = np.asarray(result.profile_position.knots)
+            series["profile_u_v"] = np.asarray(result.profile_position.voltages_v)
+        return TaskOutput(point_figures(result, self.required_time_s), series or None, result.status, result.message)
+
+
+# ---- the plan ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EnvelopePlan:
+    """The grid of an envelope.
+
+    Attributes
+    ----------
+    flows_m3_per_h : the flow axis, rising.
+    pressures_pa : inlet pressures.
+    media : media.
+    required_time_s : the measuring time a calibration needs.
+    bisection_steps : rounds of bisection of each headline flow.
+    """
+
+    flows_m3_per_h: tuple[float, ...]
+    pressures_pa: tuple[float, ...]
+    media: tuple[str, ...]
+    required_time_s: float
+    bisection_steps: int = BISECTION_STEPS
+
+    def chains(self) -> list[tuple[str, float]]:
+        """(medium, pressure) of each chain."""
+        return [(m, p) for m in self.media for p in self.pressures_pa]
+
+    def to_dict(self) -> dict:
+        """JSON-safe definition."""
+        return {"flows_m3_per_h": list(self.flows_m3_per_h), "pressures_pa": list(self.pressures_pa),
+                "media": list(self.media), "required_time_s": self.required_time_s,
+                "bisection_steps": self.bisection_steps}
+
+
+def _numbers(text: str, option: str, unit: str) -> tuple[float, ...]:
+    parts = text.split(":")
+    try:
+        if len(parts) == 3:
+            lo, hi, n = float(parts[0]), float(parts[1]), float(parts[2])
+            if not n.is_integer() or n < 1:
+                raise OptionError(f"{option} {text}: N must be a whole number >= 1")
+            values = np.linspace(lo, hi, int(n)) if n > 1 else np.array([lo])
+        elif len(parts) == 1:
+            values = np.array([float(v) for v in text.split(",") if v.strip()])
+        else:
+            raise OptionError(f"{option} {text}: expected START:STOP:N or V1,V2,... ({unit})")
+    except ValueError:
+        raise OptionError(f"{option} {text}: expected START:STOP:N or V1,V2,... ({unit})") from None
+    if values.size == 0 or not np.all(np.isfinite(values)) or np.any(values <= 0):
+        raise OptionError(f"{option} {text}: expected positive numbers ({unit})")
+    if np.unique(values).size != values.size:
+        raise OptionError(f"{option} {text}: a value is listed twice")
+    return tuple(float(v) for v in values)
+
+
+def make_plan(problem: Problem, flow: str, *, pressure_bar: str | None = None, media: str | None = None,
+              required_time_s: float | None = None, bisection_steps: int = BISECTION_STEPS) -> EnvelopePlan:
+    """Parse the command's options; every point is resolved against the problem's schema here."""
+    from fcopt.problem import with_values
+
+    flows = tuple(sorted(_numbers(flow, "--flow", "m3/h")))
+    pressures = (tuple(sorted(1e5 * p for p in _numbers(pressure_bar, "--pressure", "bar")))
+                 if pressure_bar else (float(problem.gas.inlet_pressure_pa),))
+    names = tuple(m.strip() for m in media.split(",") if m.strip()) if media else (problem.gas.medium,)
+    if not names or len(set(names)) != len(names):
+        raise OptionError(f"--medium {media}: expected distinct medium names, e.g. air,natural-gas-typical")
+    if required_time_s is None or not required_time_s > 0:
+        raise OptionError("--required-time-s: expected the measuring time a calibration needs, > 0 s")
+    if bisection_steps < 0:
+        raise OptionError(f"--bisection-steps {bisection_steps}: expected >= 0")
+    for m in names:
+        for p in pressures:
+            for q in (flows[0], flows[-1]):
+                with_values(problem, {MEDIUM_KEY: m, PRESSURE_KEY: p, FLOW_KEY: q},
+                            origin=f"envelope point (medium {m}, {p / 1e5:g} bar, {q:g} m3/h)")
+    return EnvelopePlan(flows, pressures, names, float(required_time_s), int(bisection_steps))
+
+
+def point_case(medium: str, pressure_pa: float, flow_m3_per_h: float, kind: str = "grid") -> Case:
+    """The engine case of one point."""
+    return Case.of({MEDIUM_KEY: medium, PRESSURE_KEY: float(pressure_pa), FLOW_KEY: float(flow_m3_per_h)},
+                   kind=kind)
+
+
+# ---- the result ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EnvelopePoint:
+    """One computed point: where, what kind (grid or bisection) and the stored case."""
+
+    medium: str
+    pressure_pa: float
+    flow_m3_per_h: float
+    kind: str
+    case: CaseResult
+
+    @property
+    def measuring_time_s(self) -> float:
+        """Optimised measuring time (0 if infeasible, nan if not computed)."""
+        if self.case.status == "infeasible":
+            return 0.0
+        return float(self.case.figure("measuring_time_s"))
+
+    @property
+    def constant_time_s(self) -> float:
+        """Best constant voltage's measuring time."""
+        return float(self.case.figure("best_constant_measuring_time_s"))
+
+
+@dataclass(frozen=True)
+class Headline:
+    """The highest usable flow of one chain, with the constant voltage and the optimised profile.
+
+    Attributes
+    ----------
+    medium, pressure_pa : the chain.
+    kind : "constant" or "optimal".
+    max_flow_m3_per_h : highest flow found to give >= T_req (None: not even the lowest flow).
+    bracket_m3_per_h : (max flow, the lowest flow found not to) after the bisection; the second
+        is None when the whole grid meets T_req (the limit lies above it).
+    limit : what ends the range, from the point just above it.
+    """
+
+    medium: str
+    pressure_pa: float
+    kind: str
+    max_flow_m3_per_h: float | None
+    bracket_m3_per_h: tuple[float | None, float | None]
+    limit: str
+
+    def to_dict(self) -> dict:
+        """JSON-safe."""
+        return {"medium": self.medium, "pressure_pa": self.pressure_pa, "pressure_bar": self.pressure_pa / 1e5,
+                "kind": self.kind, "max_flow_m3_per_h": self.max_flow_m3_per_h,
+                "bracket_m3_per_h": list(self.bracket_m3_per_h), "limit": self.limit}
+
+
+@dataclass(frozen=True)
+class EnvelopeResult:
+    """A finished envelope.
+
+    Attributes
+    ----------
+    problem : the base problem.
+    plan : the grid.
+    points : every computed point (grid first, then the bisection's).
+    headlines : per chain, "constant" and "optimal".
+    wall_time_s : the whole envelope.
+    workers : worker threads used (0 if all points came from the store).
+    n_computed, n_reused : points computed now and read from the store.
+    options : the collocation options.
+    """
+
+    problem: Problem
+    plan: EnvelopePlan
+    points: tuple[EnvelopePoint, ...]
+    headlines: tuple[Headline, ...]
+    wall_time_s: float
+    workers: int
+    n_computed: int
+    n_reused: int
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def grid(self, medium: str, name: str = "measuring_time_s") -> np.ndarray:
+        """A figure on the grid of ``medium``: (pressures, flows)."""
+        out = np.full((len(self.plan.pressures_pa), len(self.plan.flows_m3_per_h)), np.nan)
+        ip = {p: i for i, p in enumerate(self.plan.pressures_pa)}
+        iq = {q: j for j, q in enumerate(self.plan.flows_m3_per_h)}
+        for pt in self.points:
+            if pt.kind == "grid" and pt.medium == medium:
+                v = pt.measuring_time_s if name == "measuring_time_s" else pt.case.figure(name)
+                out[ip[pt.pressure_pa], iq[pt.flow_m3_per_h]] = v if isinstance(v, (int, float)) else np.nan
+        return out
+
+    def statuses(self) -> dict[str, int]:
+        """Points per status."""
+        out: dict[str, int] = {}
+        for pt in self.points:
+            out[pt.case.status] = out.get(pt.case.status, 0) + 1
+        return out
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per point (``envelope.csv``)."""
+        rows = []
+        names: list[str] = []
+        for pt in self.points:
+            for k in pt.case.figures:
+                if k not in names:
+                    names.append(k)
+        for pt in self.points:
+            row = {"medium": pt.medium, "inlet_pressure_pa": pt.pressure_pa, "inlet_pressure_bar": pt.pressure_pa / 1e5,
+                   "flow_m3_per_h": pt.flow_m3_per_h, "kind": pt.kind, "status": pt.case.status,
+                   "diagnosis": pt.case.message.splitlines()[0] if pt.case.message else "",
+                   "required_time_s": self.plan.required_time_s}
+            row.update({k: pt.case.figures.get(k) for k in names})
+            if pt.case.status == "infeasible":
+                row["measuring_time_s"] = 0.0
+            row.update({"case_key": pt.case.key, "wall_time_s": pt.case.wall_time_s, "reused": pt.case.reused})
+            rows.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()})
+        return rows
+
+    def summary(self) -> dict:
+        """JSON-safe headline, plan, statuses and provenance (``envelope.json``)."""
+        from fcopt.results import provenance
+
+        prov = provenance(self.problem, solver={"collocation": dict(self.options)},
+                          discretisation={"optimisation": "see fcopt.design.collocation.CollocationSettings",
+                                          "verification_cells_per_volume": self.problem.grid.cells_per_volume},
+                          wall_time_s=self.wall_time_s)
+        prov["dask_workers"] = self.workers
+        heads = [h.to_dict() for h in self.headlines]
+        by_chain: dict[tuple[str, float], dict] = {}
+        for h in self.headlines:
+            entry = by_chain.setdefault((h.medium, h.pressure_pa), {
+                "medium": h.medium, "pressure_pa": h.pressure_pa, "pressure_bar": h.pressure_pa / 1e5})
+            entry[f"max_flow_{h.kind}_m3_per_h"] = h.max_flow_m3_per_h
+            entry[f"{h.kind}_bracket_m3_per_h"] = list(h.bracket_m3_per_h)
+            entry[f"{h.kind}_limit"] = h.limit
+        return {
+            "command": "envelope",
+            "problem": self.problem.name,
+            "required_time_s": self.plan.required_time_s,
+            "plan": self.plan.to_dict(),
+            "headline": list(by_chain.values()),
+            "headlines": heads,
+            "n_points": len(self.points),
+            "n_computed": self.n_computed,
+            "n_reused": self.n_reused,
+            "statuses": self.statuses(),
+            "failures": [{"medium": p.medium, "pressure_pa": p.pressure_pa, "flow_m3_per_h": p.flow_m3_per_h,
+                          "status": p.case.status, "message": p.case.message}
+                         for p in self.points if p.case.status not in ("ok",)],
+            "provenance": prov,
+        }
+
+
+# ---- files ---------------------------------------------------------------------------------------
+
+def profile_name(pt: EnvelopePoint, several_media: bool) -> str:
+    """``<flow>-<pressure>[-<medium>].csv`` (flow in m3/h, pressure in bar)."""
+    name = f"{pt.flow_m3_per_h:.6g}-{pt.pressure_pa / 1e5:.6g}"
+    return f"{name}-{pt.medium}.csv" if several_media else f"{name}.csv"
+
+
+def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
+    """``envelope.csv``, ``envelope.json``, ``profiles/*.csv`` and ``profiles/index.csv`` into ``folder``."""
+    from pathlib import Path
+
+    from fcopt.design.continuation import at_flow
+    from fcopt.problem import with_values
+    from fcopt.results import csv_header, write_json
+    from fcopt.simulate import VoltageProfile, write_voltage_profile
+    from fcopt.studies.export import write_table_csv
+
+    folder = Path(folder)
+    write_table_csv(result.rows(), folder / "envelope.csv")
+    write_json(folder / "envelope.json", result.summary())
+    lib = folder / "profiles"
+    lib.mkdir(exist_ok=True)
+    several = len(result.plan.media) > 1
+    index = []
+    for pt in result.points:
+        series = pt.case.series()
+        entry = {"medium": pt.medium, "inlet_pressure_pa": pt.pressure_pa, "flow_m3_per_h": pt.flow_m3_per_h,
+                 "kind": pt.kind, "status": pt.case.status, "measuring_time_s": pt.measuring_time_s,
+                 "best_constant_voltage_v": pt.case.figure("best_constant_voltage_v"), "profile": ""}
+        if "profile_s_m" in series:
+            name = profile_name(pt, several)
+            prob = at_flow(with_values(result.problem, {MEDIUM_KEY: pt.medium, PRESSURE_KEY: pt.pressure_pa},
+                                       origin="envelope point"), pt.flow_m3_per_h)
+            verdict = "verified" if pt.case.status == "ok" else f"NOT VERIFIED ({pt.case.message[:200]})"
+            lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
+                     "the optimal control voltage by piston position: the inverter's input",
+                     f"measuring time: {pt.measuring_time_s:.4f} s ({verdict} by simulation, |dp| <= "
+                     f"{result.problem.limits.dp_max_pa:g} Pa)")
+            write_voltage_profile(lib / name, VoltageProfile(by="position", knots=tuple(series["profile_s_m"]),
+                                                             voltages_v=tuple(series["profile_u_v"])),
+                                  comments=csv_header(prob, "envelope", run=run, lines=lines))
+            entry["profile"] = f"profiles/{name}"
+        index.append(entry)
+    write_table_csv(index, lib / "index.csv")
+
+
+# ---- the driver ----------------------------------------------------------------------------------
+
+def _segments(flows: Sequence[float], n: int) -> list[list[float]]:
+    """Split the flow axis into ``n`` runs of neighbours (each a chain segment started cold)."""
+    n = max(1, min(n, len(flows) // 2 or 1))
+    return [list(part) for part in np.array_split(np.asarray(flows), n) if len(part)]
+
+
+class _Rounds:
+    """Runs rounds of cases on the engine and reports overall progress."""
+
+    def __init__(self, engine, problem: Problem, command: str, definition: dict, total: int,
+                 progress: Callable[[StudyProgress], None] | None):
+        self.engine, self.problem, self.command, self.definition = engine, problem, command, definition
+        self.total = total
+        self.done = self.reused = self.failed = 0
+        self.computed = 0
+        self.workers = 0
+        self.progress = progress
+        self.t0 = time.perf_counter()
+
+    def add(self, n: int) -> None:
+        self.total += n
+
+    def run(self, cases: Sequence[Case], task) -> list[CaseResult]:
+        base = (self.done, self.reused, self.failed)
+
+        def say(p: StudyProgress) -> None:
+            if self.progress is None:
+                return
+            elapsed = time.perf_counter() - self.t0
+            done = base[0] + p.done
+            rate = done / elapsed if elapsed > 0 else 0.0
+            remaining = self.total - base[1] - p.reused - done
+            self.progress(StudyProgress(self.total, base[1] + p.reused, done, base[2] + p.failed, p.running,
+                                        elapsed, rate, remaining / rate if rate > 0 else float("nan"), p.last))
+
+        self.engine.progress = say
+        study = self.engine.run(self.problem, cases, task, command=self.command, definition=self.definition)
+        self.workers = max(self.workers, study.workers)
+        self.computed += study.n_computed
+        self.done += study.n_computed
+        self.reused += study.n_reused
+        self.failed += sum(c.status not in ("ok", "unverified") for c in study.cases if not c.reused)
+        return list(study.cases)
+
+
+def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, command: str = "",
+                 parallel: int = 1, progress: Callable[[StudyProgress], None] | None = None) -> EnvelopeResult:
+    """Compute the envelope's grid and headlines on ``engine`` (:class:`fcopt.studies.engine.StudyEngine`).
+
+    Parameters
+    ----------
+    problem : the base problem.
+    plan : the grid.
+    engine : the studies engine (its store makes the envelope resumable).
+    task : the point task (:class:`EnvelopePointTask`, or a stand-in with the same fields
+        ``constant_only`` and ``warm`` and the figures ``measuring_time_s``,
+        ``best_constant_measuring_time_s``, ``kinematic_bound_s``).
+    parallel : worker threads to keep busy: each chain is split into this many segments over
+        the chains (each segment starts cold).
+    progress : receives overall :class:`StudyProgress` snapshots.
+    """
+    t0 = time.perf_counter()
+    chains = plan.chains()
+    n_seg = max(1, math.ceil(parallel / len(chains)))
+    segments = [(m, p, seg) for m, p in chains for seg in _segments(plan.flows_m3_per_h, n_seg)]
+    rounds = _Rounds(engine, problem, command, {"envelope": plan.to_dict()},
+                     len(chains) * len(plan.flows_m3_per_h), progress)
+    points: list[EnvelopePoint] = []
+    series: dict[str, dict] = {}   # point id -> stored arrays (the warm start of its neighbour)
+    depth = max(len(seg) for _, _, seg in segments)
+    for r in range(depth):
+        cases, warm = [], {}
+        for m, p, seg in segments:
+            if r < len(seg):
+                cases.append(point_case(m, p, seg[r]))
+                if r > 0:
+                    prev = series.get(point_id(m, p, seg[r - 1]))
+                    if prev:
+                        warm[point_id(m, p, seg[r])] = prev
+        for c in rounds.run(cases, replace(task, warm=warm, constant_only=False)):
+            over = dict(c.case.overrides)
+            m, p, q = over[MEDIUM_KEY], over[PRESSURE_KEY], over[FLOW_KEY]
+            series[point_id(m, p, q)] = c.series()
+            points.append(EnvelopePoint(m, p, q, "grid", c))
+    # ---- headlines: bracket on the grid, then bisection -----------------------------------------
+    brackets = {}
+    for m, p in chains:
+        chain_pts = sorted((pt for pt in points if pt.medium == m and pt.pressure_pa == p),
+                           key=lambda pt: pt.flow_m3_per_h)
+        for kind in ("constant", "optimal"):
+            brackets[(m, p, kind)] = _bracket(chain_pts, kind, plan.required_time_s)
+    for _ in range(plan.bisection_steps):
+        open_ = {k: b for k, b in brackets.items() if b[0] is not None and b[1] is not None}
+        if not open_:
+            break
+        cases, warm, what = [], {}, []
+        for (m, p, kind), (lo, hi) in open_.items():
+            mid = 0.5 * (lo.flow_m3_per_h + hi.flow_m3_per_h)
+            what.append((m, p, kind, mid))
+            cases.append(point_case(m, p, mid, kind=f"bisection-{kind}"))
+            prev = series.get(point_id(m, p, lo.flow_m3_per_h))
+            if prev:
+                warm[point_id(m, p, mid)] = prev
+        rounds.add(len(cases))
+        results = []
+        # the constant voltage's bisection needs no optimisation: its own task (and case keys)
+        for kind in ("constant", "optimal"):
+            idx = [i for i, w in enumerate(what) if w[2] == kind]
+            if idx:
+                out = rounds.run([cases[i] for i in idx], replace(task, warm=warm, constant_only=kind == "constant"))
+                results += list(zip(idx, out, strict=True))
+        for i, c in sorted(results, key=lambda t: t[0]):
+            m, p, kind, mid = what[i]
+            pt = EnvelopePoint(m, p, mid, f"bisection-{kind}", c)
+            points.append(pt)
+            stored = c.series()
+            if stored:
+                series[point_id(m, p, mid)] = stored
+            lo, hi = brackets[(m, p, kind)]
+            good = (pt.constant_time_s if kind == "constant" else _optimal_time(pt)) >= plan.required_time_s
+            brackets[(m, p, kind)] = (pt, hi) if good else (lo, pt)
+    headlines = []
+    for (m, p, kind), (lo, hi) in brackets.items():
+        headlines.append(Headline(m, p, kind, None if lo is None else lo.flow_m3_per_h,
+                                  (None if lo is None else lo.flow_m3_per_h, None if hi is None else hi.flow_m3_per_h),
+                                  _limit(kind, lo, hi, plan, points)))
+    return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
+                          rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}))
+
+
+def _optimal_time(pt: EnvelopePoint) -> float:
+    # only a verified optimum counts for the headline
+    return pt.measuring_time_s if pt.case.status == "ok" else 0.0
+
+
+def _bracket(chain_pts: Sequence[EnvelopePoint], kind: str, t_req: float):
+    """(highest grid point meeting T_req, the next one not) of a chain; None where missing.
+
+    The highest point meeting T_req above which the grid does not: (None, first) if the lowest
+    flow already misses it, (last, None) if every point meets it.
+    """
+    value = (lambda pt: pt.constant_time_s) if kind == "constant" else _optimal_time
+    good = [value(pt) >= t_req for pt in chain_pts]
+    if not any(good):
+        return None, chain_pts[0]
+    k = max(i for i, g in enumerate(good) if g)
+    return chain_pts[k], (chain_pts[k + 1] if k + 1 < len(chain_pts) else None)
+
+
+def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: EnvelopePlan,
+           points: Sequence[EnvelopePoint]) -> str:
+    """What ends the usable range, read at the point just above it."""
+    t_req = plan.required_time_s
+    if hi is None:
+        return f"not reached: every flow up to {plan.flows_m3_per_h[-1]:g} m3/h gives >= {t_req:g} s"
+    q = hi.flow_m3_per_h
+    # the optimisation's figures at (or next to) the failing flow
+    ref = hi
+    if kind == "constant" or hi.case.status not in ("ok", "unverified", "infeasible"):
+        near = [pt for pt in points if pt.medium == hi.medium and pt.pressure_pa == hi.pressure_pa
+                and not pt.kind.startswith("bisection-constant") and pt.flow_m3_per_h >= q]
+        if near:
+            ref = min(near, key=lambda pt: pt.flow_m3_per_h)
+    bound = float(ref.case.figure("kinematic_bound_s"))
+    where = f"at {q:.4g} m3/h"
+    if math.isfinite(bound) and bound < t_req:
+        return (f"physical (motor thrust and stroke) {where}: even full thrust from release reaches the gas velocity "
+                f"so late that only {bound:.3f} s of stroke remain (kinematic bound < {t_req:g} s)")
+    if kind == "optimal":
+        if hi.case.status == "infeasible":
+            return f"infeasible {where}: {hi.case.message.splitlines()[0][:400]}"
+        if hi.case.status == "unverified":
+            return f"unverified {where}: {hi.case.message.splitlines()[0][:300]}"
+        reason = hi.case.figure("window_end_reason", "")
+        return (f"dp band {where}: the optimum holds {hi.measuring_time_s:.3f} s (window ended by: {reason}) while "
+                f"the kinematic bound allows {bound:.3f} s: the gas dynamics, not thrust or stroke, limit")
+    t_opt = ref.measuring_time_s if ref.kind != "bisection-constant" else float("nan")
+    extra = (f"; the optimised profile gives {t_opt:.3f} s at {ref.flow_m3_per_h:.4g} m3/h"
+             if math.isfinite(t_opt) else "")
+    return (f"constant voltage {where}: the best constant voltage holds {hi.constant_time_s:.3f} s "
+            f"(kinematic bound {bound:.3f} s){extra}: the profile, not the rig, limits")
+
+
+__all__ = ["BISECTION_STEPS", "EnvelopePlan", "EnvelopePoint", "EnvelopePointTask", "EnvelopeResult", "Headline",
+           "make_plan", "point_case", "point_id", "run_envelope"]
