@@ -149,6 +149,28 @@ class PointResult:
     solver: dict
 
 
+def _too_slow(problem: Problem, fine: RigRuns, bound: KinematicBound) -> str:
+    """The diagnosis if the piston cannot follow the gas at all, else "".
+
+    At the highest voltage of the motor law (the most thrust at every velocity) the piston
+    never reaches the gas velocity less the leakage at dp_max (the slowest a valid window
+    allows): no profile holds the band, no optimisation is needed to say so.
+    """
+    if bound.bound_s > 0:
+        return ""
+    u_hi = usable_voltage_range(problem)[1]
+    tr = fine.run(ConstantVoltage(u_hi)).trajectory
+    v_gas = float(tr["gas_velocity_m_per_s"][0])
+    v_peak = float(np.max(tr["v_m_per_s"]))
+    leak = float(fine.plant.leak_volume_flow(problem.limits.dp_max_pa, v_gas, fine.p))
+    v_min = v_gas * (1.0 - leak / (problem.flow.flow_m3_per_h / 3600.0))
+    if v_peak >= v_min:
+        return ""
+    return (f"{problem.name}: infeasible: physical (motor velocity): at the highest voltage of the motor law "
+            f"({u_hi:g} V) the piston peaks at {v_peak:.3f} m/s, below the {v_min:.3f} m/s it must reach (gas velocity "
+            f"{v_gas:.3f} m/s less the leakage at dp_max): no profile can follow the gas")
+
+
 def at_flow(problem: Problem, flow_m3_per_h: float) -> Problem:
     """The problem at another flow."""
     return with_values(problem, {"flow.flow_m3_per_h": float(flow_m3_per_h)}, origin="envelope flow")
@@ -231,6 +253,12 @@ class FlowChain:
                                predicted_measuring_time_s=float("nan"), verification=None, simulation=None,
                                profile_position=None, start="constant only", iterations=0, solve_time_s=0.0,
                                wall_time_s=time.perf_counter() - t0, warm=None, solver={})
+        slow = _too_slow(problem, fine, bound)
+        if slow:
+            return PointResult(**common, status="infeasible", message=slow, measuring_time_s=0.0,
+                               predicted_measuring_time_s=float("nan"), verification=None, simulation=None,
+                               profile_position=None, start="not optimised (kinematics)", iterations=0,
+                               solve_time_s=0.0, wall_time_s=time.perf_counter() - t0, warm=None, solver={})
         iterations, solve_time = 0, 0.0
         sol, start = None, "cold"
         if warm is not None:

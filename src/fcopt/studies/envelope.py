@@ -599,7 +599,9 @@ def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: 
             ref = min(near, key=lambda pt: pt.flow_m3_per_h)
     bound = float(ref.case.figure("kinematic_bound_s"))
     where = f"at {q:.4g} m3/h"
-    if math.isfinite(bound) and bound < t_req:
+    if ref.case.status == "infeasible" and "physical" in ref.case.message:
+        return ref.case.message.split(": infeasible: ", 1)[-1].splitlines()[0][:400] + f" ({where})"
+    if math.isfinite(bound) and 0 < bound < t_req:
         return (f"physical (motor thrust and stroke) {where}: even full thrust from release reaches the gas velocity "
                 f"so late that only {bound:.3f} s of stroke remain (kinematic bound < {t_req:g} s)")
     if kind == "optimal":
