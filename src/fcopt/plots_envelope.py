@@ -1,5 +1,9 @@
 """Figures of an envelope: measuring time over flow x pressure with the T_req contours, and
-the measuring times along the flow per pressure."""
+the measuring times along the flow per pressure.
+
+They draw from the envelope's table and summary (``EnvelopeResult.rows()`` and ``.summary()``,
+or ``envelope.csv`` and ``envelope.json`` read back by :func:`fcopt.studies.envelope.read_envelope`).
+"""
 
 from __future__ import annotations
 
@@ -10,68 +14,98 @@ import numpy as np
 from fcopt.plots import _plt
 
 
-def plot_envelope_lines(result, medium: str, ax=None):
+def _grid(rows, summary, medium: str, name: str) -> np.ndarray:
+    plan = summary["plan"]
+    ip = {float(p): i for i, p in enumerate(plan["pressures_pa"])}
+    iq = {float(q): j for j, q in enumerate(plan["flows_m3_per_h"])}
+    out = np.full((len(ip), len(iq)), np.nan)
+    for r in rows:
+        if r["kind"] == "grid" and r["medium"] == medium:
+            v = r.get(name)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                out[ip[float(r["inlet_pressure_pa"])], iq[float(r["flow_m3_per_h"])]] = v
+    return out
+
+
+def plot_envelope_lines(rows, summary, medium: str, ax=None):
     """Optimised and best-constant measuring times and the kinematic bound over the flow."""
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(7.0, 4.2), constrained_layout=True)
-    flows = np.asarray(result.plan.flows_m3_per_h)
-    t_opt, t_con = result.grid(medium), result.grid(medium, "best_constant_measuring_time_s")
-    bound = result.grid(medium, "kinematic_bound_s")
+    plan = summary["plan"]
+    flows = np.asarray(plan["flows_m3_per_h"], dtype=float)
+    t_opt = _grid(rows, summary, medium, "measuring_time_s")
+    t_con = _grid(rows, summary, medium, "best_constant_measuring_time_s")
+    bound = _grid(rows, summary, medium, "kinematic_bound_s")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, p in enumerate(result.plan.pressures_pa):
+    for i, p in enumerate(plan["pressures_pa"]):
         c = colors[i % len(colors)]
         label = f"{p / 1e5:.4g} bar"
         ax.plot(flows, t_opt[i], "o-", color=c, label=f"optimised, {label}")
         ax.plot(flows, t_con[i], "s--", color=c, alpha=0.8, label=f"best constant, {label}")
         ax.plot(flows, bound[i], ":", color=c, alpha=0.6, label=f"kinematic bound, {label}")
-    ax.axhline(result.plan.required_time_s, color="k", lw=1.0, label=f"T_req = {result.plan.required_time_s:g} s")
-    for h in result.headlines:
-        if h.medium == medium and h.max_flow_m3_per_h is not None:
-            ax.axvline(h.max_flow_m3_per_h, color="k", lw=0.6, ls="-" if h.kind == "optimal" else "--")
+    for kind, name, marker in (("bisection-optimal", "measuring_time_s", "x"),
+                               ("bisection-constant", "best_constant_measuring_time_s", "+")):
+        pts = [(r["flow_m3_per_h"], r[name]) for r in rows if r["kind"] == kind and r["medium"] == medium
+               and isinstance(r.get(name), float)]
+        if pts:
+            ax.plot(*zip(*pts, strict=True), marker, color="k", ms=5, ls="none", label=f"{kind} points")
+    t_req = summary["required_time_s"]
+    ax.axhline(t_req, color="k", lw=1.0, label=f"T_req = {t_req:g} s")
     ax.set_xlabel("flow (m³/h)")
     ax.set_ylabel("measuring time (s)")
-    ax.set_title(f"{result.problem.name}, {medium}: valid measuring window")
+    ax.set_title(f"{summary['problem']}, {medium}: valid measuring window")
+    ax.set_ylim(bottom=0)
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
     return ax
 
 
-def plot_envelope_heatmap(result, medium: str, ax=None):
-    """Optimised measuring time over flow x pressure; T_req contours of constant and optimised."""
+def plot_envelope_heatmap(rows, summary, medium: str, ax=None):
+    """Optimised measuring time over flow x pressure; T_req contours of constant and optimised,
+    and the headline flows (found by bisection) as markers."""
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
-    flows = np.asarray(result.plan.flows_m3_per_h)
-    bars = np.asarray(result.plan.pressures_pa) / 1e5
-    t_opt, t_con = result.grid(medium), result.grid(medium, "best_constant_measuring_time_s")
+    plan = summary["plan"]
+    flows = np.asarray(plan["flows_m3_per_h"], dtype=float)
+    bars = np.asarray(plan["pressures_pa"], dtype=float) / 1e5
+    t_opt = _grid(rows, summary, medium, "measuring_time_s")
+    t_con = _grid(rows, summary, medium, "best_constant_measuring_time_s")
     mesh = ax.pcolormesh(flows, bars, np.ma.masked_invalid(t_opt), shading="nearest", cmap="viridis")
     ax.figure.colorbar(mesh, ax=ax, label="optimised measuring time (s)")
-    t_req = result.plan.required_time_s
+    t_req = summary["required_time_s"]
     for data, style in ((t_opt, "-"), (t_con, "--")):
-        if np.isfinite(data).sum() >= 4 and np.nanmin(data) < t_req < np.nanmax(data):
+        if data.shape[0] >= 2 and data.shape[1] >= 2 and np.nanmin(data) < t_req < np.nanmax(data):
             ax.contour(flows, bars, np.nan_to_num(data, nan=0.0), levels=[t_req], colors="w", linestyles=style)
-    ax.plot([], [], "w-", label=f"T_req = {t_req:g} s, optimised")
-    ax.plot([], [], "w--", label=f"T_req = {t_req:g} s, best constant")
+    for h in summary["headline"]:
+        if h["medium"] != medium:
+            continue
+        for key, marker in (("max_flow_optimal_m3_per_h", "o"), ("max_flow_constant_m3_per_h", "s")):
+            if h.get(key) is not None:
+                ax.plot(h[key], h["pressure_bar"], marker, mfc="none", mec="w")
+    ax.plot([], [], "w-o", mfc="none", label=f"T_req = {t_req:g} s, optimised")
+    ax.plot([], [], "w--s", mfc="none", label=f"T_req = {t_req:g} s, best constant")
     ax.set_xlabel("flow (m³/h)")
     ax.set_ylabel("inlet pressure (bar)")
-    ax.set_title(f"{result.problem.name}, {medium}")
-    ax.legend(fontsize=7, loc="upper right", facecolor="0.4")
+    ax.set_title(f"{summary['problem']}, {medium}: optimised measuring time")
+    ax.legend(fontsize=7, loc="upper right", facecolor="0.4", labelcolor="w")
     return ax
 
 
-def save_envelope_plots(result, out_dir: Path | str) -> list[Path]:
+def save_envelope_plots(rows, summary, out_dir: Path | str) -> list[Path]:
     """``envelope_<medium>.png`` (lines) and, with two or more pressures, ``heatmap_<medium>.png``."""
     plt = _plt()
     out_dir = Path(out_dir)
     paths = []
-    for medium in result.plan.media:
-        ax = plot_envelope_lines(result, medium)
+    plan = summary["plan"]
+    for medium in plan["media"]:
+        ax = plot_envelope_lines(rows, summary, medium)
         paths.append(out_dir / f"envelope_{medium}.png")
         ax.figure.savefig(paths[-1], dpi=120)
         plt.close(ax.figure)
-        if len(result.plan.pressures_pa) >= 2 and len(result.plan.flows_m3_per_h) >= 2:
-            ax = plot_envelope_heatmap(result, medium)
+        if len(plan["pressures_pa"]) >= 2 and len(plan["flows_m3_per_h"]) >= 2:
+            ax = plot_envelope_heatmap(rows, summary, medium)
             paths.append(out_dir / f"heatmap_{medium}.png")
             ax.figure.savefig(paths[-1], dpi=120)
             plt.close(ax.figure)

@@ -67,7 +67,7 @@ def envelope(
         result = run_envelope(prob, plan, engine, task=task, command=command_line(), parallel=parallel,
                               progress=view)
     write_envelope(result, folder, run=folder.name)
-    save_envelope_plots(result, folder)
+    save_envelope_plots(result.rows(), result.summary(), folder)
     if json_:
         print_json(folder, "envelope.json")
         return

@@ -432,6 +432,29 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
     write_table_csv(index, lib / "index.csv")
 
 
+def read_envelope(folder) -> tuple[list[dict[str, Any]], dict]:
+    """``envelope.csv`` (numbers and booleans typed, empty fields None) and ``envelope.json`` of a folder."""
+    import csv
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+
+    def typed(v: str):
+        if v == "":
+            return None
+        if v in ("True", "False"):
+            return v == "True"
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with open(folder / "envelope.csv", encoding="utf-8", newline="") as fh:
+        rows = [{k: typed(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    return rows, json.loads((folder / "envelope.json").read_text(encoding="utf-8"))
+
+
 # ---- the driver ----------------------------------------------------------------------------------
 
 def _segments(flows: Sequence[float], n: int) -> list[list[float]]:
@@ -620,4 +643,4 @@ def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: 
 
 
 __all__ = ["BISECTION_STEPS", "EnvelopePlan", "EnvelopePoint", "EnvelopePointTask", "EnvelopeResult", "Headline",
-           "make_plan", "point_case", "point_id", "run_envelope"]
+           "make_plan", "point_case", "point_id", "read_envelope", "run_envelope", "write_envelope"]
