@@ -1,0 +1,133 @@
+"""The measured part of docs/envelope.md: the prototype's envelope in air and in natural gas.
+
+Runs two envelopes on the studies engine (2 workers) as ``fcopt envelope`` does:
+
+* ``prototype-116.toml`` in air at the hall's pressure, flows 80..240 m3/h in 9 steps;
+* ``natural-gas-50bar.toml`` (the same rig in natural gas) at 20, 55 and 90 bar, flows
+  80..240 m3/h in 5 steps;
+
+both with T_req = 3 s and the headline flows bisected. It keeps their ``envelope.csv`` and
+``envelope.json`` in ``docs/data/envelope/<name>/`` (the notebook 06 draws from them), writes the
+figures to ``docs/figures/``, and replaces the block between ``<!-- envelope:begin -->`` and
+``<!-- envelope:end -->`` of docs/envelope.md with the headline table. The studies' stores stay
+in ``--work`` (default ``results/envelope-doc``), so a second run reuses every point.
+
+Run: ``python tools/envelope_doc.py [--write] [--work DIR]`` (tens of minutes on 2 shared cores);
+without ``--write`` it prints the block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+from pathlib import Path
+
+from fcopt import __version__
+from fcopt.plots_envelope import save_envelope_plots
+from fcopt.problem import load_problem
+from fcopt.studies.engine import StudyEngine
+from fcopt.studies.envelope import EnvelopePointTask, make_plan, read_envelope, run_envelope, write_envelope
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "envelope.md"
+DATA = ROOT / "docs" / "data" / "envelope"
+FIGURES = ROOT / "docs" / "figures"
+MARKERS = ("<!-- envelope:begin -->", "<!-- envelope:end -->")
+REQUIRED_TIME_S = 3.0
+#: (name, problem file, --flow, --pressure in bar or None, bisection steps)
+ENVELOPES = (
+    ("prototype-air", "problems/prototype-116.toml", "80:240:9", None, 5),
+    ("natural-gas", "problems/natural-gas-50bar.toml", "80:240:5", "20,55,90", 3),
+)
+
+
+def _machine() -> str:
+    return (f"fcopt {__version__}, Python {platform.python_version()} on {platform.machine()} "
+            f"({platform.system()}), 2 cores shared with other jobs")
+
+
+def run_one(name: str, path: str, flow: str, pressure: str | None, steps: int, work: Path) -> Path:
+    """Run (or resume) one envelope into ``work/name``; copy its table and summary to the docs."""
+    problem = load_problem(path)
+    plan = make_plan(problem, flow, pressure_bar=pressure, required_time_s=REQUIRED_TIME_S, bisection_steps=steps)
+    folder = work / name
+    folder.mkdir(parents=True, exist_ok=True)
+    task = EnvelopePointTask(reference_flow_m3_per_h=plan.flows_m3_per_h[0], required_time_s=REQUIRED_TIME_S)
+    with StudyEngine(folder / "study.sqlite", workers=2) as engine:
+        result = run_envelope(problem, plan, engine, task=task, parallel=2,
+                              command=f"tools/envelope_doc.py ({name})")
+    write_envelope(result, folder, run=name)
+    out = DATA / name
+    out.mkdir(parents=True, exist_ok=True)
+    for f in ("envelope.csv", "envelope.json"):
+        shutil.copyfile(folder / f, out / f)
+    return out
+
+
+def _flow(h: dict, kind: str) -> str:
+    v = h.get(f"max_flow_{kind}_m3_per_h")
+    br = h.get(f"{kind}_bracket_m3_per_h") or [None, None]
+    if v is None:
+        return f"< {br[1]:g}" if br[1] is not None else "–"
+    return f"{v:.4g}" + (f" (< {br[1]:.4g})" if br[1] is not None else " (top of grid)")
+
+
+def block(folders: dict[str, Path], figures: bool) -> str:
+    """The headline table (Markdown) and the figures' links (``figures``: draw them too)."""
+    lines = [f"T_req = {REQUIRED_TIME_S:g} s. Measured with {_machine()} by `python tools/envelope_doc.py --write`.",
+             "", "| envelope | medium | pressure (bar) | max flow, constant (m³/h) | max flow, optimised (m³/h) | "
+             "what limits the optimised profile |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, folder in folders.items():
+        rows, summary = read_envelope(folder)
+        for h in summary["headline"]:
+            flow = lambda kind, h=h: _flow(h, kind)  # noqa: E731
+            limit = h.get("optimal_limit", "").replace("|", "/")
+            lines.append(f"| {name} | {h['medium']} | {h['pressure_bar']:.4g} | {flow('constant')} | "
+                         f"{flow('optimal')} | {limit} |")
+        st = summary["statuses"]
+        lines.append("")
+        lines.append(f"`{name}`: {summary['n_points']} points ({', '.join(f'{k} {v}' for k, v in st.items())}), "
+                     f"wall time {summary['provenance'].get('wall_time_s', float('nan')):.0f} s for the points "
+                     "computed in the last run.")
+        lines.append("")
+        if figures:
+            for p in save_envelope_plots(rows, summary, FIGURES):
+                p.replace(FIGURES / f"envelope-{name}-{p.stem}.png")
+        lines += [f"![{p.stem}](figures/{p.name})" for p in sorted(FIGURES.glob(f"envelope-{name}-*.png"))]
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write", action="store_true", help=f"replace the block in {DOC.relative_to(ROOT)}")
+    ap.add_argument("--work", type=Path, default=ROOT / "results" / "envelope-doc",
+                    help="folder of the studies (their stores make a second run cheap)")
+    ap.add_argument("--only", choices=[e[0] for e in ENVELOPES], help="run one envelope only")
+    args = ap.parse_args()
+    os.chdir(ROOT)
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    folders = {}
+    for name, path, flow, pressure, steps in ENVELOPES:
+        if args.only in (None, name):
+            folders[name] = run_one(name, path, flow, pressure, steps, args.work)
+        elif (DATA / name / "envelope.json").is_file():
+            folders[name] = DATA / name
+    text = block(folders, figures=args.write)
+    if not args.write:
+        print(text)
+        return
+    doc = DOC.read_text(encoding="utf-8")
+    begin, end = MARKERS
+    if begin not in doc or end not in doc:
+        raise SystemExit(f"{DOC}: markers {begin} and {end} not found")
+    head, rest = doc.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    DOC.write_text(f"{head}{begin}\n{text}{end}{tail}", encoding="utf-8")
+    print(f"wrote {DOC}")
+
+
+if __name__ == "__main__":
+    main()
