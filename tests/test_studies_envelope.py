@@ -284,3 +284,23 @@ def test_a_small_prototype_envelope_with_its_infeasible_corner(tmp_path, problem
     text = (tmp_path / "profiles" / "170-1.01325.csv").read_text()
     assert text.startswith("# fcopt") and "\ns_m,u_v\n" in text
     assert point_id("air", 101325.0, 170.0) in {problem_point_id(pt.case.case.resolve(problem)) for pt in res.points}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--flow", "100:120", "--required-time-s", "3"], "error: --flow 100:120: expected START:STOP:N"),
+    (["--flow", "100:120:3", "--required-time-s", "3", "--robust"], "error: --robust: the robust profile is not "
+                                                                     "available yet"),
+    (["--flow", "100:120:3", "--required-time-s", "3", "--pressure", "0"], "error: --pressure 0: expected positive"),
+    (["--flow", "100:120:3", "--required-time-s", "3", "--medium", "helium"], "error: "),
+])
+def test_the_command_refuses_bad_input_before_any_work(tmp_path, args, message):
+    from typer.testing import CliRunner
+
+    from fcopt.cli import app
+
+    out = tmp_path / "env"
+    res = CliRunner().invoke(app, ["envelope", str(P116), *args, "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(message), lines
+    assert not out.exists()
