@@ -53,29 +53,9 @@ def test_continued_and_cold_starts_reach_the_same_optimum(problem_116):
     target = at_flow(problem_116, 116.0)
     continued = chain.point(target, first.warm)
     cold = chain.point(target)
-    assert continued.start == "continued (neighbour)" and cold.start == "cold"
+    assert continued.start == "continued" and cold.start == "cold"
     assert continued.status == cold.status == "ok"
     assert abs(continued.predicted_measuring_time_s - cold.predicted_measuring_time_s) < 1e-4
     assert abs(continued.measuring_time_s - cold.measuring_time_s) < 1e-4
     # the optimum beats the best constant voltage and stays within the kinematic bound
     assert cold.best_constant.measuring_time_s < cold.measuring_time_s <= cold.bound.bound_s
-
-
-def test_the_secant_start_extrapolates_linearly_and_is_capped():
-    """Solutions linear in the flow are predicted exactly; the extrapolation stops at
-    MAX_SECANT_FACTOR steps; one neighbour gives its own solution; another NLP's none."""
-    from fcopt.design.continuation import MAX_SECANT_FACTOR, secant_start
-
-    a, b = np.array([1.0, 2.0, -1.0]), np.array([0.5, -1.0, 3.0])
-
-    def at(q):
-        return WarmStart(q, (0.0,), (1.0,), 1.0, a + b * q, 2 * a + b * q, -a + b * q)
-
-    x, lx, lg = secant_start(130.0, [at(120.0), at(110.0)], 3)
-    np.testing.assert_allclose(x, a + b * 130.0, rtol=1e-12)
-    np.testing.assert_allclose(lx, 2 * a + b * 130.0, rtol=1e-12)
-    np.testing.assert_allclose(lg, -a + b * 130.0, rtol=1e-12)
-    far = secant_start(500.0, [at(120.0), at(110.0)], 3)[0]
-    np.testing.assert_allclose(far, a + b * (120.0 + MAX_SECANT_FACTOR * 10.0), rtol=1e-12)
-    np.testing.assert_array_equal(secant_start(130.0, [at(120.0)], 3)[0], at(120.0).x)
-    assert secant_start(130.0, [at(120.0)], 4) is None

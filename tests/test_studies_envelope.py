@@ -60,8 +60,7 @@ class LinearStandIn:
         figures = {"best_constant_measuring_time_s": 5.0 - 0.02 * q + 0.1 * bar,
                    "kinematic_bound_s": 9.0 - 0.02 * q,
                    "measuring_time_s": float("nan") if self.constant_only else 8.0 - 0.02 * q + 0.1 * bar,
-                   "warm_from": float(warm[0]["warm_scalars"][0]) if warm else -1.0,
-                   "warm_second": float(warm[1]["warm_scalars"][0]) if warm and len(warm) > 1 else -1.0}
+                   "warm_from": float(warm["warm_scalars"][0]) if warm else -1.0}
         series = None if self.constant_only else {"warm_scalars": np.array([q, 1.0])}
         return TaskOutput(figures, series)
 
@@ -111,14 +110,11 @@ def test_bisection_brackets_the_analytic_headline_flow(tmp_path, problem, cluste
         h = heads[(bar, "optimal")]
         assert h.bracket_m3_per_h == (250.0, None) and h.max_flow_m3_per_h == 250.0
         assert h.limit.startswith("not reached")
-    # every grid point after the first was warm-started from its two lower neighbours (the secant)
+    # every grid point after the first was warm-started from its lower neighbour
     for pt in res.points:
         if pt.kind == "grid":
-            q = pt.flow_m3_per_h
-            assert pt.case.figure("warm_from") == (-1.0 if q == 50.0 else q - 50.0)
-            assert pt.case.figure("warm_second") == (-1.0 if q <= 100.0 else q - 100.0)
-        elif pt.kind == "bisection-optimal":
-            assert pt.case.figure("warm_from") < pt.flow_m3_per_h
+            expected = -1.0 if pt.flow_m3_per_h == 50.0 else pt.flow_m3_per_h - 50.0
+            assert pt.case.figure("warm_from") == expected
     # the bisection of the constant voltage ran constant-only cases
     assert all(np.isnan(pt.case.figure("measuring_time_s")) for pt in res.points if pt.kind == "bisection-constant")
 

@@ -218,11 +218,10 @@ class MeasuringTimeOCP:
     relaxed_duration_s : build the relaxed problem instead (see :func:`relaxed_guess`): a
         measuring phase of this fixed length whose band half-width is minimised.
     plant : a built plant of the optimisation grid's structure to reuse.
-    ipopt_options : IPOPT options instead of :data:`IPOPT_OPTIONS` (a warm-started solver's).
     """
 
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
+                 relaxed_duration_s: float | None = None, plant=None):
         self.problem = self.built_problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
@@ -307,7 +306,7 @@ class MeasuringTimeOCP:
         t0 = time.perf_counter()
         # structured exact derivatives (per-interval SX blocks, a fraction of a second) unless the
         # compiled, cached NLP is asked for (--jit)
-        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=ipopt_options or IPOPT_OPTIONS,
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS,
                                   jit=settings.jit, derivatives="mx" if settings.jit else "structured")
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
@@ -420,10 +419,9 @@ class MeasuringTimeOCP:
         return rows
 
     # -- solving and reading a solution ------------------------------------------------------------
-    def solve(self, x0: np.ndarray, guess, callback=None, start=None):
-        """Solve for the initial plant state ``x0`` (scaled) from ``guess``, or from ``start``:
-        (NLP vector, bound and constraint multipliers) of this structure (a warm start)."""
-        return self.nlp.solve(x0=x0, guess=guess, callback=callback, params=self._runtime_params(), start=start)
+    def solve(self, x0: np.ndarray, guess, callback=None):
+        """Solve for the initial plant state ``x0`` (scaled) from ``guess``."""
+        return self.nlp.solve(x0=x0, guess=guess, callback=callback, params=self._runtime_params())
 
     def _runtime_params(self):
         # the rig's parameters as last set (the build's unless retarget() changed them)

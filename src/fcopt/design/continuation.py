@@ -18,15 +18,15 @@ continued optimum fails verification is solved again cold, with the mesh refinem
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
-from typing import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Mapping
 
 import numpy as np
 
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
                                     usable_voltage_range)
-from fcopt.design.collocation import (IPOPT_OPTIONS, CollocationSession, CollocationSettings, MeasuringTimeOCP,
-                                      _guess_from, candidate_guesses)
+from fcopt.design.collocation import (CollocationSession, CollocationSettings, MeasuringTimeOCP, _guess_from,
+                                      candidate_guesses)
 from fcopt.design.runs import RigRuns
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
@@ -40,45 +40,28 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult,
 NEIGHBOUR_VOLTAGE_HALF_WIDTH_V = 0.3
 
 
-#: IPOPT options of a chain's warm-started solves: the start (a neighbour's solution or the
-#: secant through two) is near the optimum with its multipliers, so the barrier starts small.
-#: From a converged point IPOPT with mu_init 1e-3 spends about 28 iterations driving the
-#: barrier down again; with the multipliers and mu_init 1e-6 a secant start takes 15-40
-#: (prototype, steps of 10 m3/h).
-WARM_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "warm_start_init_point": "yes", "mu_init": 1e-6,
-                      "warm_start_bound_push": 1e-9, "warm_start_bound_frac": 1e-9,
-                      "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9,
-                      "warm_start_mult_bound_push": 1e-9}
-#: Largest extrapolation of the secant predictor, in units of the step between its two points.
-MAX_SECANT_FACTOR = 2.0
-
-
 @dataclass(frozen=True)
 class WarmStart:
     """A solved neighbour, as the start of the next point of a chain.
 
-    The start of the next solve is, in order of preference: the secant through the NLP
-    solutions (primal and multipliers) of the two nearest solved flows, extrapolated to the
-    new flow; the nearest one's solution alone; the nearest one's optimal voltage by time
-    scaled by the flow ratio (the piston's velocity is about proportional to the voltage, the
-    gas velocity to the flow), simulated on the chain's plant.
+    The next point starts from the neighbour's optimal voltage by time, scaled by the flow
+    ratio (the piston's velocity is about proportional to the voltage, and the gas velocity
+    to the flow), simulated on the chain's plant: a start that satisfies the dynamics exactly
+    and holds nearly the neighbour's window. (The neighbour's collocation states themselves are
+    a worse start: at the new flow their dp lies far outside the band; IPOPT then needs more
+    iterations than from the simulated start-ups of a cold start.)
 
     Attributes
     ----------
     flow_m3_per_h : the neighbour's flow.
     knots_s, voltages_v : its optimal voltage by time.
     best_voltage_v : its best constant voltage (centre of the next search).
-    x, lam_x, lam_g : its NLP solution in the chain's NLP (scaled vector and multipliers);
-        None if it was solved on another mesh (the cold session's).
     """
 
     flow_m3_per_h: float
     knots_s: tuple[float, ...]
     voltages_v: tuple[float, ...]
     best_voltage_v: float
-    x: np.ndarray | None = field(default=None, compare=False)
-    lam_x: np.ndarray | None = field(default=None, compare=False)
-    lam_g: np.ndarray | None = field(default=None, compare=False)
 
     def schedule(self, problem: Problem) -> VoltageProfile:
         """The predicted profile at ``problem``'s flow (within the usable voltage range)."""
@@ -89,11 +72,8 @@ class WarmStart:
 
     def to_series(self) -> dict[str, np.ndarray]:
         """Arrays for a study's store (see :meth:`from_series`)."""
-        out = {"warm_knots_s": np.asarray(self.knots_s), "warm_voltages_v": np.asarray(self.voltages_v),
-               "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v])}
-        if self.x is not None:
-            out.update(warm_x=np.asarray(self.x), warm_lam_x=np.asarray(self.lam_x), warm_lam_g=np.asarray(self.lam_g))
-        return out
+        return {"warm_knots_s": np.asarray(self.knots_s), "warm_voltages_v": np.asarray(self.voltages_v),
+                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v])}
 
     @classmethod
     def from_series(cls, series: Mapping[str, np.ndarray]) -> "WarmStart | None":
@@ -101,29 +81,8 @@ class WarmStart:
         if "warm_knots_s" not in series:
             return None
         flow, u_best = (float(v) for v in series["warm_scalars"])
-        raw = {k: np.asarray(series[f"warm_{k}"], dtype=float) for k in ("x", "lam_x", "lam_g")
-               if f"warm_{k}" in series}
         return cls(flow, tuple(map(float, series["warm_knots_s"])), tuple(map(float, series["warm_voltages_v"])),
-                   u_best, **raw)
-
-
-def secant_start(flow_m3_per_h: float, neighbours: Sequence[WarmStart], n_variables: int):
-    """(x, lam_x, lam_g) for the chain's NLP at ``flow_m3_per_h`` from the nearest solved
-    neighbours (nearest first), or None if none has a solution of this NLP.
-
-    Two neighbours: the secant through them, extrapolated by at most
-    :data:`MAX_SECANT_FACTOR` of their step; one: its solution.
-    """
-    usable = [w for w in neighbours if w.x is not None and w.x.size == n_variables]
-    if not usable:
-        return None
-    w1 = usable[0]
-    if len(usable) < 2 or usable[1].flow_m3_per_h == w1.flow_m3_per_h:
-        return w1.x, w1.lam_x, w1.lam_g
-    w0 = usable[1]
-    c = (flow_m3_per_h - w1.flow_m3_per_h) / (w1.flow_m3_per_h - w0.flow_m3_per_h)
-    c = float(np.clip(c, -MAX_SECANT_FACTOR, MAX_SECANT_FACTOR))
-    return tuple(a + c * (a - b) for a, b in ((w1.x, w0.x), (w1.lam_x, w0.lam_x), (w1.lam_g, w0.lam_g)))
+                   u_best)
 
 
 class _ChainRuns(RigRuns):
@@ -233,18 +192,7 @@ class FlowChain:
         t0 = time.perf_counter()
         self.mt = MeasuringTimeOCP(reference, self.settings)
         self.runs = _ChainRuns(self.mt.plant, reference)
-        self._mt_warm = None
         self.build_time_s = time.perf_counter() - t0
-
-    @property
-    def mt_warm(self) -> MeasuringTimeOCP:
-        """The same NLP with the warm-start IPOPT options (:data:`WARM_IPOPT_OPTIONS`), built on first use."""
-        if self._mt_warm is None:
-            t0 = time.perf_counter()
-            self._mt_warm = MeasuringTimeOCP(self.reference, self.settings, self.mt.meshes, plant=self.mt.plant,
-                                             ipopt_options=WARM_IPOPT_OPTIONS)
-            self.build_time_s += time.perf_counter() - t0
-        return self._mt_warm
 
     # ---- pieces -----------------------------------------------------------------------------
     def best_constant(self, problem: Problem, warm: WarmStart | None) -> tuple[BestConstantVoltage, RigRuns]:
@@ -283,27 +231,21 @@ class FlowChain:
         candidates.sort(key=lambda c: -c[0])
         return candidates[0][1], candidates[0][2]
 
-    def solve(self, problem: Problem, guess, start=None):
-        """Solve the chain's NLP at ``problem``'s flow from ``guess`` (the cold solver) or from
-        ``start`` = (x, lam_x, lam_g) (the warm-start solver)."""
-        mt = self.mt if start is None else self.mt_warm
-        mt.retarget(problem)
+    def solve(self, problem: Problem, guess):
+        """Solve the chain's NLP at ``problem``'s flow from ``guess``."""
+        self.mt.retarget(problem)
         self.runs.retarget(problem)
-        return mt, mt.solve(self.runs.initial.x, guess, start=start)
+        return self.mt.solve(self.runs.initial.x, guess)
 
     # ---- a point ------------------------------------------------------------------------------
-    def point(self, problem: Problem, warm: WarmStart | Sequence[WarmStart] | None = None, *,
-              constant_only: bool = False) -> PointResult:
+    def point(self, problem: Problem, warm: WarmStart | None = None, *, constant_only: bool = False) -> PointResult:
         """Best constant voltage, kinematic bound and the verified optimum at ``problem``'s flow.
 
-        ``warm``: the solved neighbours, nearest first (or one). ``constant_only`` skips the
-        optimisation (the headline's bisection of the constant voltage needs the best constant
-        only).
+        ``constant_only`` skips the optimisation (the headline's bisection of the constant
+        voltage needs the best constant only).
         """
         t0 = time.perf_counter()
-        neighbours = [warm] if isinstance(warm, WarmStart) else [w for w in (warm or ()) if w is not None]
-        nearest = neighbours[0] if neighbours else None
-        best, fine = self.best_constant(problem, nearest)
+        best, fine = self.best_constant(problem, warm)
         bound = kinematic_bound(fine)
         common = dict(problem=problem, best_constant=best, bound=bound)
         if constant_only:
@@ -318,57 +260,42 @@ class FlowChain:
                                profile_position=None, start="not optimised (kinematics)", iterations=0,
                                solve_time_s=0.0, wall_time_s=time.perf_counter() - t0, warm=None, solver={})
         iterations, solve_time = 0, 0.0
-        sol, mt, start = None, self.mt, "cold"
-        tried = []
-
-        def attempt(label, guess=None, raw=None):
-            nonlocal iterations, solve_time
-            m, out = self.solve(problem, guess, start=raw)
-            iterations += out.stats.iterations
-            solve_time += out.stats.solve_time
-            if out.stats.success:
-                return m, out
-            tried.append(f"{label}: {out.stats.status}")
-            return m, None
-
-        if nearest is not None:
-            raw = secant_start(problem.flow.flow_m3_per_h, neighbours, self.mt.nlp.n_variables)
-            if raw is not None:
-                label = "continued (secant)" if len([w for w in neighbours if w.x is not None]) > 1 else \
-                    "continued (neighbour)"
-                mt, sol = attempt(label, raw=raw)
-                start = label
-            if sol is None:
-                self.runs.retarget(problem)
-                scaled = _guess_from(self.runs, nearest.schedule(problem))
-                if scaled is not None:
-                    mt, sol = attempt("continued (scaled profile)", guess=scaled[0])
-                    start = "continued (scaled profile)"
-                else:
-                    tried.append("the neighbour's scaled profile holds no window here")
+        sol, start = None, "cold"
+        if warm is not None:
+            self.runs.retarget(problem)
+            predicted_start = _guess_from(self.runs, warm.schedule(problem))
+            if predicted_start is None:
+                start = "cold (the neighbour's scaled profile holds no window here)"
+            else:
+                sol = self.solve(problem, predicted_start[0])
+                iterations += sol.stats.iterations
+                solve_time += sol.stats.solve_time
+                start = "continued"
+                if not sol.stats.success:
+                    start = f"cold after the warm start failed ({sol.stats.status})"
+                    sol = None
         if sol is None:
             cold = self._cold_guess(best.voltage_v)
             if cold is not None:
-                mt, sol = attempt("cold", guess=cold[0])
-                start = "cold"
-        if tried and sol is not None:
-            start = f"{start} (after {'; '.join(tried)})"
+                sol = self.solve(problem, cold[0])
+                iterations += sol.stats.iterations
+                solve_time += sol.stats.solve_time
+                if not sol.stats.success:
+                    sol = None
         report = simulation = prof_pos = None
         if sol is not None:
-            profile = mt.profile(sol)
+            profile = self.mt.profile(sol)
             predicted = float(sol.durations[2])
             report, simulation, prof_pos = verify_profile(problem, profile, runs=fine,
                                                           predicted_measuring_time_s=predicted,
-                                                          between_nodes_dp_pa=mt.dp_between_nodes(sol))
+                                                          between_nodes_dp_pa=self.mt.dp_between_nodes(sol))
             solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
-                      "n_variables": mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in mt.ocp.phases],
+                      "n_variables": self.mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in self.mt.ocp.phases],
                       "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
         if sol is None or not report.verified:
             # the production path at this point: its own mesh, guesses, relaxed start and refinement
-            why = f"no start converged ({'; '.join(tried) or 'no simulated start-up holds a window'})" \
-                if sol is None else report.message
+            why = "no warm or simulated start converged" if sol is None else report.message
             start = f"{start}; cold session ({why})"
-            raw_next = None
             try:
                 out = self._session(problem, best, fine)
             except InfeasibleError as exc:
@@ -383,10 +310,8 @@ class FlowChain:
                       "n_variables": session.mt.nlp.n_variables, "refinements": session.refinements,
                       "intervals": [ph.n_intervals for ph in session.mt.ocp.phases]}
             profile = session_profile
-        else:
-            raw_next = (np.asarray(sol.x), np.asarray(sol.lam_x), np.asarray(sol.lam_g))
         warm_next = WarmStart(problem.flow.flow_m3_per_h, tuple(profile.knots), tuple(profile.voltages_v),
-                              best.voltage_v, *(raw_next or (None, None, None)))
+                              best.voltage_v)
         return PointResult(**common, status="ok" if report.verified else "unverified", message=report.message,
                            measuring_time_s=report.measuring_time_s, predicted_measuring_time_s=predicted,
                            verification=report, simulation=simulation, profile_position=prof_pos, start=start,
@@ -407,5 +332,4 @@ class FlowChain:
         return report, sim, prof_pos, colloc.predicted_measuring_time_s, session, colloc.profile_time
 
 
-__all__ = ["FlowChain", "MAX_SECANT_FACTOR", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WARM_IPOPT_OPTIONS",
-           "WarmStart", "at_flow", "secant_start"]
+__all__ = ["FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]

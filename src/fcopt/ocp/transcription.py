@@ -588,16 +588,12 @@ class Transcription:
         x0: Any = None,
         guess: GuessLike = None,
         callback: IterationHook | None = None,
-        start: tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None = None,
     ) -> Solution:
         """Solve the NLP for runtime values ``params``/``x0`` from ``guess``.
 
         ``guess`` may be a previous :class:`Solution` (interpolated onto this mesh in each
         phase's normalised time), a :class:`~fcopt.ocp.guess.Guess`, a callable
         ``t -> (x, u)``, or None (initial/final values and declared guesses).
-        ``start`` = (w, lam_x, lam_g) starts from a scaled NLP vector of this transcription
-        instead of ``guess`` (the multipliers may be None; IPOPT uses them with its
-        ``warm_start_init_point`` option).
         ``callback`` receives an :class:`~fcopt.ocp.solver.IterationInfo` per IPOPT
         iteration; returning True stops IPOPT (status ``User_Requested_Stop``), an
         exception stops it and is re-raised here. Ctrl-C (SIGINT) during the solve stops
@@ -605,21 +601,7 @@ class Transcription:
         :class:`~fcopt.ocp.solver.InterruptGuard`).
         """
         p = self.parameter_vector(params, x0)
-        duals = {}
-        if start is not None:
-            # a warm start: the scaled NLP vector (and multipliers) of this transcription,
-            # e.g. a previous Solution's x, lam_x, lam_g or an extrapolation of them
-            w0 = np.asarray(start[0], dtype=float).ravel()
-            if w0.size != self.n_variables:
-                raise InputError(f"start: {w0.size} values for {self.n_variables} NLP variables")
-            for name, lam, n in (("lam_x0", start[1], self.n_variables), ("lam_g0", start[2], self.n_constraints)):
-                if lam is not None:
-                    lam = np.asarray(lam, dtype=float).ravel()
-                    if lam.size != n:
-                        raise InputError(f"start: {lam.size} {name} values for {n}")
-                    duals[name] = lam
-        else:
-            w0 = self.initial_guess(guess, p)
+        w0 = self.initial_guess(guess, p)
         if callback is not None:
             if self._callback is None:
                 raise OptionError("callback needs a Transcription built with live=True")
@@ -631,7 +613,7 @@ class Transcription:
         with InterruptGuard() as guard:
             try:
                 res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
-                                   lbg=self.constraints.lower, ubg=self.constraints.upper, **duals)
+                                   lbg=self.constraints.lower, ubg=self.constraints.upper)
             except RuntimeError as exc:
                 raise SolverError(f"IPOPT failed: {casadi_message(exc)}") from exc
             finally:

@@ -112,10 +112,9 @@ class EnvelopePointTask:
     options : collocation options (:class:`fcopt.design.collocation.CollocationSettings`).
     constant_only : compute the best constant voltage and the kinematic bound only.
     robust : the hook for the robust profile's Monte Carlo p5; not available yet (raises).
-    warm : warm starts by :func:`point_id`: the stored arrays
-        (:meth:`fcopt.design.continuation.WarmStart.to_series`) of the solved neighbours,
-        nearest first; not part of the case key: a warm start changes the path to the
-        optimum, not the point.
+    warm : warm starts by :func:`point_id` (arrays of
+        :meth:`fcopt.design.continuation.WarmStart.to_series`); not part of the case key: a
+        warm start changes the path to the optimum, not the point.
     """
 
     reference_flow_m3_per_h: float
@@ -123,7 +122,7 @@ class EnvelopePointTask:
     options: Mapping[str, Any] = field(default_factory=dict)
     constant_only: bool = False
     robust: bool = False
-    warm: Mapping[str, tuple[Mapping[str, np.ndarray], ...]] = field(default_factory=dict, compare=False)
+    warm: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict, compare=False)
     name: str = "envelope-point"
 
     def __post_init__(self):
@@ -140,8 +139,8 @@ class EnvelopePointTask:
         from fcopt.design.continuation import WarmStart, at_flow
 
         chain = _chain(at_flow(problem, self.reference_flow_m3_per_h), self.options)
-        stored = self.warm.get(problem_point_id(problem), ())
-        warm = [w for w in (WarmStart.from_series(s) for s in stored) if w is not None]
+        stored = self.warm.get(problem_point_id(problem))
+        warm = WarmStart.from_series(stored) if stored else None
         result = chain.point(problem, warm, constant_only=self.constant_only)
         series = {}
         if result.warm is not None:
@@ -533,10 +532,10 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
         for m, p, seg in segments:
             if r < len(seg):
                 cases.append(point_case(m, p, seg[r]))
-                near = [series[point_id(m, p, q)] for q in reversed(seg[max(0, r - 2):r])
-                        if series.get(point_id(m, p, q))]
-                if near:
-                    warm[point_id(m, p, seg[r])] = tuple(near)
+                if r > 0:
+                    prev = series.get(point_id(m, p, seg[r - 1]))
+                    if prev:
+                        warm[point_id(m, p, seg[r])] = prev
         for c in rounds.run(cases, replace(task, warm=warm, constant_only=False)):
             over = dict(c.case.overrides)
             m, p, q = over[MEDIUM_KEY], over[PRESSURE_KEY], over[FLOW_KEY]
@@ -558,9 +557,9 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
             mid = 0.5 * (lo.flow_m3_per_h + hi.flow_m3_per_h)
             what.append((m, p, kind, mid))
             cases.append(point_case(m, p, mid, kind=f"bisection-{kind}"))
-            near = _neighbours_below(series, m, p, mid)
-            if near:
-                warm[point_id(m, p, mid)] = near
+            prev = series.get(point_id(m, p, lo.flow_m3_per_h))
+            if prev:
+                warm[point_id(m, p, mid)] = prev
         rounds.add(len(cases))
         results = []
         # the constant voltage's bisection needs no optimisation: its own task (and case keys)
@@ -586,18 +585,6 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
                                   _limit(kind, lo, hi, plan, points)))
     return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
                           rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}))
-
-
-def _neighbours_below(series: Mapping[str, Mapping], medium: str, pressure_pa: float, flow: float,
-                      n: int = 2) -> tuple:
-    """The stored warm starts of the ``n`` nearest solved flows below ``flow`` in a chain, nearest first."""
-    found = []
-    for key, arrays in series.items():
-        m, p, q = key.split("|")
-        if m == medium and float(p) == pressure_pa and float(q) < flow and arrays:
-            found.append((float(q), arrays))
-    found.sort(key=lambda t: -t[0])
-    return tuple(a for _, a in found[:n])
 
 
 def _optimal_time(pt: EnvelopePoint) -> float:
