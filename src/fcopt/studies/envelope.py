@@ -35,6 +35,10 @@ from fcopt.studies.tasks import TaskOutput
 
 #: Keys an envelope varies.
 FLOW_KEY, PRESSURE_KEY, MEDIUM_KEY = "flow.flow_m3_per_h", "gas.inlet_pressure_pa", "gas.medium"
+DURATION_KEY = "simulation.duration_s"
+#: Simulated time before the piston moves at the gas velocity (s): release, the inverter's
+#: ramp (the prototype's ends 0.7 s after release) and the acceleration, with room to spare.
+START_UP_ALLOWANCE_S = 2.0
 #: Bisection rounds after the grid brackets a headline flow: the bracket shrinks by 2^5 = 32.
 BISECTION_STEPS = 5
 
@@ -164,6 +168,8 @@ class EnvelopePlan:
     media : media.
     required_time_s : the measuring time a calibration needs.
     bisection_steps : rounds of bisection of each headline flow.
+    duration_s : simulated time of every point (``[simulation] duration_s``, lengthened so
+        that the stroke at the lowest flow fits: see :func:`stroke_duration_s`).
     """
 
     flows_m3_per_h: tuple[float, ...]
@@ -171,6 +177,7 @@ class EnvelopePlan:
     media: tuple[str, ...]
     required_time_s: float
     bisection_steps: int = BISECTION_STEPS
+    duration_s: float = 8.0
 
     def chains(self) -> list[tuple[str, float]]:
         """(medium, pressure) of each chain."""
@@ -180,7 +187,7 @@ class EnvelopePlan:
         """JSON-safe definition."""
         return {"flows_m3_per_h": list(self.flows_m3_per_h), "pressures_pa": list(self.pressures_pa),
                 "media": list(self.media), "required_time_s": self.required_time_s,
-                "bisection_steps": self.bisection_steps}
+                "bisection_steps": self.bisection_steps, "duration_s": self.duration_s}
 
 
 def _numbers(text: str, option: str, unit: str) -> tuple[float, ...]:
@@ -219,18 +226,32 @@ def make_plan(problem: Problem, flow: str, *, pressure_bar: str | None = None, m
         raise OptionError("--required-time-s: expected the measuring time a calibration needs, > 0 s")
     if bisection_steps < 0:
         raise OptionError(f"--bisection-steps {bisection_steps}: expected >= 0")
+    duration = max(problem.simulation.duration_s, stroke_duration_s(problem, flows[0]))
     for m in names:
         for p in pressures:
             for q in (flows[0], flows[-1]):
-                with_values(problem, {MEDIUM_KEY: m, PRESSURE_KEY: p, FLOW_KEY: q},
+                with_values(problem, {MEDIUM_KEY: m, PRESSURE_KEY: p, FLOW_KEY: q, DURATION_KEY: duration},
                             origin=f"envelope point (medium {m}, {p / 1e5:g} bar, {q:g} m3/h)")
-    return EnvelopePlan(flows, pressures, names, float(required_time_s), int(bisection_steps))
+    return EnvelopePlan(flows, pressures, names, float(required_time_s), int(bisection_steps), float(duration))
 
 
-def point_case(medium: str, pressure_pa: float, flow_m3_per_h: float, kind: str = "grid") -> Case:
-    """The engine case of one point."""
-    return Case.of({MEDIUM_KEY: medium, PRESSURE_KEY: float(pressure_pa), FLOW_KEY: float(flow_m3_per_h)},
-                   kind=kind)
+def stroke_duration_s(problem: Problem, flow_m3_per_h: float) -> float:
+    """Simulated time that holds the start-up and the measuring stroke at the gas velocity of
+    ``flow_m3_per_h`` (the problem's ``duration_s`` may cut a long window at a low flow).
+
+    :data:`START_UP_ALLOWANCE_S` plus 1.1 x the measuring stroke over the gas velocity, whole
+    seconds up.
+    """
+    cyl = problem.cylinder
+    v_gas = flow_m3_per_h / 3600.0 / (math.pi / 4.0 * cyl.diameter_m ** 2)
+    return float(math.ceil(START_UP_ALLOWANCE_S + 1.1 * (cyl.end_of_measurement_m - cyl.start_position_m) / v_gas))
+
+
+def point_case(plan: EnvelopePlan, medium: str, pressure_pa: float, flow_m3_per_h: float,
+               kind: str = "grid") -> Case:
+    """The engine case of one point (every point of a plan simulates the same time)."""
+    return Case.of({MEDIUM_KEY: medium, PRESSURE_KEY: float(pressure_pa), FLOW_KEY: float(flow_m3_per_h),
+                    DURATION_KEY: plan.duration_s}, kind=kind)
 
 
 # ---- the result ----------------------------------------------------------------------------------
@@ -417,7 +438,8 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
                  "best_constant_voltage_v": pt.case.figure("best_constant_voltage_v"), "profile": ""}
         if "profile_s_m" in series:
             name = profile_name(pt, several)
-            prob = at_flow(with_values(result.problem, {MEDIUM_KEY: pt.medium, PRESSURE_KEY: pt.pressure_pa},
+            prob = at_flow(with_values(result.problem, {MEDIUM_KEY: pt.medium, PRESSURE_KEY: pt.pressure_pa,
+                                                        DURATION_KEY: result.plan.duration_s},
                                        origin="envelope point"), pt.flow_m3_per_h)
             verdict = "verified" if pt.case.status == "ok" else f"NOT VERIFIED ({pt.case.message[:200]})"
             lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
@@ -531,7 +553,7 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
         cases, warm = [], {}
         for m, p, seg in segments:
             if r < len(seg):
-                cases.append(point_case(m, p, seg[r]))
+                cases.append(point_case(plan, m, p, seg[r]))
                 if r > 0:
                     prev = series.get(point_id(m, p, seg[r - 1]))
                     if prev:
@@ -556,7 +578,7 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
         for (m, p, kind), (lo, hi) in open_.items():
             mid = 0.5 * (lo.flow_m3_per_h + hi.flow_m3_per_h)
             what.append((m, p, kind, mid))
-            cases.append(point_case(m, p, mid, kind=f"bisection-{kind}"))
+            cases.append(point_case(plan, m, p, mid, kind=f"bisection-{kind}"))
             prev = series.get(point_id(m, p, lo.flow_m3_per_h))
             if prev:
                 warm[point_id(m, p, mid)] = prev
@@ -608,7 +630,19 @@ def _bracket(chain_pts: Sequence[EnvelopePoint], kind: str, t_req: float):
 
 def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: EnvelopePlan,
            points: Sequence[EnvelopePoint]) -> str:
-    """What ends the usable range, read at the point just above it."""
+    """What ends the usable range, read at the point just above it (and, if that is not a
+    physical limit, the first physical one further up)."""
+    text = _limit_at(kind, hi, plan, points)
+    if hi is not None and not text.startswith("physical"):
+        above = sorted((pt for pt in points if pt.medium == hi.medium and pt.pressure_pa == hi.pressure_pa
+                        and pt.flow_m3_per_h > hi.flow_m3_per_h and pt.case.status == "infeasible"
+                        and "physical" in pt.case.message), key=lambda pt: pt.flow_m3_per_h)
+        if above:
+            text += f"; the motor cannot follow the gas from {above[0].flow_m3_per_h:.4g} m3/h on (physical)"
+    return text
+
+
+def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: Sequence[EnvelopePoint]) -> str:
     t_req = plan.required_time_s
     if hi is None:
         return f"not reached: every flow up to {plan.flows_m3_per_h[-1]:g} m3/h gives >= {t_req:g} s"
