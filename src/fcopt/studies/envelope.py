@@ -666,7 +666,11 @@ def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: S
             return f"infeasible {where}: {hi.case.message.splitlines()[0][:400]}"
         if hi.case.status == "unverified":
             return f"unverified {where}: {hi.case.message.splitlines()[0][:300]}"
-        reason = hi.case.figure("window_end_reason", "")
+        reason = str(hi.case.figure("window_end_reason", ""))
+        if reason == "end of measurement position":
+            return (f"stroke and start-up {where}: the optimised window runs to the end of the measuring stroke "
+                    f"({hi.measuring_time_s:.3f} s); settling the gas columns in the band after the start-up takes "
+                    f"stroke that full thrust alone would not (kinematic bound {bound:.3f} s)")
         return (f"dp band {where}: the optimum holds {hi.measuring_time_s:.3f} s (window ended by: {reason}) while "
                 f"the kinematic bound allows {bound:.3f} s: the gas dynamics, not thrust or stroke, limit")
     t_opt = ref.measuring_time_s if ref.kind != "bisection-constant" else float("nan")
