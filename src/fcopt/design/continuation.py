@@ -4,9 +4,9 @@ The rig's coefficients, the nozzle's volume flow and the initial state are runti
 of :class:`fcopt.design.collocation.MeasuringTimeOCP`, so a chain of operating points that
 differ only in the flow shares one build (:meth:`MeasuringTimeOCP.retarget` changes the
 parameters and the one flow-dependent bound). Each point starts from its solved neighbour
-(:class:`WarmStart`: states, voltage, phase durations and the meter's mean flow); the first
-point of a chain, and any point whose warm start fails, starts cold from simulated start-ups
-as :func:`fcopt.design.optimize.optimize_problem` does.
+(:class:`WarmStart`: the neighbour's optimal voltage scaled by the flow ratio, simulated); the
+first point of a chain, and any point whose warm start fails, starts cold from simulated
+start-ups as :func:`fcopt.design.optimize.optimize_problem` does.
 
 The chain is built at its reference flow, the lowest of the chain: its measuring phase has the
 most intervals (the window is longest there), so the mesh is fine enough at every flow of the

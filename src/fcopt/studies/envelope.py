@@ -14,8 +14,8 @@ Headline per pressure and medium: the highest flow at which the best constant vo
 gives a measuring time >= ``required_time_s``, and the highest at which the optimised profile
 does, by bisection on the flow once the grid brackets it (the measuring time falls with the flow:
 the gas velocity, which the piston must follow, rises with it). The limit is named from the
-point just above it: the kinematic bound (the motor's thrust against the stroke), an infeasible
-optimisation's diagnosis, or the dp band.
+point just above it: the motor's velocity or the kinematic bound (thrust against the stroke),
+an infeasible optimisation's diagnosis, the stroke with the start-up, or the dp band.
 """
 
 from __future__ import annotations
