@@ -4,9 +4,9 @@ Runs two envelopes on the studies engine (2 workers) as ``fcopt envelope`` does:
 
 * ``prototype-116.toml`` in air at the hall's pressure, flows 80..240 m3/h in 9 steps;
 * ``natural-gas-50bar.toml`` (the same rig in natural gas) at 20, 55 and 90 bar, flows
-  80..240 m3/h in 5 steps;
+  80, 120 and 160 m3/h, without bisection (each point takes minutes on a loaded machine);
 
-both with T_req = 3 s and the headline flows bisected. It keeps their ``envelope.csv`` and
+both with T_req = 3 s. It keeps their ``envelope.csv`` and
 ``envelope.json`` in ``docs/data/envelope/<name>/`` (the notebook 06 draws from them), writes the
 figures to ``docs/figures/``, and replaces the block between ``<!-- envelope:begin -->`` and
 ``<!-- envelope:end -->`` of docs/envelope.md with the headline table. The studies' stores stay
@@ -39,7 +39,7 @@ REQUIRED_TIME_S = 3.0
 #: (name, problem file, --flow, --pressure in bar or None, bisection steps)
 ENVELOPES = (
     ("prototype-air", "problems/prototype-116.toml", "80:240:9", None, 5),
-    ("natural-gas", "problems/natural-gas-50bar.toml", "80:240:5", "20,55,90", 3),
+    ("natural-gas", "problems/natural-gas-50bar.toml", "80:160:3", "20,55,90", 0),
 )
 
 
