@@ -75,29 +75,32 @@ def _flow(h: dict, kind: str) -> str:
 
 
 def block(folders: dict[str, Path], figures: bool) -> str:
-    """The headline table (Markdown) and the figures' links (``figures``: draw them too)."""
+    """The headline table (Markdown), a line per envelope and the figures' links (``figures``:
+    draw them too)."""
     lines = [f"T_req = {REQUIRED_TIME_S:g} s. Measured with {_machine()} by `python tools/envelope_doc.py --write`.",
              "", "| envelope | medium | pressure (bar) | max flow, constant (m³/h) | max flow, optimised (m³/h) | "
              "what limits the optimised profile |", "| --- | --- | --- | --- | --- | --- |"]
+    notes = [""]
     for name, folder in folders.items():
         rows, summary = read_envelope(folder)
         for h in summary["headline"]:
-            flow = lambda kind, h=h: _flow(h, kind)  # noqa: E731
             limit = h.get("optimal_limit", "").replace("|", "/")
-            lines.append(f"| {name} | {h['medium']} | {h['pressure_bar']:.4g} | {flow('constant')} | "
-                         f"{flow('optimal')} | {limit} |")
+            lines.append(f"| {name} | {h['medium']} | {h['pressure_bar']:.4g} | {_flow(h, 'constant')} | "
+                         f"{_flow(h, 'optimal')} | {limit} |")
         st = summary["statuses"]
-        lines.append("")
-        lines.append(f"`{name}`: {summary['n_points']} points ({', '.join(f'{k} {v}' for k, v in st.items())}), "
-                     f"wall time {summary['provenance'].get('wall_time_s', float('nan')):.0f} s for the points "
-                     "computed in the last run.")
-        lines.append("")
+        plan = summary["plan"]
+        notes.append(f"`{name}` ({summary['problem']}): flows {', '.join(f'{q:g}' for q in plan['flows_m3_per_h'])} "
+                     f"m³/h, {plan['bisection_steps']} bisection steps; {summary['n_points']} points "
+                     f"({', '.join(f'{k} {v}' for k, v in st.items())}), wall time "
+                     f"{summary['provenance'].get('wall_time_s', float('nan')):.0f} s for the points computed in the "
+                     "last run.")
+        notes.append("")
         if figures:
             for p in save_envelope_plots(rows, summary, FIGURES):
                 p.replace(FIGURES / f"envelope-{name}-{p.stem}.png")
-        lines += [f"![{p.stem}](figures/{p.name})" for p in sorted(FIGURES.glob(f"envelope-{name}-*.png"))]
-        lines.append("")
-    return "\n".join(lines) + "\n"
+        notes += [f"![{p.stem}](figures/{p.name})" for p in sorted(FIGURES.glob(f"envelope-{name}-*.png"))]
+        notes.append("")
+    return "\n".join(lines + notes) + "\n"
 
 
 def main() -> None:
@@ -106,12 +109,13 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=ROOT / "results" / "envelope-doc",
                     help="folder of the studies (their stores make a second run cheap)")
     ap.add_argument("--only", choices=[e[0] for e in ENVELOPES], help="run one envelope only")
+    ap.add_argument("--no-run", action="store_true", help="only redraw from docs/data/envelope")
     args = ap.parse_args()
     os.chdir(ROOT)
     FIGURES.mkdir(parents=True, exist_ok=True)
     folders = {}
     for name, path, flow, pressure, steps in ENVELOPES:
-        if args.only in (None, name):
+        if not args.no_run and args.only in (None, name):
             folders[name] = run_one(name, path, flow, pressure, steps, args.work)
         elif (DATA / name / "envelope.json").is_file():
             folders[name] = DATA / name
