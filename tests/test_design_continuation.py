@@ -59,3 +59,20 @@ def test_continued_and_cold_starts_reach_the_same_optimum(problem_116):
     assert abs(continued.measuring_time_s - cold.measuring_time_s) < 1e-4
     # the optimum beats the best constant voltage and stays within the kinematic bound
     assert cold.best_constant.measuring_time_s < cold.measuring_time_s <= cold.bound.bound_s
+
+
+def test_an_optimiser_failure_where_a_constant_voltage_holds_a_window_is_not_infeasible(problem_116, monkeypatch):
+    """If every start fails and the cold session raises InfeasibleError while the best constant
+    voltage holds a window, the point is "failed" (the constant voltage is a feasible profile)."""
+    from fcopt.errors import InfeasibleError
+
+    chain = FlowChain(at_flow(problem_116, 116.0))
+    monkeypatch.setattr(chain, "_cold_guess", lambda best_u: None)
+
+    def refuse(*args, **kwargs):
+        raise InfeasibleError("prototype-116: infeasible: (test)")
+
+    monkeypatch.setattr(chain, "_session", refuse)
+    out = chain.point(at_flow(problem_116, 116.0))
+    assert out.best_constant.measuring_time_s > 2.0
+    assert out.status == "failed" and "not infeasible" in out.message and out.measuring_time_s == 0.0

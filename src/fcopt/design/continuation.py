@@ -115,7 +115,9 @@ class PointResult:
     Attributes
     ----------
     problem : the point's problem.
-    status : "ok", "unverified" (an optimum that failed verification) or "infeasible".
+    status : "ok", "unverified" (an optimum that failed verification), "infeasible", or
+        "failed" (the optimiser found no solution although the best constant voltage holds a
+        window).
     message : the diagnosis (verification failure or infeasibility), empty if ok.
     best_constant : the best constant voltage (measuring time simulated on the problem grid).
     bound : the kinematic bound.
@@ -299,7 +301,14 @@ class FlowChain:
             try:
                 out = self._session(problem, best, fine)
             except InfeasibleError as exc:
-                return PointResult(**common, status="infeasible", message=str(exc), measuring_time_s=0.0,
+                # a constant voltage that holds a window is a feasible profile: then the point is
+                # not infeasible, the optimiser failed on it
+                status, message = "infeasible", str(exc)
+                if best.measuring_time_s > 0:
+                    status = "failed"
+                    message = (f"{problem.name}: the optimiser failed, the point is not infeasible: the best constant "
+                               f"voltage {best.voltage_v:.3f} V holds {best.measuring_time_s:.3f} s; {exc}")
+                return PointResult(**common, status=status, message=message, measuring_time_s=0.0,
                                    predicted_measuring_time_s=float("nan"), verification=None, simulation=None,
                                    profile_position=None, start=start, iterations=iterations, solve_time_s=solve_time,
                                    wall_time_s=time.perf_counter() - t0, warm=None, solver={})

@@ -100,7 +100,7 @@ def point_figures(result, required_time_s: float) -> dict[str, Any]:
         "solver_solve_time_s": result.solve_time_s,
         "point_wall_time_s": result.wall_time_s,
     }
-    if result.status == "infeasible":
+    if result.status in ("infeasible", "failed"):
         figures["measuring_time_s"] = 0.0
     return figures
 
@@ -269,7 +269,7 @@ class EnvelopePoint:
     @property
     def measuring_time_s(self) -> float:
         """Optimised measuring time (0 if infeasible, nan if not computed)."""
-        if self.case.status == "infeasible":
+        if self.case.status in ("infeasible", "failed"):
             return 0.0
         return float(self.case.figure("measuring_time_s"))
 
@@ -365,7 +365,7 @@ class EnvelopeResult:
                    "diagnosis": pt.case.message.splitlines()[0] if pt.case.message else "",
                    "required_time_s": self.plan.required_time_s}
             row.update({k: pt.case.figures.get(k) for k in names})
-            if pt.case.status == "infeasible":
+            if pt.case.status in ("infeasible", "failed"):
                 row["measuring_time_s"] = 0.0
             row.update({"case_key": pt.case.key, "wall_time_s": pt.case.wall_time_s, "reused": pt.case.reused})
             rows.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()})
@@ -664,8 +664,8 @@ def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: S
     if kind == "optimal":
         if hi.case.status == "infeasible":
             return f"infeasible {where}: {hi.case.message.splitlines()[0][:400]}"
-        if hi.case.status == "unverified":
-            return f"unverified {where}: {hi.case.message.splitlines()[0][:300]}"
+        if hi.case.status in ("unverified", "failed"):
+            return f"{hi.case.status} {where}: {hi.case.message.splitlines()[0][:300]}"
         reason = str(hi.case.figure("window_end_reason", ""))
         if reason == "end of measurement position":
             return (f"stroke and start-up {where}: the optimised window runs to the end of the measuring stroke "
