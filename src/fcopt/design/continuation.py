@@ -30,7 +30,6 @@ from fcopt.design.collocation import (CollocationSession, CollocationSettings, M
 from fcopt.design.runs import RigRuns
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
-from fcopt.plant import steady_initial_state
 from fcopt.problem import Problem, with_values
 from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult, VoltageProfile
 
@@ -83,29 +82,6 @@ class WarmStart:
         flow, u_best = (float(v) for v in series["warm_scalars"])
         return cls(flow, tuple(map(float, series["warm_knots_s"])), tuple(map(float, series["warm_voltages_v"])),
                    u_best)
-
-
-class _ChainRuns(RigRuns):
-    """Simulations on the chain's built optimisation plant at one point's parameters.
-
-    The cold guesses must be states of the NLP's plant (its scaling is the build's), so they
-    are simulated with it, not with a plant built for the point.
-    """
-
-    def __init__(self, plant, problem: Problem):   # noqa: D107 - shares a plant instead of building one
-        self.problem = problem
-        self.plant = plant
-        self.p = plant.parameters(problem)
-        self.options = SimulationOptions.from_problem(problem)
-        self.initial = steady_initial_state(plant, self.p, s0_m=problem.cylinder.start_position_m)
-        self._simulators = {}
-        self.n_runs = 0
-
-    def retarget(self, problem: Problem) -> None:
-        """Another point of the chain (the built simulators are kept)."""
-        self.problem = problem
-        self.p = self.plant.parameters(problem)
-        self.initial = steady_initial_state(self.plant, self.p, s0_m=problem.cylinder.start_position_m)
 
 
 @dataclass(frozen=True)
@@ -193,7 +169,9 @@ class FlowChain:
         self.settings = settings or CollocationSettings()
         t0 = time.perf_counter()
         self.mt = MeasuringTimeOCP(reference, self.settings)
-        self.runs = _ChainRuns(self.mt.plant, reference)
+        # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
+        # are simulated with it, not with a plant built for the point
+        self.runs = RigRuns(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
         self.build_time_s = time.perf_counter() - t0
 
     # ---- pieces -----------------------------------------------------------------------------
