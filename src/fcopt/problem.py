@@ -364,6 +364,51 @@ class SmoothingSection:
                                 default=0.5, minimum=0.0, maximum=100.0)
 
 
+@dataclass(frozen=True)
+class RobustSection:
+    """Robust design and its Monte Carlo check (``fcopt optimize --robust``, docs/robust.md)."""
+
+    required_measuring_time_s: float = _key(
+        "Measuring time a calibration point needs; the Monte Carlo report gives the share of drawn rigs "
+        "that keep it. 2 s: assumed, a little below the prototype's constant-voltage window (about 2.5 s); "
+        "set it to what the calibration procedure needs", "s", default=2.0, minimum=0.0)
+    scenario_spread: float = _key(
+        "Distance of the off-nominal scenarios from the nominal rig, in standard uncertainties along each "
+        "screened direction. 2: a scenario pair at +-2 u brackets about 95 % of a coefficient's spread",
+        default=2.0, minimum=0.0, maximum=10.0, exclusive_minimum=True)
+    target_p5_gain: float = _key(
+        "Acceptance: the robust profile's 5th percentile of the measuring time over the Monte Carlo draws "
+        "must reach this multiple of the best constant voltage's", default=1.6, minimum=0.0)
+    target_nominal_share: float = _key(
+        "Acceptance: the robust profile's nominal measuring time must reach this share of the nominal "
+        "optimum's", default=0.85, minimum=0.0, maximum=1.0)
+
+
+@dataclass(frozen=True)
+class FeedbackSection:
+    """A dp feedback on top of the feedforward profile, simulated beside the open-loop profiles.
+
+    U = U_ff + PI(measured dp) once the piston has passed the nominal window's start; the
+    correction passes a delay (three first-order lags of a third of ``inverter_delay_s`` each)
+    and is clamped to +-``max_correction_v``.
+    """
+
+    dp_noise_pa: float = _key(
+        "Standard deviation of the dp sensor's noise per sample. 0.5 Pa: assumed, a +-100 Pa transmitter "
+        "with about 0.25 % of span noise", "Pa", default=0.5, minimum=0.0, maximum=1e3)
+    dp_sample_time_s: float = _key(
+        "Sampling period of the dp measurement (a new noise value each sample). 0.01 s: the rig's 100 Hz "
+        "logging", "s", default=0.01, minimum=1e-4, maximum=1.0)
+    inverter_delay_s: float = _key(
+        "Delay from the controller's output to the motor's voltage. 0.02 s: assumed, the inverter samples "
+        "its analogue set-point every few ms and filters it", "s", default=0.02, minimum=0.0, maximum=1.0,
+        exclusive_minimum=True)
+    max_correction_v: float = _key(
+        "Largest correction the loop may add to the feedforward voltage. 0.3 V: keeps the motor inside its "
+        "law's range, and a failed sensor cannot drive the piston far off the profile", "V", default=0.3,
+        minimum=0.0, maximum=10.0, exclusive_minimum=True)
+
+
 _SECTIONS: dict[str, type] = {
     "meta": MetaSection,
     "gas": GasSection,
@@ -383,6 +428,8 @@ _SECTIONS: dict[str, type] = {
     "grid": GridSection,
     "simulation": SimulationSection,
     "smoothing": SmoothingSection,
+    "robust": RobustSection,
+    "feedback": FeedbackSection,
 }
 
 
@@ -571,6 +618,8 @@ class Problem:
     grid: GridSection
     simulation: SimulationSection
     smoothing: SmoothingSection
+    robust: RobustSection
+    feedback: FeedbackSection
     uncertainty: UncertaintySection = UncertaintySection()
     source: str = ""
     sha256: str = ""

@@ -107,7 +107,7 @@ def trajectory_series(trajectory, step_s: float) -> dict[str, np.ndarray]:
 # ---- the per-worker cache of built plants ----------------------------------------------------
 
 #: Sections the plant build does not read (design limits, the baseline, integrator settings).
-_NOT_BUILT = ("meta", "inverter", "baseline", "limits", "simulation")
+_NOT_BUILT = ("meta", "inverter", "baseline", "limits", "simulation", "robust", "feedback")
 
 #: Runtime parameters that the build also reads as constants: the scaling of the states, the
 #: start of the real-gas density iteration and the ISO 9300 throat are set at the nominal
