@@ -1,0 +1,678 @@
+"""Robust profiles: one voltage profile that keeps its window on K rigs at once.
+
+The rigs (scenarios) are the nominal rig and rigs moved along the uncertain coefficients that
+cost the nominal optimum most (:func:`choose_scenarios`). The multi-scenario problem
+(:class:`MultiScenarioOCP`) stacks one copy of the plant per scenario, each with its own rig
+coefficients, its own plant build and its own steady initial state, and drives them all with
+the same voltage u(t): the control is the profile by time since release. By time, because the
+events that shape the start-up are timed (the inverter's current ramp, the check valve's
+closing) and because the measuring window the problem maximises is one window in time that
+every scenario keeps: ``|dp| <= dp_max - margin`` and all other conditions of the valid window
+(:mod:`fcopt.design.collocation`) hold for every scenario over the same interval. The profile
+by piston position, the inverter's input, is derived from the nominal rig's simulation and
+verified like the profile by time (the Monte Carlo check replays both).
+
+Each scenario's check valve closes when its own dp reaches its own ``close_dp``: the release
+phase of the nominal problem becomes K phases, one per closing, in the order the valves close
+in the starting guess (from simulation); after the j-th phase the first j valves are closed.
+A phase may shrink to zero length, so scenarios that close nearly together are fine; the
+order itself is kept. For K = 1 this is exactly the nominal problem (release, accelerate,
+measure).
+
+The physics is the plant's (each scenario's :class:`~fcopt.design.collocation.MeasuringTimeOCP`
+supplies its dynamics and constraint Functions); nothing is restated here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from fcopt import ocp
+from fcopt.design.baselines import best_constant_voltage
+from fcopt.design.collocation import (IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, augmented_guess,
+                                      candidate_guesses, check_options)
+from fcopt.design.runs import RigRuns
+from fcopt.design.verification import VerificationReport, verify_profile
+from fcopt.errors import InfeasibleError, OptionError, SolverError
+from fcopt.plant import steady_initial_state
+from fcopt.plant.model import DP_SCALE_PA
+from fcopt.problem import Problem, with_values
+from fcopt.simulate import SimulationOptions, SimulationResult, VoltageProfile
+from fcopt.studies.uncertainty import UncertainInputs, uncertain_inputs
+
+Progress = Callable[[str, dict], None]
+
+
+# ---- scenarios ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Scenario:
+    """One rig of the scenario set.
+
+    Attributes
+    ----------
+    name : short label ("nominal", "+2u motor.sync_velocity_m_per_s_v", "worst corner").
+    z : the scenario in independent standard normals of the uncertain keys (the draws'
+        coordinates: correlated keys move together through their Cholesky factor).
+    overrides : the rig coefficients that differ from the problem's.
+    reason : why it is in the set.
+    screened_measuring_time_s : the reference profile's measuring time on this rig (coarse
+        grid), from the screening.
+    """
+
+    name: str
+    z: tuple[float, ...]
+    overrides: dict
+    reason: str
+    screened_measuring_time_s: float = float("nan")
+
+    def problem(self, base: Problem) -> Problem:
+        """The scenario's problem."""
+        return with_values(base, self.overrides, origin=f"scenario {self.name}") if self.overrides else base
+
+    def to_dict(self) -> dict:
+        """JSON-safe fields."""
+        return {"name": self.name, "z": list(self.z), "overrides": dict(self.overrides), "reason": self.reason,
+                "screened_measuring_time_s": self.screened_measuring_time_s}
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """The scenarios and the screening they were chosen by.
+
+    Attributes
+    ----------
+    scenarios : nominal first.
+    spread : distance of the off-nominal scenarios in standard uncertainties.
+    screening : per uncertain key, the reference profile's measuring time at -spread u and
+        +spread u (coarse grid), sorted by the loss (worst first).
+    reference : the profile the screening simulated.
+    reference_measuring_time_s : its measuring time on the nominal rig (coarse grid).
+    """
+
+    scenarios: tuple[Scenario, ...]
+    spread: float
+    screening: tuple[dict, ...]
+    reference: str
+    reference_measuring_time_s: float
+
+    def to_dict(self) -> dict:
+        """JSON-safe fields."""
+        return {"spread": self.spread, "reference": self.reference,
+                "reference_measuring_time_s": self.reference_measuring_time_s,
+                "scenarios": [s.to_dict() for s in self.scenarios], "screening": list(self.screening)}
+
+
+def clipped_values(problem: Problem, inputs: UncertainInputs, z: np.ndarray) -> np.ndarray:
+    """Key values for standard normals ``z`` (rows), clipped to each key's valid range: a
+    normal distribution of a positive coefficient is an approximation that ends there."""
+    from fcopt.studies.sensitivity import _exclusive_minimum, _key_range
+
+    values = inputs.values(z)
+    for j, key in enumerate(inputs.keys):
+        lo, hi = _key_range(problem, key)
+        if _exclusive_minimum(problem, key):
+            lo = lo + 1e-6 * inputs.standard[j]
+        values[:, j] = np.clip(values[:, j], lo, hi)
+    return values
+
+
+def _overrides(problem: Problem, inputs: UncertainInputs, z: np.ndarray) -> dict:
+    row = clipped_values(problem, inputs, z[None, :])[0]
+    return {k: float(v) for k, v, zz in zip(inputs.keys, row, inputs.values(z[None, :])[0] - inputs.nominal,
+                                          strict=True) if zz != 0.0}
+
+
+def _coarse_runs(problem: Problem, settings: CollocationSettings) -> RigRuns:
+    return RigRuns(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
+                   options=SimulationOptions.from_problem(problem))
+
+
+def _measuring_time(runs: RigRuns, schedule) -> float:
+    try:
+        return runs.run(schedule).measuring_time_s
+    except SolverError:
+        return 0.0
+
+
+def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: float | None = None,
+                     keys: Sequence[str] | None = None, settings: CollocationSettings | None = None,
+                     progress: Progress | None = None) -> ScenarioSet:
+    """The nominal rig and the rigs that cost ``reference`` most, ``n_scenarios`` in all.
+
+    Screening: the reference profile (normally the nominal optimum by time) is simulated on the
+    coarse grid with each uncertain key (in the independent coordinates of the draws) at
+    -spread u and +spread u; keys are ranked by the loss of measuring time of the worse side.
+    The set is the nominal rig, then both sides of the most costly keys in rank order, and,
+    when one place is left over, the "worst corner": every one of those keys on its worse side
+    at spread / sqrt(m) u each (a point at the same distance spread from the nominal rig, in the
+    direction where the losses add up).
+    """
+    if n_scenarios < 1:
+        raise OptionError(f"--scenarios {n_scenarios}: expected at least 1")
+    settings = settings or CollocationSettings()
+    spread = float(problem.robust.scenario_spread if spread is None else spread)
+    if not spread > 0:
+        raise OptionError(f"scenario spread {spread:g}: expected a value > 0")
+    say = progress or (lambda stage, info: None)
+    nominal_runs = _coarse_runs(problem, settings)
+    t_ref = _measuring_time(nominal_runs, reference)
+    nominal = Scenario("nominal", (), {}, "the problem's rig", t_ref)
+    if n_scenarios == 1:
+        return ScenarioSet((nominal,), spread, (), reference.describe(), t_ref)
+    inputs = uncertain_inputs(problem, keys)
+    d = len(inputs.keys)
+    nominal = replace(nominal, z=tuple([0.0] * d))
+    rows = []
+    for j, key in enumerate(inputs.keys):
+        say("screening", {"message": f"screening {key} ({j + 1}/{d})"})
+        t_side = {}
+        for sign in (-1.0, 1.0):
+            z = np.zeros(d)
+            z[j] = sign * spread
+            t_side[sign] = _measuring_time(_coarse_runs(Scenario("s", (), _overrides(problem, inputs, z), "")
+                                                        .problem(problem), settings), reference)
+        worse = -1.0 if t_side[-1.0] < t_side[1.0] else 1.0
+        rows.append({"key": key, "index": j, "minus_s": t_side[-1.0], "plus_s": t_side[1.0], "worse_sign": worse,
+                     "loss_s": t_ref - min(t_side.values())})
+    rows.sort(key=lambda r: -r["loss_s"])
+    scenarios = [nominal]
+    m = (n_scenarios - 1) // 2
+    for r in rows[:m]:
+        for sign in (-1.0, 1.0):
+            z = np.zeros(d)
+            z[r["index"]] = sign * spread
+            t = r["minus_s"] if sign < 0 else r["plus_s"]
+            scenarios.append(Scenario(f"{'+' if sign > 0 else '-'}{spread:g}u {r['key']}", tuple(z.tolist()),
+                                      _overrides(problem, inputs, z),
+                                      f"rank {rows.index(r) + 1} of {d} in the screening: the reference keeps "
+                                      f"{t:.3f} s here (nominal {t_ref:.3f} s)", t))
+    if len(scenarios) < n_scenarios:
+        top = rows[:max(m, 1)]
+        z = np.zeros(d)
+        for r in top:
+            z[r["index"]] = r["worse_sign"] * spread / math.sqrt(len(top))
+        over = _overrides(problem, inputs, z)
+        t = _measuring_time(_coarse_runs(Scenario("c", (), over, "").problem(problem), settings), reference)
+        scenarios.append(Scenario("worst corner", tuple(z.tolist()), over,
+                                  f"the {len(top)} most costly keys together on their worse sides, at distance "
+                                  f"{spread:g} from the nominal rig", t))
+    # more places than two per key: the next keys' worse sides
+    for r in rows[m:]:
+        if len(scenarios) >= n_scenarios:
+            break
+        z = np.zeros(d)
+        z[r["index"]] = r["worse_sign"] * spread
+        t = r["minus_s"] if r["worse_sign"] < 0 else r["plus_s"]
+        scenarios.append(Scenario(f"{'+' if r['worse_sign'] > 0 else '-'}{spread:g}u {r['key']}", tuple(z.tolist()),
+                                  _overrides(problem, inputs, z), f"next key's worse side ({t:.3f} s)", t))
+    return ScenarioSet(tuple(scenarios[:n_scenarios]), spread, tuple(rows), reference.describe(), t_ref)
+
+
+# ---- the multi-scenario problem ---------------------------------------------------------------------
+
+class _ScenarioView:
+    """A scenario's view of the stacked problem's boundary symbols: its slice of the stacked
+    state, its own parameters under their scenario names, the common durations."""
+
+    def __init__(self, s, k: int, nxa: int, names: Sequence[str]):
+        self._s, self._k, self._nxa, self._names = s, k, nxa, tuple(names)
+
+    def _slice(self, v):
+        return v[self._k * self._nxa:(self._k + 1) * self._nxa]
+
+    def initial(self, phase, name=None):
+        if name is not None:
+            raise NotImplementedError("scenario view: by index only")
+        return self._slice(self._s.initial(phase))
+
+    def final(self, phase, name=None):
+        if name is not None:
+            raise NotImplementedError("scenario view: by index only")
+        return self._slice(self._s.final(phase))
+
+    def duration(self, phase):
+        return self._s.duration(phase)
+
+    def parameter(self, name):
+        return self._s.parameter(f"{name}#{self._k}")
+
+    @property
+    def p(self):
+        return ca.vertcat(*[self._s.parameter(n) for n in self._names])
+
+
+def _suffix(name: str, k: int) -> str:
+    return f"{name}#{k}"
+
+
+class MultiScenarioOCP:
+    """The measuring-time problem for K scenarios driven by one voltage profile.
+
+    Parameters
+    ----------
+    problems : the scenarios' problems (nominal first).
+    settings : collocation settings (shared).
+    order : the order in which the scenarios' valves close (indices into ``problems``).
+    meshes : interval fractions per phase (K release phases, accelerate, measure).
+    labels : names of the scenarios for constraint labels.
+    """
+
+    def __init__(self, problems: Sequence[Problem], settings: CollocationSettings, order: Sequence[int],
+                 meshes: list | None = None, labels: Sequence[str] | None = None, plants: Sequence | None = None):
+        t0 = time.perf_counter()
+        self.problems = list(problems)
+        K = self.K = len(self.problems)
+        if sorted(order) != list(range(K)):
+            raise OptionError(f"valve closing order {list(order)}: expected a permutation of 0..{K - 1}")
+        self.order = list(order)
+        self.settings = settings
+        self.labels = list(labels or [f"scenario {k}" for k in range(K)])
+        plants = list(plants) if plants is not None else [None] * K
+        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k]) for k, pk in enumerate(self.problems)]
+        m0 = self.members[0]
+        nxa = self.nxa = m0.sym.nx
+        if any(m.sym.nx != nxa for m in self.members):
+            raise OptionError("scenarios: every scenario needs the same plant structure")
+        self.dp_solve_pa = m0.dp_solve_pa
+        # parameters: every scenario's rig coefficients (runtime) and its meter mean (static)
+        params, self.param_names = [], []
+        for k, m in enumerate(self.members):
+            names = []
+            for prm in m.ocp.parameters:
+                params.append(replace(prm, name=_suffix(prm.name, k)))
+                names.append(_suffix(prm.name, k))
+            self.param_names.append(names)
+        offsets = np.cumsum([0] + [len(n) for n in self.param_names])
+        n_total = int(offsets[-1])
+        X = ca.SX.sym("X", K * nxa)
+        u = ca.SX.sym("u")
+        P = ca.SX.sym("P", n_total)
+        xs = [X[k * nxa:(k + 1) * nxa] for k in range(K)]
+        ps = [P[int(offsets[k]):int(offsets[k + 1])] for k in range(K)]
+
+        def stacked(name, fns):
+            return ca.Function(name, [X, u, P], [ca.vertcat(*[fn(xs[k], u, ps[k]) for k, fn in fns])])
+
+        def dynamics(closed: set):
+            return stacked("scenario_dynamics", [(k, m.sym.f["closed" if k in closed else "open"])
+                                                  for k, m in enumerate(self.members)])
+
+        def wrap(pc, k):
+            fn = ca.Function(ocp.model.casadi_name(f"{pc.name}_{k}"), [X, u, P], [pc.fn(xs[k], u, ps[k])])
+            return replace(pc, name=f"{pc.name} [{self.labels[k]}]", fn=fn)
+
+        def member_paths(k: int, phase: str):
+            return list(next(ph for ph in self.members[k].ocp.phases if ph.name == phase).path)
+
+        # ---- states, controls --------------------------------------------------------------------
+        states = [replace(st, name=_suffix(st.name, k)) for k in range(K) for st in m0.ocp.states]
+        controls = list(m0.ocp.controls)
+        plant_states = [st.name for st in m0.plant.states]
+        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, K)
+
+        # ---- phases ------------------------------------------------------------------------------
+        phases = []
+        for j in range(K):
+            closed = set(self.order[:j])
+            path = []
+            for k in range(K):
+                rel = member_paths(k, "release")      # [valve open, motor range]
+                acc = member_paths(k, "accelerate")   # [valve closed, motor range]
+                path += [wrap(acc[0] if k in closed else rel[0], k), wrap(rel[1], k)]
+            name = "release" if j == 0 else f"release {j}"
+            first = j == 0
+            phases.append(ocp.Phase(
+                name, ocp.Duration(0.02, 5.0, 0.6) if first else ocp.Duration(0.0, 5.0, 0.01, ref=0.1),
+                self.meshes[j], dynamics=dynamics(closed), path=path,
+                runtime_initial=[_suffix(n, k) for k in range(K) for n in plant_states] if first else False,
+                initial={_suffix(n, k): 0.0 for k in range(K) for n in ("meter_volume", "leak_volume")}
+                if first else {}))
+        everyone = set(range(K))
+        acc_path = [wrap(pc, k) for k in range(K) for pc in member_paths(k, "accelerate")]
+        phases.append(ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[K],
+                                dynamics=dynamics(everyone), path=acc_path))
+        mea_path, bounds, lagr = [], {}, []
+        for k, m in enumerate(self.members):
+            mph = next(ph for ph in m.ocp.phases if ph.name == "measure")
+            mea_path += [wrap(pc, k) for pc in mph.path]
+            for name, b in mph.bounds.items():
+                bounds[_suffix(name, k)] = b
+            if mph.lagrange is not None:
+                lagr.append((k, mph.lagrange))
+        # the dp weight per scenario, averaged: the trade of measuring time against dp is the
+        # nominal problem's for any K
+        lagrange = (ca.Function("dp_weight_mean", [X, u, P],
+                                [sum(fn(xs[k], u, ps[k]) for k, fn in lagr) / K]) if lagr else None)
+        phases.append(ocp.Phase("measure", ocp.Duration(0.05, 60.0, 3.0), self.meshes[K + 1],
+                                dynamics=dynamics(everyone), path_at_ends=True, path=mea_path, bounds=bounds,
+                                lagrange=lagrange))
+
+        # ---- boundary: each valve closes at its close_dp; each scenario's window rows ---------------
+        boundary = []
+        for j, k in enumerate(self.order):
+            m = self.members[k]
+            phase = phases[j].name
+
+            def closes(s, m=m, k=k, phase=phase):
+                view = _ScenarioView(s, k, nxa, self.param_names[k])
+                xf = view.final(phase)
+                pk = view.p
+                return (m.plant.dp(xf[:m.plant.nx], pk[:m.p.size]) - pk[m._i_close]) / DP_SCALE_PA
+
+            boundary.append(ocp.BoundaryConstraint(f"valve closes at close_dp [{self.labels[k]}]", closes))
+        for k, m in enumerate(self.members):
+            for bc in m.ocp.boundary:
+                if bc.name == "valve closes at close_dp":
+                    continue
+                boundary.append(replace(bc, name=f"{bc.name} [{self.labels[k]}]",
+                                        fn=lambda s, bc=bc, k=k: bc.fn(_ScenarioView(s, k, nxa, self.param_names[k]))))
+        self.ocp = ocp.OCP(states, controls, dynamics(everyone), phases, parameters=params,
+                           objective=lambda s: -s.duration("measure"), boundary=boundary, control_form="linear",
+                           degree=settings.degree, scheme=settings.scheme)
+        t1 = time.perf_counter()
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS, jit=False,
+                                  derivatives="structured")
+        self.build_time_s = time.perf_counter() - t0
+        self.nlp_build_time_s = time.perf_counter() - t1
+        self.x0 = np.concatenate([steady_initial_state(m.plant, m.p, s0_m=pk.cylinder.start_position_m).x
+                                  for m, pk in zip(self.members, self.problems, strict=True)])
+
+    @staticmethod
+    def default_meshes(problem: Problem, settings: CollocationSettings, K: int) -> list:
+        """The nominal meshes, with the release split into K phases: the first gets the
+        nominal release's intervals, each later one (between two closings) 2."""
+        nominal = MeasuringTimeOCP.default_meshes(problem, settings)
+        return [nominal[0]] + [2] * (K - 1) + [nominal[1], nominal[2]]
+
+    def solve(self, guess, callback=None):
+        """Solve from ``guess`` (a :class:`ocp.Guess` or a previous solution)."""
+        return self.nlp.solve(x0=self.x0, guess=guess, callback=callback)
+
+    def profile(self, sol) -> VoltageProfile:
+        """The common control as a profile by time (the nominal problem's reading)."""
+        return MeasuringTimeOCP.profile(self.members[0], sol)
+
+    def dp_between_nodes(self, sol, samples_per_interval: int = 10) -> float:
+        """Largest |dp| of any scenario's collocation polynomials inside the measuring phase."""
+        ph = sol.phase("measure")
+        k = np.arange(ph.n_intervals)
+        tau = (np.arange(samples_per_interval) + 0.5) / samples_per_interval
+        t = (ph.mesh_time[k][:, None] + tau[None, :] * np.diff(ph.mesh_time)[:, None]).ravel()
+        xs = ph.state(t)
+        worst = 0.0
+        for i, m in enumerate(self.members):
+            pp = np.r_[m.p, np.zeros(m.sym.p.numel() - m.p.size)]
+            dp = np.array(m._dp_fun.map(t.size)(xs[:, i * self.nxa:(i + 1) * self.nxa].T, pp)).ravel()
+            worst = max(worst, float(np.max(np.abs(dp))))
+        return worst
+
+
+# ---- guesses -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class StackedGuess:
+    """A start for the multi-scenario problem from one schedule simulated on every scenario."""
+
+    guess: Any
+    order: tuple[int, ...]
+    common_measuring_time_s: float
+    schedule: Any
+
+
+def stacked_guess(runs: Sequence[RigRuns], schedule) -> StackedGuess | None:
+    """Simulate ``schedule`` on each scenario's coarse rig; None unless every scenario has a
+    valid window that opens after its valve closed and the windows overlap."""
+    sims, closes = [], []
+    for r in runs:
+        try:
+            res = r.run(schedule)
+        except SolverError:
+            return None
+        tr = res.trajectory
+        switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
+        w = res.window
+        if switches.size == 0 or w.duration_s <= 0:
+            return None
+        t_close = float(tr.t_s[switches[0]])
+        if w.start_s <= t_close:
+            return None
+        sims.append(res)
+        closes.append(t_close)
+    start = max(r.window.start_s for r in sims)
+    end = min(r.window.end_s for r in sims)
+    if end - start <= 0.05:
+        return None
+    order = tuple(int(i) for i in np.argsort(closes, kind="stable"))
+    t_sorted = [closes[i] for i in order]
+    durations = [t_sorted[0]] + [max(b - a, 1e-4) for a, b in zip(t_sorted[:-1], t_sorted[1:], strict=True)]
+    durations += [start - sum(durations), end - start]
+    if durations[-2] <= 0:
+        return None
+    guesses = [augmented_guess(r, res, [c, start - c, end - start]) for r, res, c in zip(runs, sims, closes,
+                                                                                          strict=True)]
+
+    def trajectory(t):
+        parts = [g.trajectory(t) for g in guesses]
+        return np.concatenate([p[0] for p in parts]), parts[0][1]
+
+    params = {}
+    for k, g in enumerate(guesses):
+        for name, v in (g.parameters or {}).items():
+            params[_suffix(name, k)] = v
+    return StackedGuess(ocp.Guess(trajectory=trajectory, durations=durations, parameters=params or None),
+                        order, end - start, schedule)
+
+
+# ---- the robust optimum ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ScenarioCheck:
+    """The robust profile simulated on one scenario's rig (problem grid)."""
+
+    name: str
+    measuring_time_by_time_s: float
+    measuring_time_by_position_s: float
+    window_end_reason: str
+
+
+@dataclass(frozen=True)
+class RobustResult:
+    """A robust profile with its check on every scenario.
+
+    Attributes
+    ----------
+    problem : the nominal problem.
+    scenarios : the scenario set and its screening.
+    profile_time, profile_position : the robust profile by time (the design variable) and
+        by piston position (from the nominal rig's simulation).
+    predicted_measuring_time_s : the common window of the collocation problem.
+    nominal_measuring_time_s : the robust profile's verified measuring time on the nominal
+        rig (problem grid, by time).
+    checks : the robust profile simulated on each scenario (problem grid).
+    verification : the nominal rig's verification (problem grid, finer grid, by position).
+    verified : the verification passed and every scenario keeps the predicted window
+        (within the verification tolerance).
+    message : why not, empty when verified.
+    simulation : the nominal rig's simulation of the robust profile.
+    solver : statistics (K, sizes, build and solve times, iterations, guess, refinements).
+    wall_time_s : the robust solve with its checks.
+    """
+
+    problem: Problem
+    scenarios: ScenarioSet
+    profile_time: VoltageProfile
+    profile_position: VoltageProfile
+    predicted_measuring_time_s: float
+    nominal_measuring_time_s: float
+    checks: tuple[ScenarioCheck, ...]
+    verification: VerificationReport
+    verified: bool
+    message: str
+    simulation: SimulationResult
+    solver: dict
+    wall_time_s: float
+
+    @property
+    def min_scenario_measuring_time_s(self) -> float:
+        """The shortest window over the scenarios (by time)."""
+        return min(c.measuring_time_by_time_s for c in self.checks)
+
+    def summary(self) -> dict:
+        """JSON-safe summary."""
+        return {"predicted_measuring_time_s": self.predicted_measuring_time_s,
+                "nominal_measuring_time_s": self.nominal_measuring_time_s,
+                "min_scenario_measuring_time_s": self.min_scenario_measuring_time_s,
+                "verified": self.verified, "message": self.message,
+                "scenarios": self.scenarios.to_dict(),
+                "checks": [dataclasses.asdict(c) for c in self.checks],
+                "verification": {"spread": self.verification.spread, "tolerance": self.verification.tolerance,
+                                 "message": self.verification.message,
+                                 "runs": [r.__dict__ for r in self.verification.runs]},
+                "solver": self.solver, "wall_time_s": self.wall_time_s}
+
+
+def _candidates(runs: Sequence[RigRuns], nominal_runs: RigRuns, extra: Sequence = ()):
+    best_u = best_constant_voltage(nominal_runs).voltage_v
+    for sched in list(extra) + list(candidate_guesses(nominal_runs, best_u)):
+        yield sched
+
+
+def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profiles: Sequence = (),
+                   progress: Progress | None = None, options: dict | None = None,
+                   tolerance: float = 0.01) -> RobustResult:
+    """Solve the multi-scenario problem for ``scenarios`` and check the profile on every one.
+
+    Parameters
+    ----------
+    problem : the nominal problem.
+    scenarios : from :func:`choose_scenarios`.
+    reference_profiles : schedules tried first as starting guesses (e.g. the nominal optimum).
+    progress : callback(stage, info).
+    options : collocation options (:class:`CollocationSettings`).
+    tolerance : relative agreement of the simulated windows with the prediction.
+    """
+    t0 = time.perf_counter()
+    settings = check_options(dict(options or {}))
+    say = progress or (lambda stage, info: None)
+    problems = [s.problem(problem) for s in scenarios.scenarios]
+    labels = [s.name for s in scenarios.scenarios]
+    runs = [_coarse_runs(pk, settings) for pk in problems]
+    say("robust", {"message": f"starting guesses on {len(problems)} scenarios"})
+    best = None
+    tried = []
+    for sched in _candidates(runs, runs[0], reference_profiles):
+        g = stacked_guess(runs, sched)
+        tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0})
+        if g is not None and (best is None or g.common_measuring_time_s > best.common_measuring_time_s):
+            best = g
+    if best is None:
+        raise InfeasibleError(f"{problem.name}: no starting schedule keeps a common valid window on all "
+                              f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}); lower "
+                              f"the scenario spread or the number of scenarios")
+    say("robust", {"message": f"building the {len(problems)}-scenario NLP"})
+    mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs])
+    history = []
+    iterations, solve_time = 0, 0.0
+
+    def hook(info):
+        say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
+                      "inf_du": info.inf_du, "mu": info.mu})
+
+    say("robust", {"message": f"solving ({mt.nlp.n_variables} variables; guess {best.schedule.describe()}, "
+                              f"common window {best.common_measuring_time_s:.3f} s)"})
+    sol = mt.solve(best.guess, callback=hook)
+    iterations += sol.stats.iterations
+    solve_time += sol.stats.solve_time
+    if sol.stats.status == "User_Requested_Stop":
+        raise KeyboardInterrupt
+    if not sol.stats.success:
+        raise InfeasibleError(f"{problem.name}: the {len(problems)}-scenario problem did not converge "
+                              f"({sol.stats.status}); most violated: {'; '.join(str(r) for r in sol.violations(3))}")
+    refinements = 0
+    while True:
+        predicted = float(sol.durations[-1])
+        between = mt.dp_between_nodes(sol)
+        history.append({"intervals": [ph.n_intervals for ph in mt.ocp.phases], "margin_pa": mt.settings.margin_pa,
+                        "status": sol.stats.status, "iterations": sol.stats.iterations,
+                        "predicted_measuring_time_s": predicted, "max_abs_dp_between_nodes_pa": between})
+        profile = mt.profile(sol)
+        say("verify", {})
+        checks, report, sim, prof_pos, message = _check(problem, problems, labels, profile, predicted, between,
+                                                        tolerance)
+        if not message or refinements >= settings.max_refinements:
+            break
+        refinements += 1
+        say("robust", {"message": f"refining ({message})"})
+        errs = ocp.mesh_errors(mt.nlp, sol)
+        meshes = []
+        for ph, err in zip(mt.ocp.phases, errs, strict=True):
+            measure = np.maximum(err.defect, err.path)
+            n_split = max(1, int(0.25 * measure.size))
+            worst = set(np.argsort(measure)[-n_split:].tolist())
+            parts = []
+            for k, f in enumerate(ph.mesh):
+                parts.extend([f / 2, f / 2] if k in worst else [f])
+            meshes.append(np.asarray(parts))
+        new_settings = replace(mt.settings, margin_pa=mt.settings.margin_pa + 1.0)
+        previous = sol
+        mt = MultiScenarioOCP(problems, new_settings, best.order, meshes=meshes, labels=labels,
+                              plants=[r.plant for r in runs])
+        sol = mt.solve(previous, callback=hook)
+        iterations += sol.stats.iterations
+        solve_time += sol.stats.solve_time
+        if not sol.stats.success:
+            raise InfeasibleError(f"{problem.name}: re-solve of the scenario problem after refinement failed "
+                                  f"({sol.stats.status})")
+    wall = time.perf_counter() - t0
+    solver = {"method": "multi-scenario collocation", "n_scenarios": len(problems), "status": sol.stats.status,
+              "iterations": iterations, "solve_time_s": solve_time, "build_time_s": mt.build_time_s,
+              "n_variables": mt.nlp.n_variables, "n_constraints": mt.nlp.n_constraints, "refinements": refinements,
+              "valve_closing_order": [labels[k] for k in best.order], "guess": best.schedule.describe(),
+              "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
+              "durations_s": [float(d) for d in sol.durations], "history": history,
+              "settings": mt.settings.to_dict() | {"ipopt": IPOPT_OPTIONS},
+              "discretisation": {"optimisation_cells_per_volume": settings.cells_per_volume,
+                                 "optimisation_cells_pipe": settings.cells_pipe,
+                                 "intervals": [ph.n_intervals for ph in mt.ocp.phases], "degree": settings.degree,
+                                 "scheme": settings.scheme, "verification_cells_per_volume":
+                                     problem.grid.cells_per_volume},
+              "wall_time_s": wall}
+    return RobustResult(problem=problem, scenarios=scenarios, profile_time=profile, profile_position=prof_pos,
+                        predicted_measuring_time_s=predicted, nominal_measuring_time_s=report.measuring_time_s,
+                        checks=checks, verification=report, verified=not message, message=message, simulation=sim,
+                        solver=solver, wall_time_s=wall)
+
+
+def _check(problem, problems, labels, profile, predicted, between, tolerance):
+    """Verify on the nominal rig (verify_profile) and simulate on every scenario's rig."""
+    report, sim, prof_pos = verify_profile(problem, profile, between_nodes_dp_pa=between, tolerance=tolerance)
+    checks = []
+    for label, pk in zip(labels, problems, strict=True):
+        r = RigRuns(pk)
+        try:
+            a = r.run(profile)
+            b = r.run(prof_pos).measuring_time_s
+            checks.append(ScenarioCheck(label, a.measuring_time_s, b, a.window.end_reason))
+        except SolverError as exc:
+            checks.append(ScenarioCheck(label, 0.0, 0.0, f"simulation failed: {exc}"))
+    problems_found = []
+    if not report.verified:
+        problems_found.append(f"nominal rig: {report.message}")
+    t_min = min(c.measuring_time_by_time_s for c in checks)
+    if t_min < (1.0 - tolerance) * predicted:
+        worst = min(checks, key=lambda c: c.measuring_time_by_time_s)
+        problems_found.append(f"scenario {worst.name} keeps {t_min:.4f} s in simulation, the common window is "
+                              f"{predicted:.4f} s (> {100 * tolerance:g} % short)")
+    return tuple(checks), report, sim, prof_pos, "; ".join(problems_found)
+
+
+__all__ = ["MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
+           "choose_scenarios", "clipped_values", "robust_optimum", "stacked_guess"]
