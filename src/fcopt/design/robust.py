@@ -142,6 +142,23 @@ def _measuring_time(runs: RigRuns, schedule) -> float:
         return 0.0
 
 
+def _screen(runs: RigRuns, schedule, window: tuple[float, float]) -> tuple[float, float]:
+    """(measuring time, largest |dp| over the time interval ``window``) of ``schedule``.
+
+    The measuring time of a profile optimised to the band's edge drops to ~0 for most keys
+    at a few u, so it ranks badly; the largest |dp| over the reference's nominal window keeps
+    growing with the change and ranks the keys by how far they push the profile off the band.
+    """
+    try:
+        res = runs.run(schedule)
+    except SolverError:
+        return 0.0, float("inf")
+    tr = res.trajectory
+    inside = (tr.t_s >= window[0]) & (tr.t_s <= window[1])
+    dp = np.abs(tr["dp_pa"][inside]) if np.any(inside) else np.array([np.inf])
+    return res.measuring_time_s, float(np.max(dp))
+
+
 def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: float | None = None,
                      keys: Sequence[str] | None = None, settings: CollocationSettings | None = None,
                      progress: Progress | None = None) -> ScenarioSet:
@@ -149,7 +166,8 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
 
     Screening: the reference profile (normally the nominal optimum by time) is simulated on the
     coarse grid with each uncertain key (in the independent coordinates of the draws) at
-    -spread u and +spread u; keys are ranked by the loss of measuring time of the worse side.
+    -spread u and +spread u; keys are ranked by the largest |dp| the reference reaches over its
+    nominal window on the worse side (see :func:`_screen`).
     The set is the nominal rig, then both sides of the most costly keys in rank order, and,
     when one place is left over, the "worst corner": every one of those keys on its worse side
     at spread / sqrt(m) u each (a point at the same distance spread from the nominal rig, in the
@@ -163,7 +181,9 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
         raise OptionError(f"scenario spread {spread:g}: expected a value > 0")
     say = progress or (lambda stage, info: None)
     nominal_runs = _coarse_runs(problem, settings)
-    t_ref = _measuring_time(nominal_runs, reference)
+    ref_run = nominal_runs.run(reference)
+    t_ref = ref_run.measuring_time_s
+    window = (ref_run.window.start_s, ref_run.window.end_s) if t_ref > 0 else (0.0, problem.simulation.duration_s)
     nominal = Scenario("nominal", (), {}, "the problem's rig", t_ref)
     if n_scenarios == 1:
         return ScenarioSet((nominal,), spread, (), reference.describe(), t_ref)
@@ -173,16 +193,18 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
     rows = []
     for j, key in enumerate(inputs.keys):
         say("screening", {"message": f"screening {key} ({j + 1}/{d})"})
-        t_side = {}
+        side = {}
         for sign in (-1.0, 1.0):
             z = np.zeros(d)
             z[j] = sign * spread
-            t_side[sign] = _measuring_time(_coarse_runs(Scenario("s", (), _overrides(problem, inputs, z), "")
-                                                        .problem(problem), settings), reference)
-        worse = -1.0 if t_side[-1.0] < t_side[1.0] else 1.0
-        rows.append({"key": key, "index": j, "minus_s": t_side[-1.0], "plus_s": t_side[1.0], "worse_sign": worse,
-                     "loss_s": t_ref - min(t_side.values())})
-    rows.sort(key=lambda r: -r["loss_s"])
+            side[sign] = _screen(_coarse_runs(Scenario("s", (), _overrides(problem, inputs, z), "")
+                                              .problem(problem), settings), reference, window)
+        worse = -1.0 if side[-1.0][1] > side[1.0][1] else 1.0
+        rows.append({"key": key, "index": j, "minus_s": side[-1.0][0], "plus_s": side[1.0][0],
+                     "minus_max_abs_dp_pa": side[-1.0][1], "plus_max_abs_dp_pa": side[1.0][1], "worse_sign": worse,
+                     "loss_s": t_ref - min(side[-1.0][0], side[1.0][0]),
+                     "max_abs_dp_pa": max(side[-1.0][1], side[1.0][1])})
+    rows.sort(key=lambda r: -r["max_abs_dp_pa"])
     scenarios = [nominal]
     m = (n_scenarios - 1) // 2
     for r in rows[:m]:
@@ -192,7 +214,8 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
             t = r["minus_s"] if sign < 0 else r["plus_s"]
             scenarios.append(Scenario(f"{'+' if sign > 0 else '-'}{spread:g}u {r['key']}", tuple(z.tolist()),
                                       _overrides(problem, inputs, z),
-                                      f"rank {rows.index(r) + 1} of {d} in the screening: the reference keeps "
+                                      f"rank {rows.index(r) + 1} of {d} in the screening: the reference reaches "
+                                      f"max |dp| {r['max_abs_dp_pa']:.0f} Pa over its nominal window and keeps "
                                       f"{t:.3f} s here (nominal {t_ref:.3f} s)", t))
     if len(scenarios) < n_scenarios:
         top = rows[:max(m, 1)]
