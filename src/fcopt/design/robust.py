@@ -450,11 +450,16 @@ class StackedGuess:
     schedule: Any
 
 
-def stacked_guess(runs: Sequence[RigRuns], schedule) -> StackedGuess | None:
+def stacked_guess(runs: Sequence[RigRuns], schedule, *, relaxed: bool = False) -> StackedGuess | None:
     """Simulate ``schedule`` on each scenario's coarse rig; None unless every scenario has a
-    valid window that opens after its valve closed and the windows overlap."""
+    valid window that opens after its valve closed and the windows overlap.
+
+    ``relaxed``: take the nominal scenario's (the first) window for all, valid elsewhere or not:
+    an infeasible start near the optimum (the nominal optimum, which loses its window on the
+    other rigs by a few Pa) converges faster than a feasible one far from it.
+    """
     sims, closes = [], []
-    for r in runs:
+    for i, r in enumerate(runs):
         try:
             res = r.run(schedule)
         except SolverError:
@@ -462,15 +467,22 @@ def stacked_guess(runs: Sequence[RigRuns], schedule) -> StackedGuess | None:
         tr = res.trajectory
         switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
         w = res.window
-        if switches.size == 0 or w.duration_s <= 0:
+        if switches.size == 0:
+            return None
+        if (not relaxed or i == 0) and w.duration_s <= 0:
             return None
         t_close = float(tr.t_s[switches[0]])
-        if w.start_s <= t_close:
+        if (not relaxed or i == 0) and w.start_s <= t_close:
             return None
         sims.append(res)
         closes.append(t_close)
-    start = max(r.window.start_s for r in sims)
-    end = min(r.window.end_s for r in sims)
+    if relaxed:
+        start, end = sims[0].window.start_s, sims[0].window.end_s
+        if max(closes) >= start:
+            return None
+    else:
+        start = max(r.window.start_s for r in sims)
+        end = min(r.window.end_s for r in sims)
     if end - start <= 0.05:
         return None
     order = tuple(int(i) for i in np.argsort(closes, kind="stable"))
