@@ -48,3 +48,10 @@ class VerificationError(FcoptError):
     """A result failed its verification by independent simulation (exit code 3)."""
 
     exit_code = 3
+
+
+class TargetMissedError(FcoptError):
+    """A verified result missed its acceptance targets, e.g. a robust profile's Monte Carlo
+    targets (exit code 4; the results are written)."""
+
+    exit_code = 4

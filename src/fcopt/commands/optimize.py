@@ -15,7 +15,7 @@ from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, Quie
                                     result_line)
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.shooting import SHOOTING_BUDGET
-from fcopt.errors import VerificationError
+from fcopt.errors import OptionError, TargetMissedError, VerificationError
 
 
 _SETTINGS = CollocationSettings()
@@ -106,6 +106,20 @@ def optimize(
                                                            "refined mesh (and a 1 Pa wider margin) while "
                                                            "verification fails (default "
                                                            f"{_SETTINGS.max_refinements})")] = None,
+    robust: Annotated[bool, typer.Option("--robust", help="Also find the robust profile (one profile for the "
+                                         "nominal rig and the scenarios of [uncertainty]), check it by Monte Carlo "
+                                         "with the nominal optimum, the best constant voltage and a dp feedback "
+                                         "(docs/robust.md)")] = False,
+    scenarios: Annotated[int, typer.Option("--scenarios", min=1, help="--robust: rigs the robust profile is "
+                                           "solved for (the nominal one included)")] = 8,
+    draws: Annotated[int, typer.Option("--draws", min=1, help="--robust: Monte Carlo rigs drawn from "
+                                       "[uncertainty]")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="--robust: seed of the Monte Carlo draws and the sensor "
+                                      "noise (the same seed gives the same draws)")] = 0,
+    spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
+                                                    "standard uncertainties (default [robust] scenario_spread)")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1, help="--robust: worker processes of the "
+                                                   "Monte Carlo's local Dask cluster (default: the cores)")] = None,
     set_: SetOpt = None,
     params: ParamsOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also print the verification runs and the "
@@ -126,6 +140,14 @@ def optimize(
     if method is Method.collocation:
         check_options(options)
     check_output_size(prob, columns=len(CSV_COLUMNS), files="trajectory.csv and baseline.csv each")
+    if robust:
+        if method is not Method.collocation:
+            raise OptionError("--robust: needs --method collocation (the multi-scenario problem is a collocation "
+                              "problem)")
+        if spread is not None and not spread > 0:
+            raise OptionError(f"--spread {spread:g}: expected a value > 0")
+        _run_robust(prob, out, options, scenarios, draws, seed, spread, workers, quiet, json_, verbose)
+        return
     with claim_folder(out, "optimize", prob) as folder:
         with _ProgressView(quiet) as view:
             result = optimize_problem(prob, method=method.value, progress=view, options=options)
@@ -191,6 +213,106 @@ def _print_tables(result, s: dict, prob, method: Method, verbose: bool) -> None:
             rows.append((key.replace("_", " "), f"{value:.4g}" if isinstance(value, float) else str(value)))
     rows.append(("wall time", f"{result.wall_time_s:.1f} s"))
     console.print(figures_table("verification and solver", rows))
+
+
+class _StudyLines:
+    """Monte Carlo progress into the optimize progress view: every 10 % of a schedule's rigs."""
+
+    def __init__(self, view):
+        self.view = view
+        self.last = -1
+
+    def __call__(self, p) -> None:
+        todo = max(p.total - p.reused, 1)
+        step = int(10 * p.done / todo)
+        if step != self.last or p.remaining == 0:
+            self.last = step
+            self.view("montecarlo", {"message": f"Monte Carlo: {p.done}/{todo} rigs computed ({p.reused} reused, "
+                                                f"{p.failed} failed)"})
+
+
+def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, workers, quiet, json_, verbose) -> None:
+    """``--robust``: the report of :func:`fcopt.studies.robust.robust_report` into the result folder."""
+    import shutil
+    import tempfile
+
+    from fcopt.commands._study import command_line
+    from fcopt.plots import save_optimize_plots
+    from fcopt.plots_robust import save_robust_plots
+    from fcopt.studies.engine import StudyEngine
+    from fcopt.studies.robust import robust_report
+    from fcopt.studies.store import STORE_NAME
+    from fcopt.studies.uncertainty import uncertain_inputs
+
+    uncertain_inputs(prob)            # an empty [uncertainty] is refused before any work
+    with claim_folder(out, "optimize", prob, identity=("robust", n_scenarios, n_draws, seed, spread)) as folder:
+        with _ProgressView(quiet) as view, tempfile.TemporaryDirectory() as tmp:
+            store = Path(tmp) / STORE_NAME
+            with StudyEngine(store, workers=workers, progress=_StudyLines(view)) as engine:
+                report = robust_report(prob, engine, n_scenarios=n_scenarios, n_draws=n_draws, seed=seed,
+                                       spread=spread, options=options, progress=view, command=command_line())
+            view("writing", {})
+
+            def write(tmp_dir: Path):
+                report.write(tmp_dir, run=folder.name)
+                save_optimize_plots(report.nominal, tmp_dir)
+                save_robust_plots(report, tmp_dir)
+                shutil.copy(store, tmp_dir / "montecarlo.sqlite")
+
+            folder.commit(write)
+    if json_:
+        print_json(folder.path, "robust.json")
+    elif not quiet:
+        _print_robust(report, verbose)
+    r = report.robust
+    t = report.targets[0]
+    if not json_:
+        result_line(f"status={report.status.replace(' ', '_')} robust_nominal_s={t.nominal_measuring_time_s:.4f} "
+                    f"robust_p5_s={t.p5_s:.4f} best_constant_p5_s={t.best_constant_p5_s:.4f} "
+                    f"nominal_optimum_s={report.nominal.measuring_time_s:.4f} verified={str(r.verified).lower()} "
+                    f"results={folder.path}")
+    if not r.verified:
+        raise VerificationError(f"robust profile not verified: {r.message} (results kept in {folder.path})")
+    if not report.met:
+        raise TargetMissedError(f"robust profile misses its targets: p5 {t.p5_s:.3f} s = {t.p5_gain:.2f} x the best "
+                                f"constant voltage's (target {t.target_p5_gain:g}), nominal T {100 * t.nominal_share:.1f} "
+                                f"% of the optimum's (target {100 * t.target_nominal_share:g} %); the frontier is in "
+                                f"{folder.path}/robust.json and frontier.png")
+
+
+def _print_robust(report, verbose: bool) -> None:
+    """The figures a metrologist decides on: targets, the distributions, the scenarios."""
+    r = report.robust
+    prob = report.problem
+    t_pos, t_time = report.targets
+    rows = [
+        ("status", f"{report.status} (decided on the profile by position, the inverter's input)"),
+        ("nominal optimum", f"{report.nominal.measuring_time_s:.3f} s (verified: {str(report.nominal.verified).lower()})"),
+        ("robust profile, nominal rig", f"{t_pos.nominal_measuring_time_s:.3f} s by position "
+                                        f"({100 * t_pos.nominal_share:.1f} % of the optimum; target "
+                                        f"{100 * t_pos.target_nominal_share:g} %), {t_time.nominal_measuring_time_s:.3f} s "
+                                        "by time"),
+        ("robust p5 / best constant p5", f"{t_pos.p5_gain:.2f}× by position, {t_time.p5_gain:.2f}× by time (target "
+                                         f"{t_pos.target_p5_gain:g}×)"),
+        ("common window", f"{r.predicted_measuring_time_s:.3f} s over {len(r.checks)} scenarios (shortest simulated "
+                          f"{r.min_scenario_measuring_time_s:.3f} s)"),
+        ("scenarios", ", ".join(c.name for c in r.checks)),
+        ("dp loop", f"kp {report.tuning.gains.kp_v_per_pa:g} V/Pa, ki {report.tuning.gains.ki_v_per_pa_s:g} V/(Pa s), "
+                    f"noise {prob.feedback.dp_noise_pa:g} Pa, delay {prob.feedback.inverter_delay_s:g} s"),
+        ("robust solve", f"{r.solver['wall_time_s']:.1f} s ({r.solver['iterations']} iterations, "
+                         f"{r.solver['n_variables']} variables)"),
+    ]
+    console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
+    mc = report.montecarlo
+    rows = [(d.label, f"p5 {d.p5:.3f} s · p50 {d.p50:.3f} s · p95 {d.p95:.3f} s · ≥ {d.required_s:g} s: "
+                      f"{100 * d.share_required:.0f} %" + (f" · failed {d.n_failed}" if d.n_failed else ""))
+            for d in mc.distributions]
+    console.print(figures_table(f"Monte Carlo: {len(mc.draws.cases)} rigs, seed {mc.draws.seed}", rows))
+    if len(report.frontier) > 2 or verbose:
+        rows = [(f"level {p.level:g} (spread {p.spread:g} u)", f"nominal T {p.nominal_measuring_time_s:.3f} s, p5 "
+                 f"{p.p5_position_s:.3f} s by position, {p.p5_time_s:.3f} s by time") for p in report.frontier]
+        console.print(figures_table("frontier", rows))
+    console.print(f"wall time {report.wall_time_s:.1f} s", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

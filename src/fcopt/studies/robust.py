@@ -1,0 +1,234 @@
+"""`fcopt optimize --robust`: the robust profile, its Monte Carlo check and the dp loop beside it.
+
+Steps: the nominal optimum (:func:`fcopt.design.optimize.optimize_problem`), the scenario set
+(:func:`fcopt.design.robust.choose_scenarios`, screened with the nominal optimum), the robust
+optimum (:func:`fcopt.design.robust.robust_optimum`), the dp loop's gains tuned on the
+scenarios (:func:`fcopt.design.feedback.tune_gains`), then the Monte Carlo over the drawn rigs
+(:mod:`fcopt.studies.montecarlo`) of the nominal optimum, the robust optimum (each by time and
+by position), the best constant voltage and the loop on the robust profile by position.
+
+Acceptance (``[robust]``): the robust profile by position (the inverter's input) must reach a
+5th percentile of ``target_p5_gain`` x the best constant voltage's and a nominal measuring time
+of ``target_nominal_share`` x the nominal optimum's. When it misses, the frontier (nominal T
+against the 5th percentile over robustness levels, the scenario spread scaled) shows what is
+reachable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+
+from fcopt.design.feedback import GainTuning, tune_gains
+from fcopt.design.optimize import OptimizeResult, optimize_problem
+from fcopt.design.robust import RobustResult, ScenarioSet, choose_scenarios, robust_optimum
+from fcopt.design.collocation import check_options
+from fcopt.problem import Problem
+from fcopt.simulate import ConstantVoltage, write_voltage_profile
+from fcopt.studies.engine import StudyEngine
+from fcopt.studies.montecarlo import MonteCarloResult, draw_rigs, feedback_task, monte_carlo
+
+Progress = Callable[[str, dict], None]
+
+#: Default robustness levels of the frontier, as multiples of the scenario spread (the main
+#: result is level 1; the nominal optimum is level 0).
+FRONTIER_LEVELS = (0.5, 1.5)
+
+#: Labels of the Monte Carlo schedules, in report order.
+LABELS = ("nominal_time", "nominal_position", "robust_time", "robust_position", "best_constant", "feedback")
+
+
+@dataclass(frozen=True)
+class Targets:
+    """The acceptance figures of one robust profile (one replay)."""
+
+    replay: str
+    p5_s: float
+    best_constant_p5_s: float
+    p5_gain: float
+    nominal_measuring_time_s: float
+    nominal_optimum_s: float
+    nominal_share: float
+    target_p5_gain: float
+    target_nominal_share: float
+
+    @property
+    def met(self) -> bool:
+        return self.p5_gain >= self.target_p5_gain and self.nominal_share >= self.target_nominal_share
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self) | {"met": self.met}
+
+
+def targets(problem: Problem, nominal: OptimizeResult, robust: RobustResult, mc: MonteCarloResult) -> tuple[Targets, ...]:
+    """The acceptance figures by position (what decides) and by time."""
+    best_p5 = mc.get("best_constant").p5
+    out = []
+    for replay, t_nom in (("position", robust.checks[0].measuring_time_by_position_s),
+                          ("time", robust.checks[0].measuring_time_by_time_s)):
+        p5 = mc.get(f"robust_{replay}").p5
+        out.append(Targets(replay, p5, best_p5, p5 / best_p5 if best_p5 > 0 else float("inf"), t_nom,
+                           nominal.measuring_time_s, t_nom / nominal.measuring_time_s,
+                           problem.robust.target_p5_gain, problem.robust.target_nominal_share))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class FrontierPoint:
+    """One robustness level: the profile's nominal T against its Monte Carlo 5th percentile."""
+
+    level: float
+    spread: float
+    nominal_measuring_time_s: float
+    p5_position_s: float
+    p5_time_s: float
+    verified: bool
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class RobustReport:
+    """Everything ``fcopt optimize --robust`` reports."""
+
+    problem: Problem
+    nominal: OptimizeResult
+    robust: RobustResult
+    tuning: GainTuning
+    montecarlo: MonteCarloResult
+    targets: tuple[Targets, ...]
+    frontier: tuple[FrontierPoint, ...]
+    wall_time_s: float
+
+    @property
+    def met(self) -> bool:
+        """The targets hold for the profile by position (the inverter's input)."""
+        return self.targets[0].met
+
+    @property
+    def status(self) -> str:
+        if not self.robust.verified:
+            return "not verified"
+        return "targets met" if self.met else "targets missed"
+
+    def summary(self) -> dict:
+        from fcopt.results import provenance
+
+        return {"command": "optimize --robust", "problem": self.problem.name, "status": self.status,
+                "verified": self.robust.verified, "targets_met": self.met,
+                "targets": [t.to_dict() for t in self.targets],
+                "nominal_optimum_measuring_time_s": self.nominal.measuring_time_s,
+                "best_constant_voltage_v": self.nominal.best_constant.voltage_v,
+                "robust": self.robust.summary(), "feedback": self.tuning.to_dict() | {
+                    "dp_noise_pa": self.problem.feedback.dp_noise_pa,
+                    "dp_sample_time_s": self.problem.feedback.dp_sample_time_s,
+                    "inverter_delay_s": self.problem.feedback.inverter_delay_s,
+                    "max_correction_v": self.problem.feedback.max_correction_v},
+                "montecarlo": self.montecarlo.summary(),
+                "frontier": [dataclasses.asdict(p) for p in self.frontier],
+                "uncertainty": self.problem.uncertainty.to_dict(),
+                "provenance": provenance(self.problem, solver=self.robust.solver.get("settings", {}),
+                                         discretisation=self.robust.solver.get("discretisation", {}),
+                                         wall_time_s=self.wall_time_s)}
+
+    def write(self, out_dir: Path, run: str = "") -> None:
+        """The nominal optimum's files, the robust profiles, montecarlo.csv and robust.json."""
+        from fcopt.results import csv_header, write_csv, write_json
+
+        out_dir = Path(out_dir)
+        self.nominal.write(out_dir, run=run)
+        r = self.robust
+        verdict = "verified" if r.verified else "NOT VERIFIED"
+        line = (f"robust profile: common window {r.predicted_measuring_time_s:.4f} s over "
+                f"{len(r.scenarios.scenarios)} scenarios, nominal rig {r.nominal_measuring_time_s:.4f} s ({verdict})")
+        header = lambda *lines: csv_header(self.problem, "optimize --robust", run=run, lines=lines)  # noqa: E731
+        write_voltage_profile(out_dir / "profile_robust_time.csv", r.profile_time,
+                              comments=header("the robust control voltage by time since release", line))
+        write_voltage_profile(out_dir / "profile_robust_position.csv", r.profile_position,
+                              comments=header("the robust control voltage by piston position: the inverter's input",
+                                              line))
+        mc = self.montecarlo
+        write_csv(out_dir / "montecarlo.csv", mc.table(),
+                  comments=header(f"Monte Carlo: {len(mc.draws.cases)} rigs drawn from [uncertainty], seed "
+                                  f"{mc.draws.seed}; T_<schedule>_s is the measuring time on the problem's grid "
+                                  "(0: no valid window or the run failed)"))
+        write_json(out_dir / "robust.json", self.summary())
+
+
+def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8, n_draws: int = 200, seed: int = 0,
+                  spread: float | None = None, options: dict | None = None, progress: Progress | None = None,
+                  frontier_levels: Sequence[float] | None = FRONTIER_LEVELS, command: str = "",
+                  nominal: OptimizeResult | None = None) -> RobustReport:
+    """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
+
+    ``frontier_levels`` are computed only when the targets are missed (None or () skips it).
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda stage, info: None)
+    settings = check_options(dict(options or {}))
+    nominal = nominal or optimize_problem(problem, progress=say, options=options)
+    scen = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread, settings=settings, progress=say)
+    robust = robust_optimum(problem, scen, reference_profiles=[nominal.profile_time], progress=say, options=options)
+    s_on = robust.simulation.window.start_position_m if robust.simulation.window.duration_s > 0 else \
+        problem.cylinder.start_position_m
+    tuning = tune_gains([s.problem(problem) for s in scen.scenarios], robust.profile_position, start_position_m=s_on,
+                        seed=seed, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
+                        progress=say)
+    draws = draw_rigs(problem, n_draws, seed)
+    u_best = nominal.best_constant.voltage_v
+    g = tuning.gains
+    tasks = {
+        "nominal_time": ("nominal optimum, profile by time", nominal.profile_time),
+        "nominal_position": ("nominal optimum, profile by position", nominal.profile_position),
+        "robust_time": ("robust optimum, profile by time", robust.profile_time),
+        "robust_position": ("robust optimum, profile by position", robust.profile_position),
+        "best_constant": (f"best constant voltage {u_best:.3f} V", ConstantVoltage(u_best)),
+        "feedback": (f"robust by position + dp PI (kp {g.kp_v_per_pa:g} V/Pa, ki {g.ki_v_per_pa_s:g} V/(Pa s)) from "
+                     f"s = {s_on:.3f} m", feedback_task(robust.profile_position, g, s_on, seed)),
+    }
+    mc = monte_carlo(problem, engine, tasks, draws, command=command,
+                     stage=lambda label: say("montecarlo", {"message": f"Monte Carlo: {label}, {n_draws} rigs"}))
+    tg = targets(problem, nominal, robust, mc)
+    frontier = [FrontierPoint(0.0, 0.0, nominal.measuring_time_s, mc.get("nominal_position").p5,
+                              mc.get("nominal_time").p5, nominal.verified),
+                FrontierPoint(1.0, scen.spread, robust.checks[0].measuring_time_by_position_s,
+                              mc.get("robust_position").p5, mc.get("robust_time").p5, robust.verified, robust.message)]
+    if not tg[0].met and frontier_levels:
+        for level in frontier_levels:
+            frontier.append(_frontier_point(problem, engine, nominal, scen, level, n_scenarios, draws, options, say,
+                                            command))
+    frontier.sort(key=lambda p: p.level)
+    return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0)
+
+
+def _frontier_point(problem, engine, nominal, scen: ScenarioSet, level, n_scenarios, draws, options, say, command):
+    spread = level * scen.spread
+    say("frontier", {"message": f"frontier: robustness level {level:g} (spread {spread:g} u)"})
+    try:
+        s = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread,
+                             settings=check_options(dict(options or {})))
+        r = robust_optimum(problem, s, reference_profiles=[nominal.profile_time], progress=say, options=options)
+    except Exception as exc:  # a level that cannot be solved is a point of the frontier too
+        from fcopt.errors import FcoptError
+
+        if not isinstance(exc, FcoptError):
+            raise
+        return FrontierPoint(level, spread, float("nan"), float("nan"), float("nan"), False, str(exc))
+    mc = monte_carlo(problem, engine, {"robust_time": ("", r.profile_time), "robust_position": ("", r.profile_position)},
+                     draws, command=command)
+    return FrontierPoint(level, spread, r.checks[0].measuring_time_by_position_s, mc.get("robust_position").p5,
+                         mc.get("robust_time").p5, r.verified, r.message)
+
+
+def distribution_rows(report: RobustReport) -> list[dict]:
+    """One row per Monte Carlo schedule (the report's table)."""
+    return [d.to_dict() for d in report.montecarlo.distributions]
+
+
+__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows",
+           "robust_report", "targets"]
+
+
