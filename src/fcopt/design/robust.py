@@ -239,6 +239,21 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
     return ScenarioSet(tuple(scenarios[:n_scenarios]), spread, tuple(rows), reference.describe(), t_ref)
 
 
+def scaled_scenarios(problem: Problem, scenarios: ScenarioSet, factor: float,
+                     keys: Sequence[str] | None = None) -> list[Problem]:
+    """The scenarios' rigs moved ``factor`` times as far from the nominal rig (same directions)."""
+    out = []
+    inputs = None
+    for s in scenarios.scenarios:
+        if not any(s.z):
+            out.append(s.problem(problem))
+            continue
+        inputs = inputs or uncertain_inputs(problem, keys)
+        z = factor * np.asarray(s.z, dtype=float)
+        out.append(Scenario(s.name, tuple(z.tolist()), _overrides(problem, inputs, z), "").problem(problem))
+    return out
+
+
 # ---- the multi-scenario problem ---------------------------------------------------------------------
 
 class _ScenarioView:
@@ -710,4 +725,4 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
 
 
 __all__ = ["MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
-           "choose_scenarios", "clipped_values", "robust_optimum", "stacked_guess"]
+           "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "stacked_guess"]

@@ -25,7 +25,7 @@ from typing import Callable, Sequence
 
 from fcopt.design.feedback import GainTuning, tune_gains
 from fcopt.design.optimize import OptimizeResult, optimize_problem
-from fcopt.design.robust import RobustResult, ScenarioSet, choose_scenarios, robust_optimum
+from fcopt.design.robust import RobustResult, ScenarioSet, choose_scenarios, robust_optimum, scaled_scenarios
 from fcopt.design.collocation import check_options
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, write_voltage_profile
@@ -37,6 +37,9 @@ Progress = Callable[[str, dict], None]
 #: Default robustness levels of the frontier, as multiples of the scenario spread (the main
 #: result is level 1; the nominal optimum is level 0).
 FRONTIER_LEVELS = (0.5, 1.5)
+
+#: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
+TUNING_SPREAD_FACTOR = 2.0
 
 #: Labels of the Monte Carlo schedules, in report order.
 LABELS = ("nominal_time", "nominal_position", "robust_time", "robust_position", "best_constant", "feedback")
@@ -174,7 +177,11 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     robust = robust_optimum(problem, scen, reference_profiles=[nominal.profile_time], progress=say, options=options)
     s_on = robust.simulation.window.start_position_m if robust.simulation.window.duration_s > 0 else \
         problem.cylinder.start_position_m
-    tuning = tune_gains([s.problem(problem) for s in scen.scenarios], robust.profile_position, start_position_m=s_on,
+    # the loop is for the rigs the feedforward does not cover: it is tuned on the scenarios moved
+    # twice as far (on the scenarios themselves the robust feedforward keeps its window alone,
+    # and any gain would only add the sensor's noise)
+    tuning = tune_gains(scaled_scenarios(problem, scen, TUNING_SPREAD_FACTOR), robust.profile_position,
+                        start_position_m=s_on,
                         seed=seed, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
                         progress=say)
     draws = draw_rigs(problem, n_draws, seed)

@@ -1,0 +1,93 @@
+"""The multi-scenario problem (design/robust.py) against the nominal one, and the scenario set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP, _guess_from
+from fcopt.design.robust import (MultiScenarioOCP, Scenario, ScenarioSet, choose_scenarios, scaled_scenarios,
+                                 stacked_guess)
+from fcopt.design.runs import RigRuns
+from fcopt.errors import OptionError
+from fcopt.plant import steady_initial_state
+from fcopt.simulate import ConstantVoltage, SimulationOptions
+
+#: Best constant voltage of prototype-116 on the optimisation grid (docs/optimize.md): a start
+#: inside the band, so both problems start from the same feasible guess.
+U_START_V = 1.936
+
+
+@pytest.fixture(scope="module")
+def coarse_runs(problem_116):
+    s = CollocationSettings()
+    return RigRuns(problem_116, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe,
+                   options=SimulationOptions.from_problem(problem_116))
+
+
+def test_one_scenario_is_the_nominal_problem(problem_116, coarse_runs):
+    """K = 1: the same NLP as the nominal problem (same size), solved from the same guess to the
+    same measuring time. Tolerance 1e-6 relative: the two NLPs differ only in names, so IPOPT
+    takes the same steps; any difference in the formulation would move T by far more."""
+    settings = CollocationSettings()
+    sched = ConstantVoltage(U_START_V)
+    nominal = MeasuringTimeOCP(problem_116, settings, plant=coarse_runs.plant)
+    guess, _ = _guess_from(coarse_runs, sched)
+    x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=problem_116.cylinder.start_position_m).x
+    sol_n = nominal.solve(x0, guess)
+    g = stacked_guess([coarse_runs], sched)
+    assert g is not None and g.order == (0,)
+    multi = MultiScenarioOCP([problem_116], settings, g.order, plants=[coarse_runs.plant])
+    assert (multi.nlp.n_variables, multi.nlp.n_constraints) == (nominal.nlp.n_variables, nominal.nlp.n_constraints)
+    sol_m = multi.solve(g.guess)
+    assert sol_n.stats.success and sol_m.stats.success
+    t_n, t_m = float(sol_n.durations[2]), float(sol_m.durations[-1])
+    assert t_m == pytest.approx(t_n, rel=1e-6)
+    # and the same profile
+    p_n, p_m = nominal.profile(sol_n), multi.profile(sol_m)
+    np.testing.assert_allclose(p_m.voltages_v, p_n.voltages_v, atol=1e-6)
+
+
+def test_two_scenarios_keep_one_window_each(problem_116, coarse_runs):
+    """Two rigs (the nominal one and one with 1 % less synchronous velocity): the common window
+    is no longer than either rig's own optimum, and each rig's valve closes in its own phase."""
+    slow = problem_116.replace(**{"motor.sync_velocity_m_per_s_v": 0.99 * problem_116.motor.sync_velocity_m_per_s_v})
+    s = CollocationSettings()
+    runs = [coarse_runs, RigRuns(slow, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
+    g = stacked_guess(runs, ConstantVoltage(U_START_V))
+    assert g is not None
+    multi = MultiScenarioOCP([problem_116, slow], s, g.order, plants=[r.plant for r in runs])
+    assert [ph.name for ph in multi.ocp.phases] == ["release", "release 1", "accelerate", "measure"]
+    # one closing row per scenario, and each scenario's window rows
+    names = [b.name for b in multi.ocp.boundary]
+    assert sum(n.startswith("valve closes") for n in names) == 2
+    assert any(n.endswith("[scenario 1]") and n.startswith("leak budget") for n in names)
+
+
+def test_scenario_set_shape(problem_116):
+    """K = 5: the nominal rig, both sides of the two top-ranked keys; K = 4 adds the worst corner
+    at distance spread; spreads are validated."""
+    ref = ConstantVoltage(U_START_V)
+    five = choose_scenarios(problem_116, 5, ref, spread=1.0)
+    assert [s.name for s in five.scenarios][0] == "nominal"
+    top = [r["key"] for r in five.screening[:2]]
+    assert [s.name for s in five.scenarios[1:]] == [f"{sign}1u {k}" for k in top for sign in "-+"]
+    # ranked by the largest |dp| over the reference's window, worst first
+    dps = [r["max_abs_dp_pa"] for r in five.screening]
+    assert dps == sorted(dps, reverse=True)
+    four = choose_scenarios(problem_116, 4, ref, spread=1.0)
+    corner = four.scenarios[-1]
+    assert corner.name == "worst corner"
+    assert np.linalg.norm(corner.z) == pytest.approx(1.0)
+    with pytest.raises(OptionError, match="spread"):
+        choose_scenarios(problem_116, 3, ref, spread=0.0)
+
+
+def test_scaled_scenarios_move_along_the_same_direction(problem_116):
+    s = Scenario("+1u v_S", (1.0,) + (0.0,) * 16, {}, "")
+    key = "motor.sync_velocity_m_per_s_v"
+    u = problem_116.uncertainty.standard_uncertainties(problem_116, [key])[key]
+    nominal = Scenario("nominal", (0.0,) * 17, {}, "")
+    out = scaled_scenarios(problem_116, ScenarioSet((nominal, s), 1.0, (), "", 0.0), 2.0)
+    assert out[0] is problem_116
+    assert out[1].motor.sync_velocity_m_per_s_v == pytest.approx(problem_116.motor.sync_velocity_m_per_s_v + 2 * u)
