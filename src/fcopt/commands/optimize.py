@@ -118,6 +118,9 @@ def optimize(
                                       "noise (the same seed gives the same draws)")] = 0,
     spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
                                                     "standard uncertainties (default [robust] scenario_spread)")] = None,
+    frontier: Annotated[str, typer.Option("--frontier", help="--robust: robustness levels (multiples of the "
+                                          "scenario spread) solved when the targets are missed, comma-separated; "
+                                          "'none' skips them")] = "0.5,1.5",
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, help="--robust: worker processes of the "
                                                    "Monte Carlo's local Dask cluster (default: the cores)")] = None,
     set_: SetOpt = None,
@@ -146,7 +149,8 @@ def optimize(
                               "problem)")
         if spread is not None and not spread > 0:
             raise OptionError(f"--spread {spread:g}: expected a value > 0")
-        _run_robust(prob, out, options, scenarios, draws, seed, spread, workers, quiet, json_, verbose)
+        levels = _levels(frontier)
+        _run_robust(prob, out, options, scenarios, draws, seed, spread, levels, workers, quiet, json_, verbose)
         return
     with claim_folder(out, "optimize", prob) as folder:
         with _ProgressView(quiet) as view:
@@ -231,7 +235,21 @@ class _StudyLines:
                                                 f"{p.failed} failed)"})
 
 
-def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, workers, quiet, json_, verbose) -> None:
+def _levels(text: str) -> tuple[float, ...]:
+    """The --frontier levels: positive numbers, comma-separated, or 'none'."""
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        levels = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise OptionError(f"--frontier {text!r}: expected comma-separated numbers > 0 (e.g. 0.5,1.5) or none") from None
+    if not all(v > 0 for v in levels):
+        raise OptionError(f"--frontier {text!r}: expected levels > 0")
+    return levels
+
+
+def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, workers, quiet, json_,
+                verbose) -> None:
     """``--robust``: the report of :func:`fcopt.studies.robust.robust_report` into the result folder."""
     import shutil
     import tempfile
@@ -250,7 +268,8 @@ def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, workers,
             store = Path(tmp) / STORE_NAME
             with StudyEngine(store, workers=workers, progress=_StudyLines(view)) as engine:
                 report = robust_report(prob, engine, n_scenarios=n_scenarios, n_draws=n_draws, seed=seed,
-                                       spread=spread, options=options, progress=view, command=command_line())
+                                       spread=spread, options=options, progress=view, frontier_levels=levels,
+                                       command=command_line())
             view("writing", {})
 
             def write(tmp_dir: Path):

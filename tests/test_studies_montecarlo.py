@@ -1,0 +1,104 @@
+"""Monte Carlo over the rig (studies/montecarlo.py) and `fcopt optimize --robust` (studies/robust.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fcopt.cli import app
+from fcopt.design.runs import RigRuns
+from fcopt.problem import load_problem
+from fcopt.simulate import ConstantVoltage
+from fcopt.simulate.feedback import FeedbackGains, simulate_feedback
+from fcopt.studies.engine import StudyEngine
+from fcopt.studies.montecarlo import draw_rigs, feedback_task, monte_carlo
+
+ROOT = Path(__file__).resolve().parents[1]
+P116 = ROOT / "problems" / "prototype-116.toml"
+#: A small rig: 2 cells per volume and in the pipe (the optimisation's grid; a run takes ~0.05 s).
+SMALL = ("grid.cells_per_volume=2", "grid.cells_pipe=2")
+
+
+@pytest.fixture(scope="module")
+def small():
+    return load_problem(P116, overrides=SMALL)
+
+
+def test_draws_are_reproducible_from_the_seed(small):
+    a, b, c = draw_rigs(small, 50, 7), draw_rigs(small, 50, 7), draw_rigs(small, 50, 8)
+    np.testing.assert_array_equal(a.values, b.values)
+    assert [x.overrides for x in a.cases] == [x.overrides for x in b.cases]
+    assert not np.allclose(a.values, c.values)
+
+
+def test_draws_follow_the_uncertainty(small):
+    """4000 draws: each key's mean within 5 standard errors of its value, its standard deviation
+    within 10 % of its standard uncertainty (a 6-sigma band for 4000 draws is ~7 %), and the
+    correlated leakage pair at its coefficient -0.8 within 0.05 (standard error ~0.006). Only
+    the keys with 30 % uncertainty reach their range's end (0, at 3.3 u: expected 1.7 draws)."""
+    d = draw_rigs(small, 4000, 3)
+    u = d.inputs.standard
+    assert set(d.clipped) <= {"leakage.b_m3_per_s", "upstream.filter_zeta"}
+    assert all(n <= 8 for n in d.clipped.values())
+    np.testing.assert_array_less(np.abs(d.values.mean(axis=0) - d.inputs.nominal), 5 * u / np.sqrt(4000))
+    np.testing.assert_allclose(d.values.std(axis=0, ddof=1), u, rtol=0.1)
+    i, j = d.inputs.keys.index("leakage.a_m3_per_s_sqrt_pa"), d.inputs.keys.index("leakage.b_m3_per_s")
+    assert np.corrcoef(d.values[:, i], d.values[:, j])[0, 1] == pytest.approx(-0.8, abs=0.05)
+
+
+def test_engine_runs_every_schedule_on_every_draw(small, tmp_path):
+    """Through the engine the measuring times equal direct simulations of the same rigs."""
+    draws = draw_rigs(small, 3, 0)
+    u = ConstantVoltage(1.936)
+    gains = FeedbackGains(2.5e-3, 5e-3)
+    tasks = {"constant": ("constant", u), "loop": ("loop", feedback_task(u, gains, 0.3, 0))}
+    with StudyEngine(tmp_path / "study.sqlite", workers=1) as engine:
+        mc = monte_carlo(small, engine, tasks, draws)
+    for k, case in enumerate(draws.cases):
+        rig = case.resolve(small)
+        assert mc.get("constant").measuring_time_s[k] == RigRuns(rig).run(u).measuring_time_s
+        assert mc.get("loop").measuring_time_s[k] == simulate_feedback(rig, u, gains, start_position_m=0.3,
+                                                                         seed=0).measuring_time_s
+    d = mc.get("constant")
+    t = d.measuring_time_s
+    assert d.p5 == pytest.approx(np.percentile(t, 5)) and d.share_required == np.mean(t >= d.required_s)
+    assert set(mc.table()) >= {"draw", "T_constant_s", "T_loop_s", *draws.inputs.keys}
+
+
+def test_targets_decide_on_both_figures():
+    from fcopt.studies.robust import Targets
+
+    def t(p5, nominal):
+        return Targets("position", p5, 2.0, p5 / 2.0, nominal, 4.0, nominal / 4.0, 1.6, 0.85)
+
+    assert t(3.3, 3.5).met
+    assert not t(3.1, 3.5).met          # p5 only 1.55 x the best constant's
+    assert not t(3.3, 3.3).met          # nominal T only 82.5 % of the optimum's
+    assert t(3.3, 3.5).to_dict()["met"] is True
+
+
+@pytest.mark.slow
+def test_robust_command_reports_a_missed_target(tmp_path):
+    """One scenario and three draws on the small rig, with a target no profile can reach: the
+    result is written and says so, and the command exits with 4 (about a minute: the nominal
+    and the robust solve, the loop's tuning and the Monte Carlo through a local cluster)."""
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["optimize", str(P116), "--robust", "--scenarios", "1", "--draws", "3",
+                                   "--frontier", "none", "--workers", "1", "--quiet", "--out", str(out),
+                                   *[a for kv in SMALL for a in ("--set", kv)],
+                                   "--set", "robust.target_p5_gain=100"])
+    assert res.exit_code == 4, res.output
+    assert "misses its targets" in res.output
+    summary = json.loads((out / "robust.json").read_text(encoding="utf-8"))
+    assert summary["status"] == "targets missed" and summary["verified"] is True
+    assert summary["targets"][0]["replay"] == "position" and summary["targets"][0]["met"] is False
+    assert summary["montecarlo"]["n_draws"] == 3 and summary["provenance"]["fcopt_version"]
+    assert {"profile_robust_time.csv", "profile_robust_position.csv", "montecarlo.csv", "montecarlo.sqlite",
+            "montecarlo_ecdf.png", "summary.json"} <= {p.name for p in out.iterdir()}
+    rows = [line for line in (out / "montecarlo.csv").read_text(encoding="utf-8").splitlines()
+            if not line.startswith("#")]
+    assert len(rows) == 1 + 3
