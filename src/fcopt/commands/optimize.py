@@ -119,8 +119,8 @@ def optimize(
     spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
                                                     "standard uncertainties (default [robust] scenario_spread)")] = None,
     frontier: Annotated[str, typer.Option("--frontier", help="--robust: robustness levels (multiples of the "
-                                          "scenario spread) solved when the targets are missed, comma-separated; "
-                                          "'none' skips them")] = "0.5,1.5",
+                                          "scenario spread) of the frontier, each with its own Monte Carlo, "
+                                          "comma-separated; 'none' skips them")] = "0.25,0.5,1.5",
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, help="--robust: worker processes of the "
                                                    "Monte Carlo's local Dask cluster (default: the cores)")] = None,
     set_: SetOpt = None,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
@@ -237,6 +238,25 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
         scenarios.append(Scenario(f"{'+' if r['worse_sign'] > 0 else '-'}{spread:g}u {r['key']}", tuple(z.tolist()),
                                   _overrides(problem, inputs, z), f"next key's worse side ({t:.3f} s)", t))
     return ScenarioSet(tuple(scenarios[:n_scenarios]), spread, tuple(rows), reference.describe(), t_ref)
+
+
+def scaled_set(problem: Problem, scenarios: ScenarioSet, factor: float,
+               keys: Sequence[str] | None = None) -> ScenarioSet:
+    """The scenario set with every rig moved ``factor`` times as far (same directions, names
+    and screening): the robustness levels of a continuation and of the frontier."""
+    inputs = None
+    out = []
+    spread = factor * scenarios.spread
+    for s in scenarios.scenarios:
+        if not any(s.z):
+            out.append(s)
+            continue
+        inputs = inputs or uncertain_inputs(problem, keys)
+        z = factor * np.asarray(s.z, dtype=float)
+        name = re.sub(r"^([+-])[0-9.e+-]+u ", lambda m: f"{m.group(1)}{spread:g}u ", s.name)
+        out.append(Scenario(name, tuple(z.tolist()), _overrides(problem, inputs, z),
+                            f"{s.reason} (moved {factor:g} x as far)"))
+    return replace(scenarios, scenarios=tuple(out), spread=spread)
 
 
 def scaled_scenarios(problem: Problem, scenarios: ScenarioSet, factor: float,
@@ -569,6 +589,9 @@ class RobustResult:
     simulation: SimulationResult
     solver: dict
     wall_time_s: float
+    order: tuple[int, ...] = ()
+    meshes: tuple = dataclasses.field(default=(), repr=False, compare=False)
+    solution: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def min_scenario_measuring_time_s(self) -> float:
@@ -597,7 +620,7 @@ def _candidates(runs: Sequence[RigRuns], nominal_runs: RigRuns, extra: Sequence 
 
 def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profiles: Sequence = (),
                    progress: Progress | None = None, options: dict | None = None,
-                   tolerance: float = 0.01) -> RobustResult:
+                   tolerance: float = 0.01, warm: RobustResult | None = None) -> RobustResult:
     """Solve the multi-scenario problem for ``scenarios`` and check the profile on every one.
 
     Parameters
@@ -608,6 +631,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     progress : callback(stage, info).
     options : collocation options (:class:`CollocationSettings`).
     tolerance : relative agreement of the simulated windows with the prediction.
+    warm : a result for the same scenario directions at another robustness level: its valve
+        closing order, mesh and solution start this solve (a continuation in the spread).
     """
     t0 = time.perf_counter()
     settings = check_options(dict(options or {}))
@@ -615,10 +640,16 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     problems = [s.problem(problem) for s in scenarios.scenarios]
     labels = [s.name for s in scenarios.scenarios]
     runs = [_coarse_runs(pk, settings) for pk in problems]
-    say("robust", {"message": f"starting guesses on {len(problems)} scenarios"})
     best = None
     tried = []
-    for sched in _candidates(runs, runs[0], reference_profiles):
+    if warm is not None:
+        if len(warm.order) != len(problems):
+            raise OptionError(f"warm start: {len(warm.order)} scenarios, this problem has {len(problems)}")
+        best = StackedGuess(warm.solution, warm.order, warm.predicted_measuring_time_s,
+                            _Described(f"the robust optimum at spread {warm.scenarios.spread:g} u"))
+    else:
+        say("robust", {"message": f"starting guesses on {len(problems)} scenarios"})
+    for sched in (() if warm is not None else _candidates(runs, runs[0], reference_profiles)):
         g = stacked_guess(runs, sched)
         tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0})
         if g is not None and (best is None or g.common_measuring_time_s > best.common_measuring_time_s):
@@ -628,7 +659,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                               f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}); lower "
                               f"the scenario spread or the number of scenarios")
     say("robust", {"message": f"building the {len(problems)}-scenario NLP"})
-    mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs])
+    mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs],
+                          meshes=list(warm.meshes) if warm is not None and warm.meshes else None)
     history = []
     iterations, solve_time = 0, 0.0
 
@@ -698,7 +730,16 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     return RobustResult(problem=problem, scenarios=scenarios, profile_time=profile, profile_position=prof_pos,
                         predicted_measuring_time_s=predicted, nominal_measuring_time_s=report.measuring_time_s,
                         checks=checks, verification=report, verified=not message, message=message, simulation=sim,
-                        solver=solver, wall_time_s=wall)
+                        solver=solver, wall_time_s=wall, order=tuple(best.order),
+                        meshes=tuple(ph.mesh for ph in mt.ocp.phases), solution=sol)
+
+
+@dataclass(frozen=True)
+class _Described:
+    text: str
+
+    def describe(self) -> str:
+        return self.text
 
 
 def _check(problem, problems, labels, profile, predicted, between, tolerance):
@@ -725,4 +766,5 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
 
 
 __all__ = ["MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
-           "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "stacked_guess"]
+           "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "scaled_set",
+           "stacked_guess"]

@@ -25,7 +25,8 @@ from typing import Callable, Sequence
 
 from fcopt.design.feedback import GainTuning, tune_gains
 from fcopt.design.optimize import OptimizeResult, optimize_problem
-from fcopt.design.robust import RobustResult, ScenarioSet, choose_scenarios, robust_optimum, scaled_scenarios
+from fcopt.design.robust import RobustResult, choose_scenarios, robust_optimum, scaled_scenarios, scaled_set
+from fcopt.errors import InfeasibleError
 from fcopt.design.collocation import check_options
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, write_voltage_profile
@@ -36,7 +37,10 @@ Progress = Callable[[str, dict], None]
 
 #: Default robustness levels of the frontier, as multiples of the scenario spread (the main
 #: result is level 1; the nominal optimum is level 0).
-FRONTIER_LEVELS = (0.5, 1.5)
+FRONTIER_LEVELS = (0.25, 0.5, 1.5)
+#: Levels the robust problem is solved at on the way to the full spread, each warm-started from
+#: the one before.
+CONTINUATION = (0.25, 0.5, 1.0)
 
 #: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
 TUNING_SPREAD_FACTOR = 2.0
@@ -167,23 +171,57 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                   nominal: OptimizeResult | None = None) -> RobustReport:
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
-    ``frontier_levels`` are computed only when the targets are missed (None or () skips it).
+    The scenario directions are screened once at the full spread; the robust problem is then
+    solved for the rigs moved :data:`CONTINUATION` times as far, each level warm-started from
+    the previous one (a cold start at the full spread can lose its way: from a constant voltage
+    IPOPT shrinks the common window to nothing), and on to the ``frontier_levels`` above 1.
+    Every level in ``frontier_levels`` gets its own Monte Carlo (by position and by time).
     """
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
     settings = check_options(dict(options or {}))
     nominal = nominal or optimize_problem(problem, progress=say, options=options)
-    scen = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread, settings=settings, progress=say)
-    robust = robust_optimum(problem, scen, reference_profiles=[nominal.profile_time], progress=say, options=options)
+    base = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread, settings=settings, progress=say)
+    frontier_levels = tuple(sorted(set(frontier_levels or ())))
+    chain = CONTINUATION if len(base.scenarios) > 1 else (1.0,)
+    levels = sorted(set(chain) | set(frontier_levels))
+    solved: dict[float, RobustResult] = {}
+    failed: dict[float, str] = {}
+    warm = None
+    for level in levels:
+        sset = base if level == 1.0 else scaled_set(problem, base, level)
+        say("robust", {"message": f"robustness level {level:g} (scenarios at {sset.spread:g} u)"})
+        try:
+            r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
+                               options=options, warm=warm)
+        except InfeasibleError as exc:
+            if warm is None:
+                if level == 1.0:
+                    raise
+                failed[level] = str(exc)
+                continue
+            try:          # the warm start may be what fails: once more from the guesses
+                r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
+                                   options=options)
+            except InfeasibleError as exc2:
+                failed[level] = f"{exc}; from the guesses: {exc2}"
+                if level >= 1.0:
+                    break
+                continue
+        solved[level] = warm = r
+    if 1.0 not in solved:
+        raise InfeasibleError(f"{problem.name}: the robust problem at the full spread ({base.spread:g} u) could not be "
+                              f"solved: {failed.get(1.0, 'the continuation stopped before it')}")
+    robust = solved[1.0]
+    scen = robust.scenarios
     s_on = robust.simulation.window.start_position_m if robust.simulation.window.duration_s > 0 else \
         problem.cylinder.start_position_m
     # the loop is for the rigs the feedforward does not cover: it is tuned on the scenarios moved
     # twice as far (on the scenarios themselves the robust feedforward keeps its window alone,
     # and any gain would only add the sensor's noise)
     tuning = tune_gains(scaled_scenarios(problem, scen, TUNING_SPREAD_FACTOR), robust.profile_position,
-                        start_position_m=s_on,
-                        seed=seed, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
-                        progress=say)
+                        start_position_m=s_on, seed=seed, cells_per_volume=settings.cells_per_volume,
+                        cells_pipe=settings.cells_pipe, progress=say)
     draws = draw_rigs(problem, n_draws, seed)
     u_best = nominal.best_constant.voltage_v
     g = tuning.gains
@@ -203,31 +241,21 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                               mc.get("nominal_time").p5, nominal.verified),
                 FrontierPoint(1.0, scen.spread, robust.checks[0].measuring_time_by_position_s,
                               mc.get("robust_position").p5, mc.get("robust_time").p5, robust.verified, robust.message)]
-    if not tg[0].met and frontier_levels:
-        for level in frontier_levels:
-            frontier.append(_frontier_point(problem, engine, nominal, scen, level, n_scenarios, draws, options, say,
-                                            command))
+    for level in frontier_levels:
+        if level == 1.0:
+            continue
+        if level not in solved:
+            frontier.append(FrontierPoint(level, level * base.spread, float("nan"), float("nan"), float("nan"), False,
+                                          failed.get(level, "not reached: the continuation stopped below it")))
+            continue
+        r = solved[level]
+        say("frontier", {"message": f"Monte Carlo of robustness level {level:g}"})
+        m = monte_carlo(problem, engine, {"robust_time": ("", r.profile_time),
+                                          "robust_position": ("", r.profile_position)}, draws, command=command)
+        frontier.append(FrontierPoint(level, r.scenarios.spread, r.checks[0].measuring_time_by_position_s,
+                                      m.get("robust_position").p5, m.get("robust_time").p5, r.verified, r.message))
     frontier.sort(key=lambda p: p.level)
     return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0)
-
-
-def _frontier_point(problem, engine, nominal, scen: ScenarioSet, level, n_scenarios, draws, options, say, command):
-    spread = level * scen.spread
-    say("frontier", {"message": f"frontier: robustness level {level:g} (spread {spread:g} u)"})
-    try:
-        s = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread,
-                             settings=check_options(dict(options or {})))
-        r = robust_optimum(problem, s, reference_profiles=[nominal.profile_time], progress=say, options=options)
-    except Exception as exc:  # a level that cannot be solved is a point of the frontier too
-        from fcopt.errors import FcoptError
-
-        if not isinstance(exc, FcoptError):
-            raise
-        return FrontierPoint(level, spread, float("nan"), float("nan"), float("nan"), False, str(exc))
-    mc = monte_carlo(problem, engine, {"robust_time": ("", r.profile_time), "robust_position": ("", r.profile_position)},
-                     draws, command=command)
-    return FrontierPoint(level, spread, r.checks[0].measuring_time_by_position_s, mc.get("robust_position").p5,
-                         mc.get("robust_time").p5, r.verified, r.message)
 
 
 def distribution_rows(report: RobustReport) -> list[dict]:
@@ -235,7 +263,7 @@ def distribution_rows(report: RobustReport) -> list[dict]:
     return [d.to_dict() for d in report.montecarlo.distributions]
 
 
-__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows",
+__all__ = ["CONTINUATION", "FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows",
            "robust_report", "targets"]
 
 
