@@ -225,9 +225,14 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
             z[r["index"]] = r["worse_sign"] * spread / math.sqrt(len(top))
         over = _overrides(problem, inputs, z)
         t = _measuring_time(_coarse_runs(Scenario("c", (), over, "").problem(problem), settings), reference)
-        scenarios.append(Scenario("worst corner", tuple(z.tolist()), over,
-                                  f"the {len(top)} most costly keys together on their worse sides, at distance "
-                                  f"{spread:g} from the nominal rig", t))
+        if len(top) == 1:
+            r = top[0]
+            scenarios.append(Scenario(f"{'+' if r['worse_sign'] > 0 else '-'}{spread:g}u {r['key']}",
+                                      tuple(z.tolist()), over, f"the worse side of the top-ranked key ({t:.3f} s)", t))
+        else:
+            scenarios.append(Scenario("worst corner", tuple(z.tolist()), over,
+                                      f"the {len(top)} most costly keys together on their worse sides, at distance "
+                                      f"{spread:g} from the nominal rig", t))
     # more places than two per key: the next keys' worse sides
     for r in rows[m:]:
         if len(scenarios) >= n_scenarios:

@@ -1,0 +1,110 @@
+"""Regenerate the measured section and the figures of docs/robust.md.
+
+Runs ``fcopt optimize --robust`` on prototype-116 (8 scenarios, 200 draws, seed 0; about half
+an hour on 2 shared cores) into a result folder, or reads one that exists, and writes the
+tables between the markers ``<!-- measured:begin -->`` and ``<!-- measured:end -->`` and the
+figures docs/figures/robust-*.png. Run from the repository root:
+
+    python tools/robust_doc.py                          # run, print the section
+    python tools/robust_doc.py --update                 # run, rewrite docs/robust.md and the figures
+    python tools/robust_doc.py --from RESULTS --update  # from an existing result folder
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "robust.md"
+FIGURES = ROOT / "docs" / "figures"
+BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
+COMMAND = ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--robust", "--scenarios", "8", "--draws", "200",
+           "--seed", "0", "--workers", "2", "--quiet"]
+PLOTS = {"montecarlo_ecdf.png": "robust-ecdf.png", "frontier.png": "robust-frontier.png",
+         "robust_profile.png": "robust-profile.png"}
+
+
+def run(out: Path) -> None:
+    """The command; exit codes 0 (targets met) and 4 (missed) both leave a full result."""
+    res = subprocess.run([sys.executable, "-m", "fcopt", *COMMAND, "--out", str(out)], check=False)
+    if res.returncode not in (0, 4):
+        raise SystemExit(f"fcopt optimize --robust failed with exit code {res.returncode}")
+
+
+def section(folder: Path) -> str:
+    s = json.loads((folder / "robust.json").read_text(encoding="utf-8"))
+    r = s["robust"]
+    sv = r["solver"]
+    lines = [f"Measured with `fcopt {' '.join(COMMAND[:1] + ['problems/prototype-116.toml'] + COMMAND[2:])}` "
+             f"(fcopt {s['provenance']['fcopt_version']}, CasADi {s['provenance']['casadi_version']}; 2 cores shared "
+             f"with other jobs; whole command {s['provenance']['wall_time_s']:.0f} s). Status: **{s['status']}**.", ""]
+    lines += ["| | by position (inverter input) | by time |", "| --- | --- | --- |"]
+    tp, tt = s["targets"]
+    lines.append(f"| robust profile, nominal rig | {tp['nominal_measuring_time_s']:.3f} s "
+                 f"({100 * tp['nominal_share']:.1f} % of the optimum's {tp['nominal_optimum_s']:.3f} s; target "
+                 f"{100 * tp['target_nominal_share']:g} %) | {tt['nominal_measuring_time_s']:.3f} s |")
+    lines.append(f"| robust p5 / best constant p5 | {tp['p5_gain']:.2f} (target {tp['target_p5_gain']:g}) | "
+                 f"{tt['p5_gain']:.2f} |")
+    lines += ["", f"Monte Carlo over {s['montecarlo']['n_draws']} rigs (seed {s['montecarlo']['seed']}), problem grid:",
+              "", "| schedule | p5 | p50 | p95 | mean | share ≥ required | failed |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for d in s["montecarlo"]["distributions"]:
+        lines.append(f"| {d['label']}: {d['schedule']} | {d['p5_s']:.3f} s | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
+                     f"{d['mean_s']:.3f} s | {100 * d['share_at_least_required']:.0f} % (≥ {d['required_s']:g} s) | "
+                     f"{d['n_failed']} |")
+    lines += ["", f"Scenarios ({sv['n_scenarios']}, spread {r['scenarios']['spread']:g} u; the robust profile "
+              "simulated on each, problem grid):", "", "| scenario | why | T by time | T by position |",
+              "| --- | --- | --- | --- |"]
+    for sc, c in zip(r["scenarios"]["scenarios"], r["checks"], strict=True):
+        lines.append(f"| {sc['name']} | {sc['reason']} | {c['measuring_time_by_time_s']:.3f} s | "
+                     f"{c['measuring_time_by_position_s']:.3f} s |")
+    lines += ["", f"Robust solve (level 1): {sv['wall_time_s']:.0f} s, {sv['iterations']} IPOPT iterations, "
+              f"{sv['n_variables']} variables, {sv['refinements']} refinements, start: {sv['guess']}; common window "
+              f"{r['predicted_measuring_time_s']:.3f} s, shortest simulated {r['min_scenario_measuring_time_s']:.3f} s.",
+              "", "Frontier (level: multiple of the scenario spread; 0 = the nominal optimum):", "",
+              "| level | spread | nominal T (by position) | p5 by position | p5 by time | verified |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    for p in s["frontier"]:
+        lines.append(f"| {p['level']:g} | {p['spread']:g} u | {p['nominal_measuring_time_s']:.3f} s | "
+                     f"{p['p5_position_s']:.3f} s | {p['p5_time_s']:.3f} s | {str(p['verified']).lower()} |")
+    g = s["feedback"]["gains"]
+    lines += ["", f"dp loop: kp {g['kp_v_per_pa']:g} V/Pa, ki {g['ki_v_per_pa_s']:g} V/(Pa s), from s = "
+              f"{s['feedback']['start_position_m']:.3f} m (tuned on the scenarios at twice the spread), sensor noise "
+              f"{s['feedback']['dp_noise_pa']:g} Pa every {s['feedback']['dp_sample_time_s']:g} s, delay "
+              f"{s['feedback']['inverter_delay_s']:g} s.", "",
+              "![ECDF of the measuring time](figures/robust-ecdf.png)", "",
+              "![frontier](figures/robust-frontier.png)", "", "![profiles](figures/robust-profile.png)"]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--from", dest="folder", type=Path, help="an existing result folder of the command")
+    ap.add_argument("--update", action="store_true", help="rewrite docs/robust.md and docs/figures/robust-*.png")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.folder
+        if folder is None:
+            folder = Path(tmp) / "robust"
+            run(folder)
+        text = section(folder)
+        if not args.update:
+            print(text)
+            return
+        doc = DOC.read_text(encoding="utf-8")
+        head, rest = doc.split(BEGIN, 1)
+        _, tail = rest.split(END, 1)
+        DOC.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}", encoding="utf-8")
+        FIGURES.mkdir(exist_ok=True)
+        for src, dst in PLOTS.items():
+            shutil.copy(folder / src, FIGURES / dst)
+
+
+if __name__ == "__main__":
+    main()
