@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP, _guess_from
+from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, _guess_from
 from fcopt.design.robust import (MultiScenarioOCP, Scenario, ScenarioSet, choose_scenarios, scaled_scenarios,
                                  stacked_guess)
 from fcopt.design.runs import RigRuns
@@ -37,7 +37,7 @@ def test_one_scenario_is_the_nominal_problem(problem_116, coarse_runs):
     sol_n = nominal.solve(x0, guess)
     g = stacked_guess([coarse_runs], sched)
     assert g is not None and g.order == (0,)
-    multi = MultiScenarioOCP([problem_116], settings, g.order, plants=[coarse_runs.plant])
+    multi = MultiScenarioOCP([problem_116], settings, g.order, plants=[coarse_runs.plant], ipopt_options=IPOPT_OPTIONS)
     assert (multi.nlp.n_variables, multi.nlp.n_constraints) == (nominal.nlp.n_variables, nominal.nlp.n_constraints)
     sol_m = multi.solve(g.guess)
     assert sol_n.stats.success and sol_m.stats.success

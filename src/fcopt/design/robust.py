@@ -50,6 +50,14 @@ from fcopt.studies.uncertainty import UncertainInputs, uncertain_inputs
 
 Progress = Callable[[str, dict], None]
 
+#: IPOPT settings of the multi-scenario problem: the nominal problem's, and stop at an
+#: "acceptable" point once 5 iterations in a row change the objective by < 1e-5 (relative)
+#: with the constraints met to 1e-6 and the scaled NLP error < 1e-4: with K rigs IPOPT spends
+#: its last ~100 iterations trading 1e-4 of the window between the scenarios, far inside the
+#: 1 % that the verification by simulation resolves.
+ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"acceptable_tol": 1e-4, "acceptable_iter": 5,
+                                       "acceptable_constr_viol_tol": 1e-6, "acceptable_obj_change_tol": 1e-5}
+
 
 # ---- scenarios ------------------------------------------------------------------------------------
 
@@ -326,10 +334,13 @@ class MultiScenarioOCP:
     order : the order in which the scenarios' valves close (indices into ``problems``).
     meshes : interval fractions per phase (K release phases, accelerate, measure).
     labels : names of the scenarios for constraint labels.
+    plants : built plants of the optimisation grid's structure, one per scenario, to reuse.
+    ipopt_options : IPOPT settings (default :data:`ROBUST_IPOPT_OPTIONS`).
     """
 
     def __init__(self, problems: Sequence[Problem], settings: CollocationSettings, order: Sequence[int],
-                 meshes: list | None = None, labels: Sequence[str] | None = None, plants: Sequence | None = None):
+                 meshes: list | None = None, labels: Sequence[str] | None = None, plants: Sequence | None = None,
+                 ipopt_options: dict | None = None):
         t0 = time.perf_counter()
         self.problems = list(problems)
         K = self.K = len(self.problems)
@@ -441,7 +452,8 @@ class MultiScenarioOCP:
                            objective=lambda s: -s.duration("measure"), boundary=boundary, control_form="linear",
                            degree=settings.degree, scheme=settings.scheme)
         t1 = time.perf_counter()
-        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=IPOPT_OPTIONS, jit=False,
+        self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=ipopt_options or ROBUST_IPOPT_OPTIONS,
+                                  jit=False,
                                   derivatives="structured")
         self.build_time_s = time.perf_counter() - t0
         self.nlp_build_time_s = time.perf_counter() - t1
@@ -725,7 +737,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
               "valve_closing_order": [labels[k] for k in best.order], "guess": best.schedule.describe(),
               "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
               "durations_s": [float(d) for d in sol.durations], "history": history,
-              "settings": mt.settings.to_dict() | {"ipopt": IPOPT_OPTIONS},
+              "settings": mt.settings.to_dict() | {"ipopt": ROBUST_IPOPT_OPTIONS},
               "discretisation": {"optimisation_cells_per_volume": settings.cells_per_volume,
                                  "optimisation_cells_pipe": settings.cells_pipe,
                                  "intervals": [ph.n_intervals for ph in mt.ocp.phases], "degree": settings.degree,
