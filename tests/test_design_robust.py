@@ -65,20 +65,23 @@ def test_two_scenarios_keep_one_window_each(problem_116, coarse_runs):
 
 
 def test_scenario_set_shape(problem_116):
-    """K = 5: the nominal rig, both sides of the two top-ranked keys; K = 4 adds the worst corner
-    at distance spread; spreads are validated."""
+    """K = 6: the nominal rig, both sides of the two top-ranked keys and their worst corner at
+    distance spread; K = 4: one pair and the second key's worse side; spreads are validated."""
     ref = ConstantVoltage(U_START_V)
-    five = choose_scenarios(problem_116, 5, ref, spread=1.0)
-    assert [s.name for s in five.scenarios][0] == "nominal"
-    top = [r["key"] for r in five.screening[:2]]
-    assert [s.name for s in five.scenarios[1:]] == [f"{sign}1u {k}" for k in top for sign in "-+"]
+    six = choose_scenarios(problem_116, 6, ref, spread=1.0)
+    names = [s.name for s in six.scenarios]
+    top = [r["key"] for r in six.screening[:2]]
+    assert names[:5] == ["nominal"] + [f"{sign}1u {k}" for k in top for sign in "-+"]
     # ranked by the largest |dp| over the reference's window, worst first
-    dps = [r["max_abs_dp_pa"] for r in five.screening]
+    dps = [r["max_abs_dp_pa"] for r in six.screening]
     assert dps == sorted(dps, reverse=True)
+    corner = six.scenarios[-1]
+    assert names[-1] == "worst corner" and np.linalg.norm(corner.z) == pytest.approx(1.0)
+    assert np.count_nonzero(corner.z) == 2
     four = choose_scenarios(problem_116, 4, ref, spread=1.0)
-    corner = four.scenarios[-1]
-    assert corner.name == "worst corner"
-    assert np.linalg.norm(corner.z) == pytest.approx(1.0)
+    second = four.screening[1]
+    assert [s.name for s in four.scenarios][-1] == f"{'+' if second['worse_sign'] > 0 else '-'}1u {second['key']}"
+    assert len({s.name for s in four.scenarios}) == 4
     with pytest.raises(OptionError, match="spread"):
         choose_scenarios(problem_116, 3, ref, spread=0.0)
 

@@ -177,10 +177,11 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
     coarse grid with each uncertain key (in the independent coordinates of the draws) at
     -spread u and +spread u; keys are ranked by the largest |dp| the reference reaches over its
     nominal window on the worse side (see :func:`_screen`).
-    The set is the nominal rig, then both sides of the most costly keys in rank order, and,
-    when one place is left over, the "worst corner": every one of those keys on its worse side
-    at spread / sqrt(m) u each (a point at the same distance spread from the nominal rig, in the
-    direction where the losses add up).
+    The set is the nominal rig, then both sides of the m = (K - 1) // 2 most costly keys in rank
+    order, and, when one place is left over, the "worst corner": every one of those keys on its
+    worse side at spread / sqrt(m) u each (a point at the same distance spread from the nominal
+    rig, in the direction where the losses add up). With m = 0 (K = 2) that is the top key's
+    worse side; with m = 1 the place goes to the second key's worse side.
     """
     if n_scenarios < 1:
         raise OptionError(f"--scenarios {n_scenarios}: expected at least 1")
@@ -226,7 +227,7 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
                                       f"rank {rows.index(r) + 1} of {d} in the screening: the reference reaches "
                                       f"max |dp| {r['max_abs_dp_pa']:.0f} Pa over its nominal window and keeps "
                                       f"{t:.3f} s here (nominal {t_ref:.3f} s)", t))
-    if len(scenarios) < n_scenarios:
+    if len(scenarios) < n_scenarios and m != 1:   # with one pair, the next key's worse side (below)
         top = rows[:max(m, 1)]
         z = np.zeros(d)
         for r in top:
