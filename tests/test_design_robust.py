@@ -36,7 +36,7 @@ def test_one_scenario_is_the_nominal_problem(problem_116, coarse_runs):
     x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=problem_116.cylinder.start_position_m).x
     sol_n = nominal.solve(x0, guess)
     g = stacked_guess([coarse_runs], sched)
-    assert g is not None and g.order == (0,)
+    assert g is not None and g.order == ((0,),)
     multi = MultiScenarioOCP([problem_116], settings, g.order, plants=[coarse_runs.plant], ipopt_options=IPOPT_OPTIONS)
     assert (multi.nlp.n_variables, multi.nlp.n_constraints) == (nominal.nlp.n_variables, nominal.nlp.n_constraints)
     sol_m = multi.solve(g.guess)

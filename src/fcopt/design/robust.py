@@ -13,10 +13,10 @@ by piston position, the inverter's input, is derived from the nominal rig's simu
 verified like the profile by time (the Monte Carlo check replays both).
 
 Each scenario's check valve closes when its own dp reaches its own ``close_dp``: the release
-phase of the nominal problem becomes K phases, one per closing, in the order the valves close
-in the starting guess (from simulation); after the j-th phase the first j valves are closed.
-A phase may shrink to zero length, so scenarios that close nearly together are fine; the
-order itself is kept. For K = 1 this is exactly the nominal problem (release, accelerate,
+phase of the nominal problem becomes one phase per closing, in the order the valves close in
+the starting guess (from simulation); after the j-th phase the first j valves are closed.
+A phase may shrink to zero length; the order itself is kept. Valves that close within
+:data:`CLOSING_TIE_S` of each other in the guess close together. For K = 1 this is exactly the nominal problem (release, accelerate,
 measure).
 
 The physics is the plant's (each scenario's :class:`~fcopt.design.collocation.MeasuringTimeOCP`
@@ -49,6 +49,17 @@ from fcopt.simulate import SimulationOptions, SimulationResult, VoltageProfile
 from fcopt.studies.uncertainty import UncertainInputs, uncertain_inputs
 
 Progress = Callable[[str, dict], None]
+
+#: Valves that close within this time of each other in the starting guess close together: the
+#: first one's closing ends the phase. Rigs that differ only in a coefficient the release does
+#: not feel (the thrust limit, the leakage's offset) close at the same instant, and one closing
+#: row per rig would repeat the same row (a rank-deficient constraint Jacobian, on which IPOPT
+#: crawled for hundreds of iterations). 2 ms is 4 % of the valve plate's time constant (50 ms
+#: on the prototype): the plate barely notices.
+CLOSING_TIE_S = 2e-3
+#: On the way to a shared closing, the other valves of the group may see dp this far below
+#: their close_dp (dp falls at ~500 Pa/s there: 2 ms are ~1 Pa).
+TIE_BAND_PA = 5.0
 
 #: IPOPT settings of the multi-scenario problem: the nominal problem's, and stop at an
 #: "acceptable" point once 5 iterations in a row change the objective by < 1e-5 (relative)
@@ -332,7 +343,8 @@ class MultiScenarioOCP:
     ----------
     problems : the scenarios' problems (nominal first).
     settings : collocation settings (shared).
-    order : the order in which the scenarios' valves close (indices into ``problems``).
+    order : the groups of scenarios whose valves close together, in closing order (indices
+        into ``problems``; a bare index is a group of one).
     meshes : interval fractions per phase (K release phases, accelerate, measure).
     labels : names of the scenarios for constraint labels.
     plants : built plants of the optimisation grid's structure, one per scenario, to reuse.
@@ -345,9 +357,10 @@ class MultiScenarioOCP:
         t0 = time.perf_counter()
         self.problems = list(problems)
         K = self.K = len(self.problems)
-        if sorted(order) != list(range(K)):
-            raise OptionError(f"valve closing order {list(order)}: expected a permutation of 0..{K - 1}")
-        self.order = list(order)
+        groups = [tuple(int(k) for k in g) if isinstance(g, (tuple, list)) else (int(g),) for g in order]
+        if sorted(k for g in groups for k in g) != list(range(K)) or not all(groups):
+            raise OptionError(f"valve closing order {order!r}: expected groups covering 0..{K - 1} once each")
+        self.order = groups
         self.settings = settings
         self.labels = list(labels or [f"scenario {k}" for k in range(K)])
         plants = list(plants) if plants is not None else [None] * K
@@ -391,17 +404,24 @@ class MultiScenarioOCP:
         states = [replace(st, name=_suffix(st.name, k)) for k in range(K) for st in m0.ocp.states]
         controls = list(m0.ocp.controls)
         plant_states = [st.name for st in m0.plant.states]
-        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, K)
+        n_rel = len(groups)
+        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, n_rel)
+        followers = {k for g in groups for k in g[1:]}
+
+        def valve_open(k):
+            pc = wrap(member_paths(k, "release")[0], k)
+            # a follower closes with its group's first valve (CLOSING_TIE_S)
+            return replace(pc, lower=-TIE_BAND_PA / DP_SCALE_PA) if k in followers else pc
 
         # ---- phases ------------------------------------------------------------------------------
         phases = []
-        for j in range(K):
-            closed = set(self.order[:j])
+        for j in range(n_rel):
+            closed = {k for g in groups[:j] for k in g}
             path = []
             for k in range(K):
                 rel = member_paths(k, "release")      # [valve open, motor range]
                 acc = member_paths(k, "accelerate")   # [valve closed, motor range]
-                path += [wrap(acc[0] if k in closed else rel[0], k), wrap(rel[1], k)]
+                path += [wrap(acc[0], k) if k in closed else valve_open(k), wrap(rel[1], k)]
             name = "release" if j == 0 else f"release {j}"
             first = j == 0
             phases.append(ocp.Phase(
@@ -412,7 +432,7 @@ class MultiScenarioOCP:
                 if first else {}))
         everyone = set(range(K))
         acc_path = [wrap(pc, k) for k in range(K) for pc in member_paths(k, "accelerate")]
-        phases.append(ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[K],
+        phases.append(ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[n_rel],
                                 dynamics=dynamics(everyone), path=acc_path))
         mea_path, bounds, lagr = [], {}, []
         for k, m in enumerate(self.members):
@@ -426,13 +446,14 @@ class MultiScenarioOCP:
         # nominal problem's for any K
         lagrange = (ca.Function("dp_weight_mean", [X, u, P],
                                 [sum(fn(xs[k], u, ps[k]) for k, fn in lagr) / K]) if lagr else None)
-        phases.append(ocp.Phase("measure", ocp.Duration(0.05, 60.0, 3.0), self.meshes[K + 1],
+        phases.append(ocp.Phase("measure", ocp.Duration(0.05, 60.0, 3.0), self.meshes[n_rel + 1],
                                 dynamics=dynamics(everyone), path_at_ends=True, path=mea_path, bounds=bounds,
                                 lagrange=lagrange))
 
         # ---- boundary: each valve closes at its close_dp; each scenario's window rows ---------------
         boundary = []
-        for j, k in enumerate(self.order):
+        for j, group in enumerate(groups):
+            k = group[0]
             m = self.members[k]
             phase = phases[j].name
 
@@ -462,11 +483,11 @@ class MultiScenarioOCP:
                                   for m, pk in zip(self.members, self.problems, strict=True)])
 
     @staticmethod
-    def default_meshes(problem: Problem, settings: CollocationSettings, K: int) -> list:
-        """The nominal meshes, with the release split into K phases: the first gets the
-        nominal release's intervals, each later one (between two closings) 2."""
+    def default_meshes(problem: Problem, settings: CollocationSettings, n_release: int) -> list:
+        """The nominal meshes, with the release split into ``n_release`` phases: the first gets
+        the nominal release's intervals, each later one (between two closings) 2."""
         nominal = MeasuringTimeOCP.default_meshes(problem, settings)
-        return [nominal[0]] + [2] * (K - 1) + [nominal[1], nominal[2]]
+        return [nominal[0]] + [2] * (n_release - 1) + [nominal[1], nominal[2]]
 
     def solve(self, guess, callback=None):
         """Solve from ``guess`` (a :class:`ocp.Guess` or a previous solution)."""
@@ -498,7 +519,7 @@ class StackedGuess:
     """A start for the multi-scenario problem from one schedule simulated on every scenario."""
 
     guess: Any
-    order: tuple[int, ...]
+    order: tuple[tuple[int, ...], ...]
     common_measuring_time_s: float
     schedule: Any
 
@@ -538,8 +559,14 @@ def stacked_guess(runs: Sequence[RigRuns], schedule, *, relaxed: bool = False) -
         end = min(r.window.end_s for r in sims)
     if end - start <= 0.05:
         return None
-    order = tuple(int(i) for i in np.argsort(closes, kind="stable"))
-    t_sorted = [closes[i] for i in order]
+    groups: list[list[int]] = []
+    for i in (int(i) for i in np.argsort(closes, kind="stable")):
+        if groups and closes[i] - closes[groups[-1][0]] <= CLOSING_TIE_S:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    order = tuple(tuple(g) for g in groups)
+    t_sorted = [closes[g[0]] for g in groups]
     durations = [t_sorted[0]] + [max(b - a, 1e-4) for a, b in zip(t_sorted[:-1], t_sorted[1:], strict=True)]
     durations += [start - sum(durations), end - start]
     if durations[-2] <= 0:
@@ -607,7 +634,7 @@ class RobustResult:
     simulation: SimulationResult
     solver: dict
     wall_time_s: float
-    order: tuple[int, ...] = ()
+    order: tuple[tuple[int, ...], ...] = ()
     meshes: tuple = dataclasses.field(default=(), repr=False, compare=False)
     solution: Any = dataclasses.field(default=None, repr=False, compare=False)
 
@@ -661,8 +688,9 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     best = None
     tried = []
     if warm is not None:
-        if len(warm.order) != len(problems):
-            raise OptionError(f"warm start: {len(warm.order)} scenarios, this problem has {len(problems)}")
+        if sum(len(g) for g in warm.order) != len(problems):
+            raise OptionError(f"warm start: {sum(len(g) for g in warm.order)} scenarios, this problem has "
+                              f"{len(problems)}")
         best = StackedGuess(warm.solution, warm.order, warm.predicted_measuring_time_s,
                             _Described(f"the robust optimum at spread {warm.scenarios.spread:g} u"))
     else:
@@ -735,7 +763,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     solver = {"method": "multi-scenario collocation", "n_scenarios": len(problems), "status": sol.stats.status,
               "iterations": iterations, "solve_time_s": solve_time, "build_time_s": mt.build_time_s,
               "n_variables": mt.nlp.n_variables, "n_constraints": mt.nlp.n_constraints, "refinements": refinements,
-              "valve_closing_order": [labels[k] for k in best.order], "guess": best.schedule.describe(),
+              "valve_closing_order": [[labels[k] for k in g] for g in best.order], "guess": best.schedule.describe(),
               "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
               "durations_s": [float(d) for d in sol.durations], "history": history,
               "settings": mt.settings.to_dict() | {"ipopt": ROBUST_IPOPT_OPTIONS},

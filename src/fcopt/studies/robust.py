@@ -40,7 +40,7 @@ Progress = Callable[[str, dict], None]
 FRONTIER_LEVELS = (0.25, 0.5, 1.5)
 #: Levels the robust problem is solved at on the way to the full spread, each warm-started from
 #: the one before.
-CONTINUATION = (0.25, 0.5, 1.0)
+CONTINUATION = (0.5, 1.0)
 
 #: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
 TUNING_SPREAD_FACTOR = 2.0
