@@ -48,20 +48,32 @@ def test_one_scenario_is_the_nominal_problem(problem_116, coarse_runs):
     np.testing.assert_allclose(p_m.voltages_v, p_n.voltages_v, atol=1e-6)
 
 
-def test_two_scenarios_keep_one_window_each(problem_116, coarse_runs):
-    """Two rigs (the nominal one and one with 1 % less synchronous velocity): the common window
-    is no longer than either rig's own optimum, and each rig's valve closes in its own phase."""
-    slow = problem_116.replace(**{"motor.sync_velocity_m_per_s_v": 0.99 * problem_116.motor.sync_velocity_m_per_s_v})
+def test_each_valve_closes_on_its_own_unless_they_close_together(problem_116, coarse_runs):
+    """A rig whose valve reseats 10 Pa later closes in its own phase (one closing row each);
+    a rig with a 1 % slower synchronous velocity closes within 2 ms of the nominal one (while
+    the valve is open the piston hardly moves): one closing row, the other valve follows it."""
     s = CollocationSettings()
-    runs = [coarse_runs, RigRuns(slow, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
-    g = stacked_guess(runs, ConstantVoltage(U_START_V))
-    assert g is not None
-    multi = MultiScenarioOCP([problem_116, slow], s, g.order, plants=[r.plant for r in runs])
+    sched = ConstantVoltage(U_START_V)
+
+    def build(rig):
+        runs = [coarse_runs, RigRuns(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
+        g = stacked_guess(runs, sched)
+        assert g is not None
+        return g, MultiScenarioOCP([problem_116, rig], s, g.order, plants=[r.plant for r in runs])
+
+    late = problem_116.replace(**{"check_valve.close_dp_pa": 70.0})
+    g, multi = build(late)
+    assert g.order == ((1,), (0,))        # the valve with the higher reseat pressure closes first
     assert [ph.name for ph in multi.ocp.phases] == ["release", "release 1", "accelerate", "measure"]
-    # one closing row per scenario, and each scenario's window rows
     names = [b.name for b in multi.ocp.boundary]
     assert sum(n.startswith("valve closes") for n in names) == 2
-    assert any(n.endswith("[scenario 1]") and n.startswith("leak budget") for n in names)
+    assert any(n.startswith("leak budget") and n.endswith("[scenario 1]") for n in names)
+
+    slow = problem_116.replace(**{"motor.sync_velocity_m_per_s_v": 0.99 * problem_116.motor.sync_velocity_m_per_s_v})
+    g, multi = build(slow)
+    assert len(g.order) == 1 and sorted(g.order[0]) == [0, 1]
+    assert [ph.name for ph in multi.ocp.phases] == ["release", "accelerate", "measure"]
+    assert sum(b.name.startswith("valve closes") for b in multi.ocp.boundary) == 1
 
 
 def test_scenario_set_shape(problem_116):
