@@ -39,8 +39,10 @@ Progress = Callable[[str, dict], None]
 #: result is level 1; the nominal optimum is level 0).
 FRONTIER_LEVELS = (0.25, 0.5, 1.5)
 #: Levels the robust problem is solved at on the way to the full spread, each warm-started from
-#: the one before.
-CONTINUATION = (0.5, 1.0)
+#: the one before. Only the full spread: measured on prototype-116 with 8 rigs, a cold start at
+#: 1 u converged in ~130 iterations, while a cold start at 0.5 u had not after 140 (a warm
+#: start does not pay for an extra level). The frontier's levels are warm-started in a chain.
+CONTINUATION = (1.0,)
 
 #: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
 TUNING_SPREAD_FACTOR = 2.0
@@ -172,9 +174,10 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
     The scenario directions are screened once at the full spread; the robust problem is then
-    solved for the rigs moved :data:`CONTINUATION` times as far, each level warm-started from
-    the previous one (a cold start at the full spread can lose its way: from a constant voltage
-    IPOPT shrinks the common window to nothing), and on to the ``frontier_levels`` above 1.
+    solved for the rigs moved :data:`CONTINUATION` and ``frontier_levels`` times as far, in
+    ascending order, each level warm-started from the previous one (a level below 1 that
+    fails is skipped; the full spread is retried from the starting guesses; a level above 1
+    that fails ends the chain and is reported as a point of the frontier).
     Every level in ``frontier_levels`` gets its own Monte Carlo (by position and by time).
     """
     t0 = time.perf_counter()
@@ -195,10 +198,12 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
             r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
                                options=options, warm=warm)
         except InfeasibleError as exc:
-            if warm is None:
+            if warm is None or level > 1.0:
                 if level == 1.0:
                     raise
                 failed[level] = str(exc)
+                if level > 1.0:
+                    break
                 continue
             try:          # the warm start may be what fails: once more from the guesses
                 r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
