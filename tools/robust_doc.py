@@ -1,7 +1,7 @@
 """Regenerate the measured section and the figures of docs/robust.md.
 
-Runs ``fcopt optimize --robust`` on prototype-116 (8 scenarios, 200 draws, seed 0; about half
-an hour on 2 shared cores) into a result folder, or reads one that exists, and writes the
+Runs ``fcopt optimize --robust`` on prototype-116 (8 scenarios at 1 u, 200 draws, seed 0, the
+frontier at 2 u; about half an hour on 2 shared cores) into a result folder, or reads one that exists, and writes the
 tables between the markers ``<!-- measured:begin -->`` and ``<!-- measured:end -->`` and the
 figures docs/figures/robust-*.png. Run from the repository root:
 
@@ -25,7 +25,7 @@ DOC = ROOT / "docs" / "robust.md"
 FIGURES = ROOT / "docs" / "figures"
 BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
 COMMAND = ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--robust", "--scenarios", "8", "--draws", "200",
-           "--seed", "0", "--workers", "2", "--quiet"]
+           "--seed", "0", "--spread", "1", "--frontier", "2", "--workers", "2", "--quiet"]
 PLOTS = {"montecarlo_ecdf.png": "robust-ecdf.png", "frontier.png": "robust-frontier.png",
          "robust_profile.png": "robust-profile.png"}
 
@@ -62,7 +62,7 @@ def section(folder: Path) -> str:
               "simulated on each, problem grid):", "", "| scenario | why | T by time | T by position |",
               "| --- | --- | --- | --- |"]
     for sc, c in zip(r["scenarios"]["scenarios"], r["checks"], strict=True):
-        lines.append(f"| {sc['name']} | {sc['reason']} | {c['measuring_time_by_time_s']:.3f} s | "
+        lines.append(f"| {sc['name']} | {sc['reason'].replace('|', chr(92) + '|')} | {c['measuring_time_by_time_s']:.3f} s | "
                      f"{c['measuring_time_by_position_s']:.3f} s |")
     lines += ["", f"Robust solve (level 1): {sv['wall_time_s']:.0f} s, {sv['iterations']} IPOPT iterations, "
               f"{sv['n_variables']} variables, {sv['refinements']} refinements, start: {sv['guess']}; common window "
@@ -70,9 +70,13 @@ def section(folder: Path) -> str:
               "", "Frontier (level: multiple of the scenario spread; 0 = the nominal optimum):", "",
               "| level | spread | nominal T (by position) | p5 by position | p5 by time | verified |",
               "| --- | --- | --- | --- | --- | --- |"]
+    def sec(v):
+        return "–" if v is None else f"{v:.3f} s"
+
     for p in s["frontier"]:
-        lines.append(f"| {p['level']:g} | {p['spread']:g} u | {p['nominal_measuring_time_s']:.3f} s | "
-                     f"{p['p5_position_s']:.3f} s | {p['p5_time_s']:.3f} s | {str(p['verified']).lower()} |")
+        note = f" ({p['message'][:160]})" if p["message"] and p["nominal_measuring_time_s"] is None else ""
+        lines.append(f"| {p['level']:g} | {p['spread']:g} u | {sec(p['nominal_measuring_time_s'])} | "
+                     f"{sec(p['p5_position_s'])} | {sec(p['p5_time_s'])} | {str(p['verified']).lower()}{note} |")
     g = s["feedback"]["gains"]
     lines += ["", f"dp loop: kp {g['kp_v_per_pa']:g} V/Pa, ki {g['ki_v_per_pa_s']:g} V/(Pa s), from s = "
               f"{s['feedback']['start_position_m']:.3f} m (tuned on the scenarios at twice the spread), sensor noise "
