@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.problem import load_problem
 from fcopt.simulate import ConstantVoltage
 
@@ -20,7 +20,7 @@ P116 = ROOT / "problems" / "prototype-116.toml"
 def runs_90():
     """The rig at 90 m3/h on the optimiser's grid (the one optimize searches on)."""
     prob = load_problem(P116, overrides=["flow.flow_m3_per_h=90"])
-    return RigRuns(prob, cells_per_volume=2, cells_pipe=2)
+    return RigSimulations(prob, cells_per_volume=2, cells_pipe=2)
 
 
 @pytest.fixture(scope="module")

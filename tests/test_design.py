@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from fcopt.cli import app
 from fcopt.design.baselines import best_constant_voltage, kinematic_bound
 from fcopt.design.optimize import optimize_problem
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.shapes import PeakReturnRamp
 from fcopt.design.verification import position_profile
 from fcopt.errors import OptionError
@@ -24,7 +24,7 @@ P116 = str(ROOT / "problems" / "prototype-116.toml")
 
 @pytest.fixture(scope="module")
 def runs_116(problem_116):
-    return RigRuns(problem_116)
+    return RigSimulations(problem_116)
 
 
 @pytest.mark.parametrize("shape", [(3.821, 0.452, 0.535, 1.795, 0.0402), (2.8, 0.4, 0.9, 1.95, 0.04),

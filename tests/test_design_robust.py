@@ -8,7 +8,7 @@ import pytest
 from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, _guess_from
 from fcopt.design.robust import (MultiScenarioOCP, Scenario, ScenarioSet, choose_scenarios, scaled_scenarios,
                                  stacked_guess)
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.errors import OptionError
 from fcopt.plant import steady_initial_state
 from fcopt.simulate import ConstantVoltage, SimulationOptions
@@ -21,7 +21,7 @@ U_START_V = 1.936
 @pytest.fixture(scope="module")
 def coarse_runs(problem_116):
     s = CollocationSettings()
-    return RigRuns(problem_116, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe,
+    return RigSimulations(problem_116, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe,
                    options=SimulationOptions.from_problem(problem_116))
 
 
@@ -56,7 +56,7 @@ def test_each_valve_closes_on_its_own_unless_they_close_together(problem_116, co
     sched = ConstantVoltage(U_START_V)
 
     def build(rig):
-        runs = [coarse_runs, RigRuns(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
+        runs = [coarse_runs, RigSimulations(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
         g = stacked_guess(runs, sched)
         assert g is not None
         return g, MultiScenarioOCP([problem_116, rig], s, g.order, plants=[r.plant for r in runs])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.simulate import ConstantVoltage
 from fcopt.simulate.feedback import FeedbackGains, noise_seed, simulate_feedback
 
@@ -19,7 +19,7 @@ def test_without_gains_it_is_the_open_loop(problem_116):
     """kp = ki = 0: the plant sees the feedforward voltage. The measuring time agrees to 2e-3 s:
     the window's ends fall on output samples (2 ms apart); the extra states and the noise input
     change the integrator's steps only, far below a sample."""
-    open_loop = RigRuns(problem_116, **GRID).run(U)
+    open_loop = RigSimulations(problem_116, **GRID).run(U)
     closed = simulate_feedback(problem_116, U, FeedbackGains(0.0, 0.0), start_position_m=0.3, **GRID)
     assert closed.measuring_time_s == pytest.approx(open_loop.measuring_time_s, abs=2e-3)
     np.testing.assert_allclose(closed.trajectory["u_v"], U.voltage_v, atol=1e-12)
@@ -40,7 +40,7 @@ def test_the_loop_corrects_and_stays_within_its_clamp(problem_116):
     """At constant voltage the window ends as the cable drag grows (dp creeps up); the loop
     holds dp near 0, so the window runs on by more than a second. The correction never
     exceeds [feedback] max_correction_v and is 0 before the start position."""
-    open_loop = RigRuns(problem_116, **GRID).run(U)
+    open_loop = RigSimulations(problem_116, **GRID).run(U)
     closed = simulate_feedback(problem_116, U, GAINS, start_position_m=0.3, **GRID)
     assert closed.measuring_time_s > open_loop.measuring_time_s + 1.0
     tr = closed.trajectory

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fcopt.cli import app
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.problem import load_problem
 from fcopt.simulate import ConstantVoltage
 from fcopt.simulate.feedback import FeedbackGains, simulate_feedback
@@ -60,7 +60,7 @@ def test_engine_runs_every_schedule_on_every_draw(small, tmp_path):
         mc = monte_carlo(small, engine, tasks, draws)
     for k, case in enumerate(draws.cases):
         rig = case.resolve(small)
-        assert mc.get("constant").measuring_time_s[k] == RigRuns(rig).run(u).measuring_time_s
+        assert mc.get("constant").measuring_time_s[k] == RigSimulations(rig).run(u).measuring_time_s
         assert mc.get("loop").measuring_time_s[k] == simulate_feedback(rig, u, gains, start_position_m=0.3,
                                                                          seed=0).measuring_time_s
     d = mc.get("constant")

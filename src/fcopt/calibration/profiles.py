@@ -115,12 +115,12 @@ class ProfileSource:
                 self._best = self._optimum.best_constant.voltage_v
             else:
                 from fcopt.design.baselines import best_constant_voltage
-                from fcopt.design.runs import RigRuns
+                from fcopt.design.runs import RigSimulations
 
                 self.say("searching the best constant voltage")
                 # the coarse grid of the optimiser's search (its measuring time agrees with the
                 # problem grid's to ~1e-4)
-                self._best = best_constant_voltage(RigRuns(self.problem, cells_per_volume=2, cells_pipe=2)).voltage_v
+                self._best = best_constant_voltage(RigSimulations(self.problem, cells_per_volume=2, cells_pipe=2)).voltage_v
         return self._best
 
     def resolve(self, name: str) -> Profile:

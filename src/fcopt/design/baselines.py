@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.errors import InfeasibleError
 from fcopt.simulate import ConstantVoltage
 
@@ -65,7 +65,7 @@ SCAN_MAX_VALVE_SWITCHES = 12
 SCAN_OUTPUT_STEP_S = 0.01
 
 
-def best_constant_voltage(runs: RigRuns, *, lower_v: float | None = None, upper_v: float | None = None,
+def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None, upper_v: float | None = None,
                           coarse_step_v: float = 0.1, fine_step_v: float = 0.02,
                           refine_tol_v: float = 2e-3) -> BestConstantVoltage:
     """Maximise the measuring time over constant voltages in ``[lower_v, upper_v]``.
@@ -171,7 +171,7 @@ class KinematicBound:
     leak_fraction: float
 
 
-def kinematic_bound(runs: RigRuns) -> KinematicBound:
+def kinematic_bound(runs: RigSimulations) -> KinematicBound:
     """Kinematic upper bound on the measuring time (see :class:`KinematicBound`)."""
     prob = runs.problem
     res = runs.run(ConstantVoltage(usable_voltage_range(prob)[1]))

@@ -45,7 +45,7 @@ import numpy as np
 
 from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.shapes import PeakReturnRamp
 from fcopt.errors import InfeasibleError, OptionError
 from fcopt.plant import OUTPUT_NAMES, PlantConfig, build_plant, steady_initial_state
@@ -609,7 +609,7 @@ class MeasuringTimeOCP:
         return float(np.max(np.abs(dp)))
 
 
-def augmented_guess(runs: RigRuns, result, durations) -> ocp.Guess:
+def augmented_guess(runs: RigSimulations, result, durations) -> ocp.Guess:
     """A collocation guess from a simulation: its states, the two integrals, its voltage."""
     tr = result.trajectory
     ts, xs, us = tr.t_s, tr.x, tr["u_v"]
@@ -630,7 +630,7 @@ def augmented_guess(runs: RigRuns, result, durations) -> ocp.Guess:
     return ocp.Guess(trajectory=trajectory, durations=list(durations), parameters=params or None)
 
 
-def _guess_from(runs: RigRuns, schedule) -> tuple[Any, float] | None:
+def _guess_from(runs: RigSimulations, schedule) -> tuple[Any, float] | None:
     """A collocation guess from a simulated schedule whose valid window follows the valve's closing."""
     res = runs.run(schedule)
     tr = res.trajectory
@@ -656,7 +656,7 @@ _CANDIDATE_PEAK_S = (0.45, 0.55)
 _CANDIDATE_RAMP_V_PER_S = 0.04
 
 
-def candidate_guesses(runs: RigRuns, u_best_v: float):
+def candidate_guesses(runs: RigSimulations, u_best_v: float):
     """Schedules to start from: the best constant voltage and peak-return-ramp shapes near it."""
     lo, hi = usable_voltage_range(runs.problem)
     slew = runs.problem.inverter.slew_rate_v_per_s
@@ -685,7 +685,7 @@ class CollocationSession:
     """
 
     def __init__(self, problem: Problem, *, best_voltage_v: float | None = None,
-                 progress: Callable[[str, dict], None] | None = None, coarse_runs: RigRuns | None = None,
+                 progress: Callable[[str, dict], None] | None = None, coarse_runs: RigSimulations | None = None,
                  **options):
         self.settings = check_options(options)
         self._coarse_runs = coarse_runs
@@ -732,7 +732,7 @@ class CollocationSession:
                 settings.cells_per_volume, settings.cells_pipe):
             self.opt_runs = cr
         else:
-            self.opt_runs = RigRuns(prob, cells_per_volume=settings.cells_per_volume,
+            self.opt_runs = RigSimulations(prob, cells_per_volume=settings.cells_per_volume,
                                     cells_pipe=settings.cells_pipe, options=SimulationOptions.from_problem(prob))
         best_u = (self.best_voltage_v if self.best_voltage_v is not None
                   else best_constant_voltage(self.opt_runs).voltage_v)

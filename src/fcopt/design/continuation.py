@@ -27,7 +27,7 @@ from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_co
                                     usable_voltage_range)
 from fcopt.design.collocation import (CollocationSession, CollocationSettings, MeasuringTimeOCP, _guess_from,
                                       candidate_guesses)
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
 from fcopt.problem import Problem, with_values
@@ -127,7 +127,7 @@ class PointResult:
     solver: dict
 
 
-def _too_slow(problem: Problem, fine: RigRuns, bound: KinematicBound) -> str:
+def _too_slow(problem: Problem, fine: RigSimulations, bound: KinematicBound) -> str:
     """The diagnosis if the piston cannot follow the gas at all, else "".
 
     At the highest voltage of the motor law (the most thrust at every velocity) the piston
@@ -171,11 +171,11 @@ class FlowChain:
         self.mt = MeasuringTimeOCP(reference, self.settings)
         # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
         # are simulated with it, not with a plant built for the point
-        self.runs = RigRuns(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
+        self.runs = RigSimulations(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
         self.build_time_s = time.perf_counter() - t0
 
     # ---- pieces -----------------------------------------------------------------------------
-    def best_constant(self, problem: Problem, warm: WarmStart | None) -> tuple[BestConstantVoltage, RigRuns]:
+    def best_constant(self, problem: Problem, warm: WarmStart | None) -> tuple[BestConstantVoltage, RigSimulations]:
         """Best constant voltage on the optimisation grid, reported on the problem grid.
 
         With a neighbour the search covers its best voltage scaled by the flow ratio
@@ -197,7 +197,7 @@ class FlowChain:
                     best = None
         if best is None:
             best = best_constant_voltage(self.runs)
-        fine = RigRuns(problem)
+        fine = RigSimulations(problem)
         return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
 
     def _cold_guess(self, best_u: float):
@@ -305,7 +305,7 @@ class FlowChain:
                            iterations=iterations, solve_time_s=solve_time, wall_time_s=time.perf_counter() - t0,
                            warm=warm_next, solver=solver)
 
-    def _session(self, problem: Problem, best: BestConstantVoltage, fine: RigRuns):
+    def _session(self, problem: Problem, best: BestConstantVoltage, fine: RigSimulations):
         session = CollocationSession(problem, best_voltage_v=best.voltage_v, **self.settings.to_dict())
         colloc = session.first()
         report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine,

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 
 from fcopt.design.baselines import BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.shooting import SHOOTING_BUDGET, ShootingResult, shooting_search
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import OptionError
@@ -33,7 +33,7 @@ Progress = Callable[[str, dict], None]
 
 
 @dataclass(frozen=True)
-class OptimizeResult:
+class DesignResult:
     """A verified (or failed) optimum with everything it is compared against.
 
     Attributes
@@ -151,7 +151,7 @@ class OptimizeResult:
 
 
 def optimize_problem(problem: Problem, *, method: str = "collocation", progress: Progress | None = None,
-                     options: dict | None = None) -> OptimizeResult:
+                     options: dict | None = None) -> DesignResult:
     """Find, verify and report the profile that maximises the measuring time.
 
     Parameters
@@ -178,14 +178,14 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
         settings = check_options(options)
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
-    runs = RigRuns(problem)
+    runs = RigSimulations(problem)
     say("baseline", {})
     baseline = runs.run(ConstantVoltage(problem.baseline.voltage_v))
     say("best-constant", {})
     # search on the coarse grid of the collocation model (the measuring time agrees with the
     # problem's grid to ~1e-3, docs/verification.md), then report the best voltage simulated
     # on the problem's grid
-    coarse = RigRuns(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
+    coarse = RigSimulations(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
     best_coarse = best_constant_voltage(coarse)
     best = replace(best_coarse, measuring_time_s=runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)))
     bound = kinematic_bound(runs)
@@ -226,7 +226,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
         say("calibrate", {})
         calibration = calibrate_profile(problem, prof_pos, f"optimum for u(f) by position, verified "
                                                            f"{report.measuring_time_s:.3f} s")
-    return OptimizeResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
+    return DesignResult(problem=problem, method=method, measuring_time_s=report.measuring_time_s,
                           verified=report.verified, verification=report, profile_time=profile_time,
                           profile_position=prof_pos, simulation=sim, baseline=baseline, best_constant=best,
                           bound=bound, solver=solver, shooting=shooting, wall_time_s=time.perf_counter() - t0,

@@ -39,7 +39,7 @@ from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage
 from fcopt.design.collocation import (IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, augmented_guess,
                                       candidate_guesses, check_options)
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError, OptionError, SolverError
 from fcopt.plant import steady_initial_state
@@ -150,19 +150,19 @@ def _overrides(problem: Problem, inputs: UncertainInputs, z: np.ndarray) -> dict
                                           strict=True) if zz != 0.0}
 
 
-def _coarse_runs(problem: Problem, settings: CollocationSettings) -> RigRuns:
-    return RigRuns(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
+def _coarse_runs(problem: Problem, settings: CollocationSettings) -> RigSimulations:
+    return RigSimulations(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
                    options=SimulationOptions.from_problem(problem))
 
 
-def _measuring_time(runs: RigRuns, schedule) -> float:
+def _measuring_time(runs: RigSimulations, schedule) -> float:
     try:
         return runs.run(schedule).measuring_time_s
     except SolverError:
         return 0.0
 
 
-def _screen(runs: RigRuns, schedule, window: tuple[float, float]) -> tuple[float, float]:
+def _screen(runs: RigSimulations, schedule, window: tuple[float, float]) -> tuple[float, float]:
     """(measuring time, largest |dp| over the time interval ``window``) of ``schedule``.
 
     The measuring time of a profile optimised to the band's edge drops to ~0 for most keys
@@ -524,7 +524,7 @@ class StackedGuess:
     schedule: Any
 
 
-def stacked_guess(runs: Sequence[RigRuns], schedule, *, relaxed: bool = False) -> StackedGuess | None:
+def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = False) -> StackedGuess | None:
     """Simulate ``schedule`` on each scenario's coarse rig; None unless every scenario has a
     valid window that opens after its valve closed and the windows overlap.
 
@@ -657,7 +657,7 @@ class RobustResult:
                 "solver": self.solver, "wall_time_s": self.wall_time_s}
 
 
-def _candidates(runs: Sequence[RigRuns], nominal_runs: RigRuns, extra: Sequence = ()):
+def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, extra: Sequence = ()):
     best_u = best_constant_voltage(nominal_runs).voltage_v
     for sched in list(extra) + list(candidate_guesses(nominal_runs, best_u)):
         yield sched
@@ -793,7 +793,7 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
     report, sim, prof_pos = verify_profile(problem, profile, between_nodes_dp_pa=between, tolerance=tolerance)
     checks = []
     for label, pk in zip(labels, problems, strict=True):
-        r = RigRuns(pk)
+        r = RigSimulations(pk)
         try:
             a = r.run(profile)
             b = r.run(prof_pos).measuring_time_s

@@ -12,7 +12,7 @@ from fcopt.simulate import SimulationOptions, SimulationResult, Simulator, simul
 from fcopt.simulate.cache import SimulatorCache
 
 
-class RigRuns:
+class RigSimulations:
     """Simulate many schedules on one rig without rebuilding anything.
 
     Parameters
@@ -66,4 +66,4 @@ class RigRuns:
             return 0.0
 
 
-__all__ = ["RigRuns"]
+__all__ = ["RigSimulations"]

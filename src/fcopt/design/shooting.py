@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import minimize
 
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.design.shapes import PARAMETERS, PeakReturnRamp
 
 
@@ -43,7 +43,7 @@ class ShootingResult:
     history: tuple[float, ...]
 
 
-def paper_shape(runs: RigRuns, u_base_v: float | None = None) -> PeakReturnRamp:
+def paper_shape(runs: RigSimulations, u_base_v: float | None = None) -> PeakReturnRamp:
     """The paper's hand-tuned shape (Fig. 12) around a base voltage (default: the baseline)."""
     prob = runs.problem
     u0 = prob.baseline.voltage_v if u_base_v is None else u_base_v
@@ -52,7 +52,7 @@ def paper_shape(runs: RigRuns, u_base_v: float | None = None) -> PeakReturnRamp:
                           u_return_v=u0, ramp_v_per_s=0.04, slew_rate_v_per_s=inv.slew_rate_v_per_s)
 
 
-def _bounds(runs: RigRuns) -> list[tuple[float, float]]:
+def _bounds(runs: RigSimulations) -> list[tuple[float, float]]:
     inv = runs.problem.inverter
     return [(inv.min_voltage_v, inv.max_voltage_v), (0.0, 2.0), (0.0, 3.0),
             (inv.min_voltage_v, inv.max_voltage_v), (-0.3, 0.3)]
@@ -62,7 +62,7 @@ def _bounds(runs: RigRuns) -> list[tuple[float, float]]:
 SHOOTING_BUDGET = 250
 
 
-def shooting_search(runs: RigRuns, *, start: PeakReturnRamp | None = None, max_simulations: int = SHOOTING_BUDGET,
+def shooting_search(runs: RigSimulations, *, start: PeakReturnRamp | None = None, max_simulations: int = SHOOTING_BUDGET,
                     restarts: int = 2, progress: Callable[[int, float], None] | None = None) -> ShootingResult:
     """Maximise the simulated measuring time over the peak-return-ramp shape.
 

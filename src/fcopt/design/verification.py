@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fcopt.design.runs import RigRuns
+from fcopt.design.runs import RigSimulations
 from fcopt.problem import Problem
 from fcopt.simulate import SimulationOptions, SimulationResult, VoltageProfile
 from fcopt.simulate.series import SeriesDifference, series_difference
@@ -92,7 +92,7 @@ def position_profile(result: SimulationResult, max_knots: int = 400) -> VoltageP
     return VoltageProfile(by="position", knots=tuple(float(v) for v in s_k), voltages_v=tuple(float(v) for v in u_k))
 
 
-def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigRuns | None = None,
+def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigSimulations | None = None,
                    predicted_measuring_time_s: float = float("nan"),
                    between_nodes_dp_pa: float = float("nan"), fine_cells: int | None = None,
                    fine_rtol: float = 1e-8, tolerance: float = 0.01) -> tuple[VerificationReport, SimulationResult,
@@ -106,7 +106,7 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
     Returns the report, the simulation on the problem grid (the reported trajectory) and the
     profile by position derived from it.
     """
-    runs = runs or RigRuns(problem)
+    runs = runs or RigSimulations(problem)
     nominal = runs.run(profile_time)
     records = [_record("problem grid, profile by time", nominal, problem.grid.cells_per_volume,
                        runs.options.rtol, "time")]
@@ -116,7 +116,7 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigR
                            runs.options.rtol, "position"))
     cells = fine_cells or 2 * problem.grid.cells_per_volume
     fine_opts = replace(SimulationOptions.from_problem(problem), rtol=fine_rtol, atol=min(runs.options.atol, 1e-5))
-    fine = RigRuns(problem, cells_per_volume=cells, options=fine_opts).run(profile_time)
+    fine = RigSimulations(problem, cells_per_volume=cells, options=fine_opts).run(profile_time)
     records.append(_record(f"{cells} cells, rtol {fine_rtol:g}, profile by time", fine, cells, fine_rtol, "time"))
     w = nominal.window
     grid_dp = (series_difference(nominal.trajectory, fine.trajectory, "dp_pa", t_from_s=w.start_s, t_to_s=w.end_s)

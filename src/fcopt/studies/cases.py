@@ -22,7 +22,8 @@ from fcopt.problem import Problem, with_values
 KEY_FORMAT = 1
 
 #: Parts of the package that only present results; changing them does not change a case.
-_PRESENTATION = ("commands", "cli.py", "plots.py", "plots_fit.py", "plots_studies.py", "plots_envelope.py")
+_PRESENTATION = ("commands", "cli.py", "plots.py", "plots_fit.py", "plots_studies.py", "plots_envelope.py",
+                 "plots_robust.py", "plots_calibration.py", "plots_verification.py")
 
 
 @functools.lru_cache(maxsize=1)

@@ -202,9 +202,9 @@ class OptimumSensitivity:
     keys : one :class:`OptimumKeySensitivity` per NLP-parameter key, largest |elasticity| first.
     excluded : the other parameter keys and why they are not NLP parameters.
     nlp_gradient : dT*/dp and dJ*/dp by NLP parameter name (the initial state included).
-    optimum : the optimisation's summary (``OptimizeResult.summary()``).
+    optimum : the optimisation's summary (``DesignResult.summary()``).
     settings : steps, tolerances, IPOPT options; ``timing`` in s.
-    optimize_result : the :class:`~fcopt.design.optimize.OptimizeResult` itself.
+    optimize_result : the :class:`~fcopt.design.optimize.DesignResult` itself.
     """
 
     problem: Problem
@@ -425,7 +425,7 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None,
         the keys to check.
     options : collocation options (as ``fcopt optimize``).
     progress : callback(stage, info), as :func:`optimize_problem`'s.
-    optimum : an :class:`~fcopt.design.optimize.OptimizeResult` by collocation to reuse.
+    optimum : an :class:`~fcopt.design.optimize.DesignResult` by collocation to reuse.
     """
     from fcopt.design.collocation import MeasuringTimeOCP
     from fcopt.design.optimize import optimize_problem

@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 
 
 from fcopt.design.feedback import GainTuning, tune_gains
-from fcopt.design.optimize import OptimizeResult, optimize_problem
+from fcopt.design.optimize import DesignResult, optimize_problem
 from fcopt.design.robust import RobustResult, choose_scenarios, robust_optimum, scaled_scenarios, scaled_set
 from fcopt.errors import InfeasibleError
 from fcopt.design.collocation import check_options
@@ -73,7 +73,7 @@ class Targets:
         return dataclasses.asdict(self) | {"met": self.met}
 
 
-def targets(problem: Problem, nominal: OptimizeResult, robust: RobustResult, mc: MonteCarloResult) -> tuple[Targets, ...]:
+def targets(problem: Problem, nominal: DesignResult, robust: RobustResult, mc: MonteCarloResult) -> tuple[Targets, ...]:
     """The acceptance figures by position (what decides) and by time."""
     best_p5 = mc.get("best_constant").p5
     out = []
@@ -104,7 +104,7 @@ class RobustReport:
     """Everything ``fcopt optimize --robust`` reports."""
 
     problem: Problem
-    nominal: OptimizeResult
+    nominal: DesignResult
     robust: RobustResult
     tuning: GainTuning
     montecarlo: MonteCarloResult
@@ -170,7 +170,7 @@ class RobustReport:
 def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8, n_draws: int = 200, seed: int = 0,
                   spread: float | None = None, options: dict | None = None, progress: Progress | None = None,
                   frontier_levels: Sequence[float] | None = FRONTIER_LEVELS, command: str = "",
-                  nominal: OptimizeResult | None = None) -> RobustReport:
+                  nominal: DesignResult | None = None) -> RobustReport:
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
     The scenario directions are screened once at the full spread; the robust problem is then

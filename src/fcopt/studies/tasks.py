@@ -271,7 +271,7 @@ def _qualname(function: Callable) -> str:
 
 
 def optimize_figures(result) -> dict[str, Figure]:
-    """The scalar figures of an :class:`fcopt.design.optimize.OptimizeResult`."""
+    """The scalar figures of an :class:`fcopt.design.optimize.DesignResult`."""
     s = result.summary()
     figures: dict[str, Figure] = {k: s.get(k) for k in (
         "measuring_time_s", "verified", "baseline_measuring_time_s", "best_constant_voltage_v",
@@ -288,7 +288,7 @@ def optimize_figures(result) -> dict[str, Figure]:
 @dataclass(frozen=True)
 class OptimizeTask:
     """Optimise each case: :func:`fcopt.design.optimize.optimize_problem` or a function with
-    its signature ``function(problem, *, method, progress, options) -> OptimizeResult``.
+    its signature ``function(problem, *, method, progress, options) -> DesignResult``.
 
     A result that fails its verification is stored with status "unverified" and its figures.
     The stored series are the optimum's trajectory and its profile by position.
