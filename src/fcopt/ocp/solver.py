@@ -175,15 +175,16 @@ class InterruptGuard:
     a failed solve like any other. Inside the guard, SIGINT goes to the previous handler as
     before (so IPOPT still stops at once), and the guard notes when that handler raised
     KeyboardInterrupt, so that the caller can raise it again after the solve
-    (``interrupted``). A SIGINT that lands while the iteration callback's own Python code
-    runs is only recorded (:func:`fcopt.interrupt.request`): an exception escaping the callback
-    would make CasADi print a warning; the callback returns "stop" instead, at once or at the
-    next iteration. Outside the main thread signals cannot be handled; the guard does nothing
-    there.
+    (``interrupted``). With ``record_only`` (a solve with the live iteration callback) the
+    KeyboardInterrupt is never let loose inside IPOPT: it is recorded
+    (:func:`fcopt.interrupt.request`) and the callback answers the next iteration with "stop";
+    an exception raised anywhere in CasADi's callback path would make it print a warning on
+    stderr. Outside the main thread signals cannot be handled; the guard does nothing there.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, record_only: bool = False) -> None:
         self.interrupted = False
+        self.record_only = record_only
         self._previous: Any = None
         self._installed = False
         self._recorded = False
@@ -196,10 +197,6 @@ class InterruptGuard:
         return self
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if _inside_callback(frame):
-            self.interrupted = self._recorded = True
-            interrupt.request()
-            return
         try:
             if callable(self._previous):
                 self._previous(signum, frame)
@@ -207,6 +204,10 @@ class InterruptGuard:
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
             self.interrupted = True
+            if self.record_only:
+                self._recorded = True
+                interrupt.request()
+                return
             raise
 
     def __exit__(self, *exc: object) -> None:
@@ -214,16 +215,6 @@ class InterruptGuard:
             signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
         if self._recorded:
             interrupt.clear()       # handled by the solve's KeyboardInterrupt: a later solve starts afresh
-
-
-def _inside_callback(frame: FrameType | None) -> bool:
-    """True if ``frame`` or a caller of it runs :meth:`IterationCallback.eval`."""
-    code = IterationCallback.eval.__code__
-    while frame is not None:
-        if frame.f_code is code:
-            return True
-        frame = frame.f_back
-    return False
 
 
 @dataclass(frozen=True)

@@ -620,7 +620,7 @@ class Transcription:
         if self._callback is not None:
             self._callback.arm(callback, self.ocp.objective_scale)
         t = perf_counter()
-        with InterruptGuard() as guard:
+        with InterruptGuard(record_only=self._callback is not None) as guard:
             try:
                 res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx,
                                    lbg=self.constraints.lower, ubg=self.constraints.upper)
