@@ -48,16 +48,17 @@ def _chain_ocp():
 def _prototype(path: Path):
     """The design's OCP and the (x0, guess) its first solve starts from."""
     from fcopt.design import collocation as colloc
+    from fcopt.design.session import CollocationSession
     from fcopt.problem import load_problem
 
     problem = load_problem(path)
-    settings = dict(colloc.DEFAULTS)
+    settings = colloc.CollocationSettings()
     t0 = time.perf_counter()
     mt = colloc.MeasuringTimeOCP(problem, settings)  # builds with the design's own settings
     print(f"prototype: MeasuringTimeOCP with the design settings: {time.perf_counter() - t0:.2f} s "
           f"(NLP build {mt.build_time_s:.2f} s)")
 
-    class Capture(colloc.CollocationSession):
+    class Capture(CollocationSession):
         def _build(self, settings, meshes=None, relaxed_duration_s=None):
             return mt
 
@@ -71,7 +72,7 @@ def _prototype(path: Path):
     except _Captured:
         pass
     x0, guess = session.captured
-    build = dict(linear_solver=settings["linear_solver"], ipopt_options=colloc.IPOPT_OPTIONS)
+    build = dict(linear_solver=settings.linear_solver, ipopt_options=colloc.IPOPT_OPTIONS)
     return mt.ocp, build, dict(x0=x0, guess=guess)
 
 

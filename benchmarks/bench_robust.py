@@ -20,7 +20,7 @@ import argparse
 import time
 from pathlib import Path
 
-from fcopt.design.collocation import CollocationSession
+from fcopt.design.session import CollocationSession
 from fcopt.design.robust import choose_scenarios, robust_optimum
 from fcopt.problem import load_problem
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, _guess_from
+from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP
+from fcopt.design.session import guess_from_schedule
 from fcopt.design.robust import (MultiScenarioOCP, Scenario, ScenarioSet, choose_scenarios, scaled_scenarios,
                                  stacked_guess)
 from fcopt.design.runs import RigSimulations
@@ -32,7 +33,7 @@ def test_one_scenario_is_the_nominal_problem(problem_116, coarse_runs):
     settings = CollocationSettings()
     sched = ConstantVoltage(U_START_V)
     nominal = MeasuringTimeOCP(problem_116, settings, plant=coarse_runs.plant)
-    guess, _ = _guess_from(coarse_runs, sched)
+    guess, _ = guess_from_schedule(coarse_runs, sched)
     x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=problem_116.cylinder.start_position_m).x
     sol_n = nominal.solve(x0, guess)
     g = stacked_guess([coarse_runs], sched)

@@ -124,7 +124,7 @@ SMALL_MESH = {"intervals_release": 10, "intervals_accelerate": 5, "intervals_mea
 
 @pytest.mark.slow
 def test_uncertainty_optimum_lowers_the_models_u_f_on_a_small_problem():
-    from fcopt.design.collocation import CollocationSession
+    from fcopt.design.session import CollocationSession
 
     prob = _problem()
     session = CollocationSession(prob, objective="uncertainty", **SMALL_MESH)

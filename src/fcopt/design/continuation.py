@@ -12,7 +12,7 @@ The chain is built at its reference flow, the lowest of the chain: its measuring
 most intervals (the window is longest there), so the mesh is fine enough at every flow of the
 chain. Every optimum is verified by simulation on the point's own problem grid; a point whose
 continued optimum fails verification is solved again cold, with the mesh refinement of
-:class:`fcopt.design.collocation.CollocationSession`.
+:class:`fcopt.design.session.CollocationSession`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ import numpy as np
 
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
                                     usable_voltage_range)
-from fcopt.design.collocation import (CollocationSession, CollocationSettings, MeasuringTimeOCP, _guess_from,
-                                      candidate_guesses)
+from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
+from fcopt.design.session import CollocationSession, candidate_guesses, guess_from_schedule
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
@@ -203,7 +203,7 @@ class FlowChain:
     def _cold_guess(self, best_u: float):
         candidates = []
         for sched in candidate_guesses(self.runs, best_u):
-            g = _guess_from(self.runs, sched)
+            g = guess_from_schedule(self.runs, sched)
             if g is not None:
                 candidates.append((g[1], g[0], sched.describe()))
         if not candidates:
@@ -243,7 +243,7 @@ class FlowChain:
         sol, start = None, "cold"
         if warm is not None:
             self.runs.retarget(problem)
-            predicted_start = _guess_from(self.runs, warm.schedule(problem))
+            predicted_start = guess_from_schedule(self.runs, warm.schedule(problem))
             if predicted_start is None:
                 start = "cold (the neighbour's scaled profile holds no window here)"
             else:

@@ -50,7 +50,7 @@ class DesignResult:
         times, NLP size, mesh, max |dp| between nodes; shooting: simulations, wall time).
     shooting : the shape search, when it ran.
     wall_time_s : the whole command.
-    session : the :class:`~fcopt.design.collocation.CollocationSession` that found the optimum
+    session : the :class:`~fcopt.design.session.CollocationSession` that found the optimum
         (collocation; its NLP and solution, for parametric studies), else None.
     objective : "time" or "uncertainty".
     calibration : for the objective "uncertainty", the calibration of the verified profile by
@@ -207,7 +207,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
                       "cells_per_volume": problem.grid.cells_per_volume, "cells_pipe": problem.grid.cells_pipe}}
         report, sim, prof_pos = verify(profile_time)
     else:
-        from fcopt.design.collocation import CollocationSession
+        from fcopt.design.session import CollocationSession
 
         session = CollocationSession(problem, best_voltage_v=best.voltage_v, progress=say, coarse_runs=coarse,
                                      **options)

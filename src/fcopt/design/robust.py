@@ -37,8 +37,8 @@ import numpy as np
 
 from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage
-from fcopt.design.collocation import (IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, augmented_guess,
-                                      candidate_guesses, check_options)
+from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, check_options
+from fcopt.design.session import augmented_guess, candidate_guesses
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError, OptionError, SolverError
