@@ -597,9 +597,7 @@ class MeasuringTimeOCP:
     def dp_between_nodes(self, sol, samples_per_interval: int = 10) -> float:
         """Largest |dp| of the collocation polynomials inside the measuring phase."""
         ph = sol.phase("measure")
-        k = np.arange(ph.n_intervals)
-        tau = (np.arange(samples_per_interval) + 0.5) / samples_per_interval
-        t = (ph.mesh_time[k][:, None] + tau[None, :] * np.diff(ph.mesh_time)[:, None]).ravel()
+        t = ph.sample_times(samples_per_interval)
         xs = ph.state(t)
         pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]
         dp = np.array(self._dp_fun.map(t.size)(xs.T, pp)).ravel()

@@ -271,9 +271,7 @@ class MultiScenarioOCP:
     def dp_between_nodes(self, sol, samples_per_interval: int = 10) -> float:
         """Largest |dp| of any scenario's collocation polynomials inside the measuring phase."""
         ph = sol.phase("measure")
-        k = np.arange(ph.n_intervals)
-        tau = (np.arange(samples_per_interval) + 0.5) / samples_per_interval
-        t = (ph.mesh_time[k][:, None] + tau[None, :] * np.diff(ph.mesh_time)[:, None]).ravel()
+        t = ph.sample_times(samples_per_interval)
         xs = ph.state(t)
         worst = 0.0
         for i, m in enumerate(self.members):
@@ -510,16 +508,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
             break
         refinements += 1
         say("robust", {"message": f"refining ({message})"})
-        errs = ocp.mesh_errors(mt.nlp, sol)
-        meshes = []
-        for ph, err in zip(mt.ocp.phases, errs, strict=True):
-            measure = np.maximum(err.defect, err.path)
-            n_split = max(1, int(0.25 * measure.size))
-            worst = set(np.argsort(measure)[-n_split:].tolist())
-            parts = []
-            for k, f in enumerate(ph.mesh):
-                parts.extend([f / 2, f / 2] if k in worst else [f])
-            meshes.append(np.asarray(parts))
+        meshes = ocp.split_worst_intervals(mt.nlp, sol)
         new_settings = replace(mt.settings, margin_pa=mt.settings.margin_pa + 1.0)
         previous = sol
         mt = MultiScenarioOCP(problems, new_settings, best.order, meshes=meshes, labels=labels,

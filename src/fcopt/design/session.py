@@ -239,17 +239,7 @@ class CollocationSession:
         """Split the intervals with the largest between-node errors, widen the margin by 1 Pa,
         and re-solve warm-started from the previous solution."""
         self.refinements += 1
-        errs = ocp.mesh_errors(self.mt.nlp, self.sol)
-        meshes = []
-        for ph, err in zip(self.mt.ocp.phases, errs, strict=True):
-            measure = np.maximum(err.defect, err.path)
-            # split the worst quarter of the intervals (at least one) in two
-            n_split = max(1, int(0.25 * measure.size))
-            worst = set(np.argsort(measure)[-n_split:].tolist())
-            parts = []
-            for k, f in enumerate(ph.mesh):
-                parts.extend([f / 2, f / 2] if k in worst else [f])
-            meshes.append(np.asarray(parts))
+        meshes = ocp.split_worst_intervals(self.mt.nlp, self.sol)    # the worst quarter halved
         settings = replace(self.mt.settings, margin_pa=self.mt.settings.margin_pa + 1.0)
         self.say("collocation", {"message": f"refining ({reason})"})
         previous = self.sol

@@ -28,6 +28,7 @@ from fcopt.ocp.refine import (
     mesh_errors,
     refine,
     split_intervals,
+    split_worst_intervals,
 )
 from fcopt.ocp.sensitivity import ParametricSensitivity, SensitivityConditions, parametric_sensitivity
 from fcopt.ocp.solution import (
@@ -83,4 +84,5 @@ __all__ = [
     "parametric_sensitivity",
     "refine",
     "split_intervals",
+    "split_worst_intervals",
 ]

@@ -36,7 +36,7 @@ import numpy as np
 
 from fcopt.errors import InputError
 from fcopt.ocp.guess import GuessLike
-from fcopt.ocp.model import OCP
+from fcopt.ocp.model import OCP, normalise_mesh
 from fcopt.ocp.solution import PhaseSolution, Solution
 from fcopt.ocp.transcription import Transcription
 
@@ -239,6 +239,23 @@ def split_intervals(fractions: Sequence[float], parts: Sequence[int]) -> np.ndar
     return np.repeat(frac / n, n)
 
 
+def split_worst_intervals(transcription: Transcription, solution: Solution, share: float = 0.25) -> list[np.ndarray]:
+    """Each phase's interval fractions with its worst ``share`` of intervals (at least one) halved.
+
+    "Worst" by the larger of the defect and the path measure of :func:`mesh_errors`: a quick
+    local refinement where a caller's own check (e.g. a verification by simulation) failed,
+    without the tolerances of :func:`refine`.
+    """
+    meshes = []
+    for phase, err in zip(transcription.ocp.phases, mesh_errors(transcription, solution), strict=True):
+        measure = np.maximum(err.defect, err.path)
+        worst = np.argsort(measure)[-max(1, int(share * measure.size)):]
+        parts = np.ones(measure.size, dtype=int)
+        parts[worst] = 2
+        meshes.append(split_intervals(normalise_mesh(phase.mesh), parts))
+    return meshes
+
+
 def split_mesh(
     fractions: np.ndarray, err: MeshError, *, tol: float, path_tol: float | None,
     control_tol: float | None, degree: int, max_split: int,
@@ -430,4 +447,4 @@ def refine(
 
 
 __all__ = ["REFINEMENT_STATUSES", "MeshError", "RefinementResult", "RefinementStep", "mesh_errors", "refine",
-           "split_intervals", "split_mesh"]
+           "split_intervals", "split_mesh", "split_worst_intervals"]

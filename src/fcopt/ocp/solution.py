@@ -143,6 +143,12 @@ class PhaseSolution:
         """End time of the phase."""
         return self.t0 + self.duration
 
+    def sample_times(self, per_interval: int) -> np.ndarray:
+        """``per_interval`` times inside every mesh interval, at the midpoints of equal sub-steps
+        (none on a mesh point): where a polynomial's excursions between the nodes show."""
+        tau = (np.arange(per_interval) + 0.5) / per_interval
+        return (self.mesh_time[:-1, None] + tau[None, :] * np.diff(self.mesh_time)[:, None]).ravel()
+
     def _node_block(self) -> np.ndarray:
         """(N, d + 1, n_x) polynomial node values per interval."""
         d = self.collocation.degree
