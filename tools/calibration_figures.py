@@ -25,6 +25,8 @@ from fcopt.calibration import (CalibrationRecord, Instruments, ProfileSource, Tu
 from fcopt.calibration.profiles import simulate_for_calibration
 from fcopt.problem import load_problem
 
+from docblock import replace_block  # tools/ is the script's own directory
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "calibrate.md"
 BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
@@ -80,12 +82,7 @@ def main() -> None:
     if not args.update:
         print(text)
         return
-    doc = DOC.read_text(encoding="utf-8")
-    if BEGIN not in doc or END not in doc:
-        raise SystemExit(f"{DOC}: markers {BEGIN} / {END} not found")
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    DOC.write_text(head + text + tail, encoding="utf-8")
+    DOC.write_text(replace_block(DOC.read_text(encoding="utf-8"), BEGIN, END, text, DOC), encoding="utf-8")
     print(f"updated {DOC}", file=sys.stderr)
 
 

@@ -30,6 +30,8 @@ from fcopt.problem import load_problem
 from fcopt.studies.engine import StudyEngine
 from fcopt.studies.envelope import EnvelopePointTask, make_plan, read_envelope, run_envelope, write_envelope
 
+from docblock import replace_block  # tools/ is the script's own directory
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "envelope.md"
 DATA = ROOT / "docs" / "data" / "envelope"
@@ -125,11 +127,7 @@ def main() -> None:
         return
     doc = DOC.read_text(encoding="utf-8")
     begin, end = MARKERS
-    if begin not in doc or end not in doc:
-        raise SystemExit(f"{DOC}: markers {begin} and {end} not found")
-    head, rest = doc.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    DOC.write_text(f"{head}{begin}\n{text}{end}{tail}", encoding="utf-8")
+    DOC.write_text(replace_block(doc, begin, end, f"{begin}\n{text}{end}", DOC), encoding="utf-8")
     print(f"wrote {DOC}")
 
 

@@ -21,6 +21,8 @@ from fcopt import __version__
 from fcopt.design.optimize import optimize_problem
 from fcopt.problem import BARE_BAND_LIMITS, load_problem
 
+from docblock import replace_block  # tools/ is the script's own directory
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "optimize.md"
 BEGIN, END = "<!-- optimize-tables:begin -->", "<!-- optimize-tables:end -->"
@@ -83,11 +85,7 @@ def main() -> None:
         print(text)
         return
     doc = DOC.read_text(encoding="utf-8")
-    if BEGIN not in doc or END not in doc:
-        raise SystemExit(f"{DOC}: markers {BEGIN} and {END} not found")
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    DOC.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}", encoding="utf-8")
+    DOC.write_text(replace_block(doc, BEGIN, END, f"{BEGIN}\n{text}\n{END}", DOC), encoding="utf-8")
     print(f"wrote {DOC}")
 
 

@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from docblock import replace_block  # tools/ is the script's own directory
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "robust.md"
 FIGURES = ROOT / "docs" / "figures"
@@ -102,9 +104,7 @@ def main() -> None:
             print(text)
             return
         doc = DOC.read_text(encoding="utf-8")
-        head, rest = doc.split(BEGIN, 1)
-        _, tail = rest.split(END, 1)
-        DOC.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}", encoding="utf-8")
+        DOC.write_text(replace_block(doc, BEGIN, END, f"{BEGIN}\n{text}\n{END}", DOC), encoding="utf-8")
         FIGURES.mkdir(exist_ok=True)
         for src, dst in PLOTS.items():
             shutil.copy(folder / src, FIGURES / dst)

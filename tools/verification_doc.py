@@ -24,6 +24,8 @@ from fcopt import __version__
 from fcopt.problem import load_problem
 from fcopt.studies import run_verification
 
+from docblock import replace_block  # tools/ is the script's own directory
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "verification.md"
 REPORT = ("<!-- verify-report:begin -->", "<!-- verify-report:end -->")
@@ -63,11 +65,7 @@ def others_block() -> str:
 
 def _replace(doc: str, markers: tuple[str, str], text: str) -> str:
     begin, end = markers
-    if begin not in doc or end not in doc:
-        raise SystemExit(f"{DOC}: markers {begin} and {end} not found")
-    head, rest = doc.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    return f"{head}{begin}\n{text}{end}{tail}"
+    return replace_block(doc, begin, end, f"{begin}\n{text}{end}", DOC)
 
 
 def main() -> None:
