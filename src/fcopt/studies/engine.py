@@ -226,9 +226,18 @@ def local_cluster_options(n_workers: int) -> dict:
     No dashboard; the scheduler's small HTTP server (health and metrics routes) takes a free
     port, so that several studies (or another cluster on port 8787) can run side by side. The
     workers ignore Ctrl-C (:mod:`fcopt.studies.worker_setup`): the command stops and closes them.
+    The workers' statistical profiler is off: without a dashboard nobody reads its samples, and
+    it would take the worker's event loop 100 times a second on cores the cases need.
     """
+    import dask
+
+    # the nannies merge this over the configuration key by key at the top level only: give them
+    # the whole ``distributed`` tree with the one setting changed
+    no_profiler = {"distributed": dask.config.merge(dask.config.get("distributed"),
+                                                    {"worker": {"profile": {"enabled": False}}})}
     return {"n_workers": n_workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
             "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"},
+            "config": no_profiler,  # to the nannies, which pass it to their worker processes
             "silence_logs": logging.ERROR, "preload": ["fcopt.studies.worker_setup"]}
 
 
