@@ -10,7 +10,7 @@ from fcopt.commands._common import (JsonOpt, ParamsOpt, ProblemArg, QuietOpt, Se
                                     handle_errors, load, print_json, result_line)
 from fcopt.commands._study import (RetryOpt, SchedulerOpt, StudyOutOpt, StudyProgressView, WorkersOpt, command_line,
                                    study_folder)
-from fcopt.errors import OptionError
+from fcopt.studies.envelope_robust import DEFAULT_DRAWS, DEFAULT_SCENARIOS
 
 
 @handle_errors
@@ -25,8 +25,19 @@ def envelope(
                                                     "START:STOP:N or P1,P2,... (default: the problem's)")] = None,
     medium: Annotated[Optional[str], typer.Option("--medium", help="Media, e.g. air,natural-gas-typical "
                                                   "(default: the problem's)")] = None,
-    robust: Annotated[bool, typer.Option("--robust", help="Also the robust profile's Monte Carlo p5 (not "
-                                         "available yet)")] = False,
+    robust: Annotated[bool, typer.Option("--robust", help="Also, at every point with a verified optimum, the "
+                                         "robust profile (multi-scenario collocation) and the Monte Carlo p5 of "
+                                         "its measuring time, with its headline flow (docs/envelope.md)")] = False,
+    scenarios: Annotated[int, typer.Option("--scenarios", min=1, help="--robust: rigs of the robust problem per "
+                                           "point, the nominal one included (a solve takes ~1 min with 2, ~10 "
+                                           "with 8)")] = DEFAULT_SCENARIOS,
+    draws: Annotated[int, typer.Option("--draws", min=1, help="--robust: Monte Carlo rigs per point, drawn "
+                                       "from [uncertainty]")] = DEFAULT_DRAWS,
+    seed: Annotated[int, typer.Option("--seed", help="--robust: seed of the draws (the same rigs at every "
+                                      "point)")] = 0,
+    spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
+                                                    "standard uncertainties (default [robust] "
+                                                    "scenario_spread)")] = None,
     bisection_steps: Annotated[int, typer.Option("--bisection-steps", min=0, help="Bisection rounds of each "
                                                  "headline flow once the grid brackets it (each halves it)")] = 5,
     workers: WorkersOpt = None,
@@ -43,19 +54,22 @@ def envelope(
 
     Writes study.sqlite (resumable: the same --out computes only what is missing), envelope.csv,
     envelope.json (headline and provenance), profiles/<flow>-<pressure>.csv with profiles/index.csv,
-    and plots.
+    and plots. With --robust also profiles/<flow>-<pressure>-robust.csv and the robust headline
+    (highest flow whose robust profile keeps a Monte Carlo p5 >= --required-time-s).
     """
     from fcopt.plots_envelope import save_envelope_plots
     from fcopt.studies.engine import StudyEngine, default_workers
     from fcopt.studies.envelope import EnvelopePointTask, make_plan, run_envelope, write_envelope
+    from fcopt.studies.envelope_robust import RobustOptions
     from fcopt.studies.store import STORE_NAME
 
-    if robust:
-        raise OptionError("--robust: the robust profile is not available yet in the envelope")
     prob = load(problem, set_, params)
     plan = make_plan(prob, flow, pressure_bar=pressure, media=medium, required_time_s=required_time_s,
                      bisection_steps=bisection_steps)
-    task = EnvelopePointTask(reference_flow_m3_per_h=plan.flows_m3_per_h[0], required_time_s=plan.required_time_s)
+    rob = (RobustOptions.for_problem(prob, n_scenarios=scenarios, n_draws=draws, seed=seed, spread=spread)
+           if robust else None)
+    task = EnvelopePointTask(reference_flow_m3_per_h=plan.flows_m3_per_h[0], required_time_s=plan.required_time_s,
+                             robust=rob)
     folder = study_folder(out, prob.name, "envelope")
     folder.mkdir(parents=True, exist_ok=True)
     n = len(plan.chains()) * len(plan.flows_m3_per_h)

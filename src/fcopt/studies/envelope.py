@@ -31,6 +31,7 @@ from fcopt.errors import OptionError
 from fcopt.problem import Problem
 from fcopt.studies.cases import Case, canonical_json
 from fcopt.studies.engine import CaseResult, StudyProgress
+from fcopt.studies.envelope_robust import RobustOptions, robust_point
 from fcopt.studies.tasks import TaskOutput
 
 #: Keys an envelope varies.
@@ -115,7 +116,10 @@ class EnvelopePointTask:
     required_time_s : the measuring time a calibration needs (for the figures ``meets_*``).
     options : collocation options (:class:`fcopt.design.collocation.CollocationSettings`).
     constant_only : compute the best constant voltage and the kinematic bound only.
-    robust : the hook for the robust profile's Monte Carlo p5; not available yet (raises).
+    robust : settings of the robust stage (:class:`fcopt.studies.envelope_robust.RobustOptions`),
+        None for none; part of the case key, so a robust and a nominal envelope never share points.
+    robust_stage : with ``robust``, run the robust stage at this point (the driver turns it off
+        for the bisection of the optimal headline, which needs the nominal optimum only).
     warm : warm starts by :func:`point_id` (arrays of
         :meth:`fcopt.design.continuation.WarmStart.to_series`); not part of the case key: a
         warm start changes the path to the optimum, not the point.
@@ -125,19 +129,21 @@ class EnvelopePointTask:
     required_time_s: float
     options: Mapping[str, Any] = field(default_factory=dict)
     constant_only: bool = False
-    robust: bool = False
+    robust: RobustOptions | None = None
+    robust_stage: bool = True
     warm: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict, compare=False)
     name: str = "envelope-point"
 
-    def __post_init__(self):
-        if self.robust:
-            raise OptionError("--robust: the robust profile is not available yet in the envelope")
-
     def spec(self) -> dict:
         """Task description for the case key (without the warm starts)."""
-        return {"task": self.name, "reference_flow_m3_per_h": float(self.reference_flow_m3_per_h),
+        spec = {"task": self.name, "reference_flow_m3_per_h": float(self.reference_flow_m3_per_h),
                 "required_time_s": float(self.required_time_s), "options": dict(self.options),
                 "constant_only": bool(self.constant_only)}
+        if self.robust is not None:
+            # only then: the keys of a nominal envelope stay what they were
+            spec["robust"] = self.robust.to_dict()
+            spec["robust_stage"] = bool(self.robust_stage and not self.constant_only)
+        return spec
 
     def __call__(self, problem: Problem) -> TaskOutput:
         from fcopt.design.continuation import WarmStart, at_flow
@@ -152,7 +158,12 @@ class EnvelopePointTask:
         if result.profile_position is not None:
             series["profile_s_m"] = np.asarray(result.profile_position.knots)
             series["profile_u_v"] = np.asarray(result.profile_position.voltages_v)
-        return TaskOutput(point_figures(result, self.required_time_s), series or None, result.status, result.message)
+        figures = point_figures(result, self.required_time_s)
+        if self.robust is not None and self.robust_stage and not self.constant_only:
+            rob_figures, rob_series = robust_point(problem, result, self.robust, self.options, self.required_time_s)
+            figures.update(rob_figures)
+            series.update(rob_series)
+        return TaskOutput(figures, series or None, result.status, result.message)
 
 
 # ---- the plan ------------------------------------------------------------------------------------
@@ -321,6 +332,7 @@ class EnvelopeResult:
     workers : worker threads used (0 if all points came from the store).
     n_computed, n_reused : points computed now and read from the store.
     options : the collocation options.
+    robust : the robust stage's settings (:meth:`RobustOptions.to_dict`), None without one.
     """
 
     problem: Problem
@@ -332,6 +344,7 @@ class EnvelopeResult:
     n_computed: int
     n_reused: int
     options: Mapping[str, Any] = field(default_factory=dict)
+    robust: Mapping[str, Any] | None = None
 
     def grid(self, medium: str, name: str = "measuring_time_s") -> np.ndarray:
         """A figure on the grid of ``medium``: (pressures, flows)."""
@@ -375,7 +388,10 @@ class EnvelopeResult:
         """JSON-safe headline, plan, statuses and provenance (``envelope.json``)."""
         from fcopt.results import provenance
 
-        prov = provenance(self.problem, solver={"collocation": dict(self.options)},
+        solver: dict[str, Any] = {"collocation": dict(self.options)}
+        if self.robust is not None:
+            solver["robust"] = dict(self.robust)
+        prov = provenance(self.problem, solver=solver,
                           discretisation={"optimisation": "see fcopt.design.collocation.CollocationSettings",
                                           "verification_cells_per_volume": self.problem.grid.cells_per_volume},
                           wall_time_s=self.wall_time_s)
@@ -393,6 +409,7 @@ class EnvelopeResult:
             "problem": self.problem.name,
             "required_time_s": self.plan.required_time_s,
             "plan": self.plan.to_dict(),
+            "robust": dict(self.robust) if self.robust is not None else None,
             "headline": list(by_chain.values()),
             "headlines": heads,
             "n_points": len(self.points),
@@ -408,10 +425,11 @@ class EnvelopeResult:
 
 # ---- files ---------------------------------------------------------------------------------------
 
-def profile_name(pt: EnvelopePoint, several_media: bool) -> str:
-    """``<flow>-<pressure>[-<medium>].csv`` (flow in m3/h, pressure in bar)."""
+def profile_name(pt: EnvelopePoint, several_media: bool, suffix: str = "") -> str:
+    """``<flow>-<pressure>[-<medium>][<suffix>].csv`` (flow in m3/h, pressure in bar; suffix
+    ``-robust`` for the robust profile)."""
     name = f"{pt.flow_m3_per_h:.6g}-{pt.pressure_pa / 1e5:.6g}"
-    return f"{name}-{pt.medium}.csv" if several_media else f"{name}.csv"
+    return f"{name}-{pt.medium}{suffix}.csv" if several_media else f"{name}{suffix}.csv"
 
 
 def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
@@ -436,11 +454,12 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
         entry = {"medium": pt.medium, "inlet_pressure_pa": pt.pressure_pa, "flow_m3_per_h": pt.flow_m3_per_h,
                  "kind": pt.kind, "status": pt.case.status, "measuring_time_s": pt.measuring_time_s,
                  "best_constant_voltage_v": pt.case.figure("best_constant_voltage_v"), "profile": ""}
-        if "profile_s_m" in series:
-            name = profile_name(pt, several)
+        if "profile_s_m" in series or "robust_profile_s_m" in series:
             prob = at_flow(with_values(result.problem, {MEDIUM_KEY: pt.medium, PRESSURE_KEY: pt.pressure_pa,
                                                         DURATION_KEY: result.plan.duration_s},
                                        origin="envelope point"), pt.flow_m3_per_h)
+        if "profile_s_m" in series:
+            name = profile_name(pt, several)
             verdict = "verified" if pt.case.status == "ok" else f"NOT VERIFIED ({pt.case.message[:200]})"
             lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
                      "the optimal control voltage by piston position: the inverter's input",
@@ -450,6 +469,27 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
                                                              voltages_v=tuple(series["profile_u_v"])),
                                   comments=csv_header(prob, "envelope", run=run, lines=lines))
             entry["profile"] = f"profiles/{name}"
+        if result.robust is not None:
+            entry.update({"robust_status": pt.case.figures.get("robust_status"),
+                          "robust_measuring_time_s": pt.case.figures.get("robust_measuring_time_s"),
+                          "robust_p5_s": pt.case.figures.get("robust_p5_s"), "robust_profile": ""})
+        if "robust_profile_s_m" in series:
+            name = profile_name(pt, several, "-robust")
+            f = pt.case.figures
+            rob = result.robust or {}
+            verdict = ("verified" if f.get("robust_status") == "ok"
+                       else f"NOT VERIFIED ({str(f.get('robust_message', ''))[:200]})")
+            lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
+                     "the robust control voltage by piston position: the inverter's input",
+                     f"robust over {rob.get('n_scenarios')} scenarios at {rob.get('spread')} u: "
+                     f"{f.get('robust_scenarios', '')}",
+                     f"measuring time on the nominal rig: {f['robust_measuring_time_s']:.4f} s ({verdict} by simulation)",
+                     f"Monte Carlo over {rob.get('n_draws')} drawn rigs (seed {rob.get('seed')}): p5 "
+                     f"{f['robust_p5_s']:.4f} s, p50 {f['robust_p50_s']:.4f} s")
+            write_voltage_profile(lib / name, VoltageProfile(by="position", knots=tuple(series["robust_profile_s_m"]),
+                                                             voltages_v=tuple(series["robust_profile_u_v"])),
+                                  comments=csv_header(prob, "envelope --robust", run=run, lines=lines))
+            entry["robust_profile"] = f"profiles/{name}"
         index.append(entry)
     write_table_csv(index, lib / "index.csv")
 
@@ -558,17 +598,18 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
                     prev = series.get(point_id(m, p, seg[r - 1]))
                     if prev:
                         warm[point_id(m, p, seg[r])] = prev
-        for c in rounds.run(cases, replace(task, warm=warm, constant_only=False)):
+        for c in rounds.run(cases, _for_kind(task, "grid", warm)):
             over = dict(c.case.overrides)
             m, p, q = over[MEDIUM_KEY], over[PRESSURE_KEY], over[FLOW_KEY]
             series[point_id(m, p, q)] = c.series()
             points.append(EnvelopePoint(m, p, q, "grid", c))
     # ---- headlines: bracket on the grid, then bisection -----------------------------------------
+    kinds = headline_kinds(task)
     brackets = {}
     for m, p in chains:
         chain_pts = sorted((pt for pt in points if pt.medium == m and pt.pressure_pa == p),
                            key=lambda pt: pt.flow_m3_per_h)
-        for kind in ("constant", "optimal"):
+        for kind in kinds:
             brackets[(m, p, kind)] = _bracket(chain_pts, kind, plan.required_time_s)
     for _ in range(plan.bisection_steps):
         open_ = {k: b for k, b in brackets.items() if b[0] is not None and b[1] is not None}
@@ -584,11 +625,12 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
                 warm[point_id(m, p, mid)] = prev
         rounds.add(len(cases))
         results = []
-        # the constant voltage's bisection needs no optimisation: its own task (and case keys)
-        for kind in ("constant", "optimal"):
+        # the constant voltage's bisection needs no optimisation, the optimal one no robust stage:
+        # each its own task (and case keys)
+        for kind in kinds:
             idx = [i for i, w in enumerate(what) if w[2] == kind]
             if idx:
-                out = rounds.run([cases[i] for i in idx], replace(task, warm=warm, constant_only=kind == "constant"))
+                out = rounds.run([cases[i] for i in idx], _for_kind(task, kind, warm))
                 results += list(zip(idx, out, strict=True))
         for i, c in sorted(results, key=lambda t: t[0]):
             m, p, kind, mid = what[i]
@@ -598,20 +640,47 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
             if stored:
                 series[point_id(m, p, mid)] = stored
             lo, hi = brackets[(m, p, kind)]
-            good = (pt.constant_time_s if kind == "constant" else _optimal_time(pt)) >= plan.required_time_s
+            good = _VALUE[kind](pt) >= plan.required_time_s
             brackets[(m, p, kind)] = (pt, hi) if good else (lo, pt)
     headlines = []
     for (m, p, kind), (lo, hi) in brackets.items():
         headlines.append(Headline(m, p, kind, None if lo is None else lo.flow_m3_per_h,
                                   (None if lo is None else lo.flow_m3_per_h, None if hi is None else hi.flow_m3_per_h),
                                   _limit(kind, lo, hi, plan, points)))
+    robust = getattr(task, "robust", None)
     return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
-                          rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}))
+                          rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}),
+                          robust.to_dict() if robust is not None else None)
+
+
+def headline_kinds(task) -> tuple[str, ...]:
+    """The headlines of a task: constant and optimal, and robust with a robust stage."""
+    return ("constant", "optimal", "robust") if getattr(task, "robust", None) is not None else ("constant", "optimal")
+
+
+def _for_kind(task, kind: str, warm):
+    """The task of a round: the grid (everything), or the bisection of one headline (only what it needs)."""
+    changes: dict[str, Any] = {"warm": warm, "constant_only": kind == "constant"}
+    if getattr(task, "robust", None) is not None:
+        changes["robust_stage"] = kind in ("grid", "robust")
+    return replace(task, **changes)
 
 
 def _optimal_time(pt: EnvelopePoint) -> float:
     # only a verified optimum counts for the headline
     return pt.measuring_time_s if pt.case.status == "ok" else 0.0
+
+
+def _robust_p5(pt: EnvelopePoint) -> float:
+    # only a verified nominal optimum with a verified robust profile counts: its p5 by position
+    if pt.case.status != "ok" or pt.case.figure("robust_status", "") != "ok":
+        return 0.0
+    v = pt.case.figure("robust_p5_s")
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else 0.0
+
+
+_VALUE: dict[str, Callable[[EnvelopePoint], float]] = {
+    "constant": lambda pt: pt.constant_time_s, "optimal": _optimal_time, "robust": _robust_p5}
 
 
 def _bracket(chain_pts: Sequence[EnvelopePoint], kind: str, t_req: float):
@@ -620,7 +689,7 @@ def _bracket(chain_pts: Sequence[EnvelopePoint], kind: str, t_req: float):
     The highest point meeting T_req above which the grid does not: (None, first) if the lowest
     flow already misses it, (last, None) if every point meets it.
     """
-    value = (lambda pt: pt.constant_time_s) if kind == "constant" else _optimal_time
+    value = _VALUE[kind]
     good = [value(pt) >= t_req for pt in chain_pts]
     if not any(good):
         return None, chain_pts[0]
@@ -661,6 +730,8 @@ def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: S
     if math.isfinite(bound) and 0 < bound < t_req:
         return (f"physical (motor thrust and stroke) {where}: even full thrust from release reaches the gas velocity "
                 f"so late that only {bound:.3f} s of stroke remain (kinematic bound < {t_req:g} s)")
+    if kind == "robust":
+        return _robust_limit(hi, where)
     if kind == "optimal":
         if hi.case.status == "infeasible":
             return f"infeasible {where}: {hi.case.message.splitlines()[0][:400]}"
@@ -678,6 +749,23 @@ def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: S
              if math.isfinite(t_opt) else "")
     return (f"constant voltage {where}: the best constant voltage holds {hi.constant_time_s:.3f} s "
             f"(kinematic bound {bound:.3f} s){extra}: the profile, not the rig, limits")
+
+
+def _robust_limit(hi: EnvelopePoint, where: str) -> str:
+    if hi.case.status != "ok":
+        return f"nominal optimum {hi.case.status} {where}: {hi.case.message.splitlines()[0][:300] if hi.case.message else ''}"
+    status = str(hi.case.figure("robust_status", ""))
+    if status != "ok":
+        msg = str(hi.case.figure("robust_message", "")).splitlines()
+        return f"robust profile {status or 'not computed'} {where}: {msg[0][:300] if msg else ''}"
+
+    def num(name: str) -> str:
+        v = hi.case.figure(name)
+        return f"{v:.3f} s" if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
+    return (f"spread of the rig {where}: the robust profile keeps {num('robust_p5_s')} at the 5th percentile of the "
+            f"drawn rigs ({num('robust_measuring_time_s')} on the nominal rig; the nominal optimum's p5 "
+            f"{num('nominal_p5_s')}, the best constant voltage's {num('best_constant_p5_s')})")
 
 
 __all__ = ["BISECTION_STEPS", "EnvelopePlan", "EnvelopePoint", "EnvelopePointTask", "EnvelopeResult", "Headline",
