@@ -158,8 +158,6 @@ def test_bad_axes_are_one_line_errors(problem):
         make_plan(problem, "100:120:3", required_time_s=0.0)
     with pytest.raises(OptionError, match="--pressure"):
         make_plan(problem, "100:120:3", pressure_bar="-1,2", required_time_s=3.0)
-    with pytest.raises(OptionError, match="--robust"):
-        EnvelopePointTask(reference_flow_m3_per_h=100.0, required_time_s=3.0, robust=True)
 
 
 # ---- kill -9 of an envelope, then resume -------------------------------------------------------
@@ -288,8 +286,8 @@ def test_a_small_prototype_envelope_with_its_infeasible_corner(tmp_path, problem
 
 @pytest.mark.parametrize("args, message", [
     (["--flow", "100:120", "--required-time-s", "3"], "error: --flow 100:120: expected START:STOP:N"),
-    (["--flow", "100:120:3", "--required-time-s", "3", "--robust"], "error: --robust: the robust profile is not "
-                                                                     "available yet"),
+    (["--flow", "100:120:3", "--required-time-s", "3", "--robust", "--spread", "0"], "error: --spread 0: expected "
+                                                                                     "a value > 0"),
     (["--flow", "100:120:3", "--required-time-s", "3", "--pressure", "0"], "error: --pressure 0: expected positive"),
     (["--flow", "100:120:3", "--required-time-s", "3", "--medium", "helium"], "error: "),
 ])
