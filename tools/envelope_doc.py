@@ -6,7 +6,10 @@ Runs two envelopes on the studies engine (2 workers) as ``fcopt envelope`` does:
 * ``natural-gas-50bar.toml`` (the same rig in natural gas) at 20, 55 and 90 bar, flows
   80, 120 and 160 m3/h, without bisection (each point takes minutes on a loaded machine);
 
-both with T_req = 3 s. It keeps their ``envelope.csv`` and
+* ``prototype-116.toml`` in air with ``--robust`` (2 scenarios at 1 u, 30 draws, seed 0), flows
+  80, 120 and 160 m3/h with 2 bisection steps: the robust headline;
+
+all with T_req = 3 s. It keeps their ``envelope.csv`` and
 ``envelope.json`` in ``docs/data/envelope/<name>/`` (the notebook 06 draws from them), writes the
 figures to ``docs/figures/``, and replaces the block between ``<!-- envelope:begin -->`` and
 ``<!-- envelope:end -->`` of docs/envelope.md with the headline table. The studies' stores stay
@@ -29,6 +32,7 @@ from fcopt.plots_envelope import save_envelope_plots
 from fcopt.problem import load_problem
 from fcopt.studies.engine import StudyEngine
 from fcopt.studies.envelope import EnvelopePointTask, make_plan, read_envelope, run_envelope, write_envelope
+from fcopt.studies.envelope_robust import RobustOptions
 
 from docblock import replace_block  # tools/ is the script's own directory
 
@@ -38,10 +42,13 @@ DATA = ROOT / "docs" / "data" / "envelope"
 FIGURES = ROOT / "docs" / "figures"
 MARKERS = ("<!-- envelope:begin -->", "<!-- envelope:end -->")
 REQUIRED_TIME_S = 3.0
-#: (name, problem file, --flow, --pressure in bar or None, bisection steps)
+#: The robust stage of the robust envelope (as ``--robust --scenarios 2 --draws 30 --seed 0 --spread 1``).
+ROBUST = {"n_scenarios": 2, "n_draws": 30, "seed": 0, "spread": 1.0}
+#: (name, problem file, --flow, --pressure in bar or None, bisection steps, robust stage or None)
 ENVELOPES = (
-    ("prototype-air", "problems/prototype-116.toml", "80:240:9", None, 5),
-    ("natural-gas", "problems/natural-gas-50bar.toml", "80:160:3", "20,55,90", 0),
+    ("prototype-air", "problems/prototype-116.toml", "80:240:9", None, 5, None),
+    ("natural-gas", "problems/natural-gas-50bar.toml", "80:160:3", "20,55,90", 0, None),
+    ("robust-prototype-air", "problems/prototype-116.toml", "80:160:3", None, 2, ROBUST),
 )
 
 
@@ -50,13 +57,15 @@ def _machine() -> str:
             f"({platform.system()}), 2 cores shared with other jobs")
 
 
-def run_one(name: str, path: str, flow: str, pressure: str | None, steps: int, work: Path) -> Path:
+def run_one(name: str, path: str, flow: str, pressure: str | None, steps: int, robust: dict | None,
+            work: Path) -> Path:
     """Run (or resume) one envelope into ``work/name``; copy its table and summary to the docs."""
     problem = load_problem(path)
     plan = make_plan(problem, flow, pressure_bar=pressure, required_time_s=REQUIRED_TIME_S, bisection_steps=steps)
     folder = work / name
     folder.mkdir(parents=True, exist_ok=True)
-    task = EnvelopePointTask(reference_flow_m3_per_h=plan.flows_m3_per_h[0], required_time_s=REQUIRED_TIME_S)
+    task = EnvelopePointTask(reference_flow_m3_per_h=plan.flows_m3_per_h[0], required_time_s=REQUIRED_TIME_S,
+                             robust=RobustOptions.for_problem(problem, **robust) if robust else None)
     with StudyEngine(folder / "study.sqlite", workers=2) as engine:
         result = run_envelope(problem, plan, engine, task=task, parallel=2,
                               command=f"tools/envelope_doc.py ({name})")
@@ -83,6 +92,7 @@ def block(folders: dict[str, Path], figures: bool) -> str:
              "", "| envelope | medium | pressure (bar) | max flow, constant (m³/h) | max flow, optimised (m³/h) | "
              "what limits the optimised profile |", "| --- | --- | --- | --- | --- | --- |"]
     notes = [""]
+    robust_lines = []
     for name, folder in folders.items():
         rows, summary = read_envelope(folder)
         for h in summary["headline"]:
@@ -97,12 +107,38 @@ def block(folders: dict[str, Path], figures: bool) -> str:
                      f"{summary['provenance'].get('wall_time_s', float('nan')):.0f} s for the points computed in the "
                      "last run.")
         notes.append("")
+        if summary.get("robust"):
+            robust_lines += robust_table(name, rows, summary)
         if figures:
             for p in save_envelope_plots(rows, summary, FIGURES):
                 p.replace(FIGURES / f"envelope-{name}-{p.stem}.png")
         notes += [f"![{p.stem}](figures/{p.name})" for p in sorted(FIGURES.glob(f"envelope-{name}-*.png"))]
         notes.append("")
-    return "\n".join(lines + notes) + "\n"
+    return "\n".join(lines + robust_lines + notes) + "\n"
+
+
+def _s(v) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else "–"
+
+
+def robust_table(name: str, rows: list[dict], summary: dict) -> list[str]:
+    """The robust headline and, per point, nominal T and the Monte Carlo p5s (Markdown lines)."""
+    rob = summary["robust"]
+    out = ["", f"Robust (`{name}`: {rob['n_scenarios']} scenarios at {rob['spread']:g} u, {rob['n_draws']} drawn "
+           f"rigs, seed {rob['seed']}; p5 of the measuring time by position, the inverter's input):", "",
+           "| medium | pressure (bar) | max flow, robust p5 ≥ T_req (m³/h) | what limits it |", "| --- | --- | --- | --- |"]
+    for h in summary["headline"]:
+        limit = str(h.get("robust_limit", "")).replace("|", "/")
+        out.append(f"| {h['medium']} | {h['pressure_bar']:.4g} | {_flow(h, 'robust')} | {limit} |")
+    out += ["", "| flow (m³/h) | kind | optimised T | robust T (nominal rig) | robust p5 | nominal optimum p5 | "
+            "best constant p5 | robust status | robust stage (s) |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted((r for r in rows if r.get("robust_status")), key=lambda r: r["flow_m3_per_h"]):
+        wall = r.get("robust_wall_time_s")
+        out.append(f"| {r['flow_m3_per_h']:.4g} | {r['kind']} | {_s(r.get('measuring_time_s'))} | "
+                   f"{_s(r.get('robust_measuring_time_s'))} | {_s(r.get('robust_p5_s'))} | {_s(r.get('nominal_p5_s'))} | "
+                   f"{_s(r.get('best_constant_p5_s'))} | {r['robust_status']} | "
+                   f"{f'{wall:.0f}' if isinstance(wall, float) else '–'} |")
+    return out
 
 
 def main() -> None:
@@ -116,9 +152,9 @@ def main() -> None:
     os.chdir(ROOT)
     FIGURES.mkdir(parents=True, exist_ok=True)
     folders = {}
-    for name, path, flow, pressure, steps in ENVELOPES:
+    for name, path, flow, pressure, steps, robust in ENVELOPES:
         if not args.no_run and args.only in (None, name):
-            folders[name] = run_one(name, path, flow, pressure, steps, args.work)
+            folders[name] = run_one(name, path, flow, pressure, steps, robust, args.work)
         elif (DATA / name / "envelope.json").is_file():
             folders[name] = DATA / name
     text = block(folders, figures=args.write)

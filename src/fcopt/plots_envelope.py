@@ -1,5 +1,6 @@
 """Figures of an envelope: measuring time over flow x pressure with the T_req contours, and
-the measuring times along the flow per pressure.
+the measuring times along the flow per pressure (with ``--robust`` also the robust profile's
+Monte Carlo p5 and its T_req contour).
 
 They draw from the envelope's table and summary (``EnvelopeResult.rows()`` and ``.summary()``,
 or ``envelope.csv`` and ``envelope.json`` read back by :func:`fcopt.studies.envelope.read_envelope`).
@@ -27,8 +28,23 @@ def _grid(rows, summary, medium: str, name: str) -> np.ndarray:
     return out
 
 
+def _robust_p5_grid(rows, summary, medium: str) -> np.ndarray:
+    """The robust profile's Monte Carlo p5 where its stage succeeded (0 where it failed, as the
+    headline counts it; nan where it was not run)."""
+    p5 = _grid(rows, summary, medium, "robust_p5_s")
+    status = {(float(r["inlet_pressure_pa"]), float(r["flow_m3_per_h"])): r.get("robust_status")
+              for r in rows if r["kind"] == "grid" and r["medium"] == medium}
+    plan = summary["plan"]
+    for i, p in enumerate(plan["pressures_pa"]):
+        for j, q in enumerate(plan["flows_m3_per_h"]):
+            if status.get((float(p), float(q))) in ("failed", "unverified"):
+                p5[i, j] = 0.0
+    return p5
+
+
 def plot_envelope_lines(rows, summary, medium: str, ax=None):
-    """Optimised and best-constant measuring times and the kinematic bound over the flow."""
+    """Optimised and best-constant measuring times and the kinematic bound over the flow (and,
+    for a robust envelope, the Monte Carlo p5 of the robust profile and of the best constant)."""
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(7.0, 4.2), constrained_layout=True)
@@ -37,6 +53,10 @@ def plot_envelope_lines(rows, summary, medium: str, ax=None):
     t_opt = _grid(rows, summary, medium, "measuring_time_s")
     t_con = _grid(rows, summary, medium, "best_constant_measuring_time_s")
     bound = _grid(rows, summary, medium, "kinematic_bound_s")
+    robust = summary.get("robust") is not None
+    if robust:
+        p5_rob = _robust_p5_grid(rows, summary, medium)
+        p5_con = _grid(rows, summary, medium, "best_constant_p5_s")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, p in enumerate(plan["pressures_pa"]):
         c = colors[i % len(colors)]
@@ -44,8 +64,13 @@ def plot_envelope_lines(rows, summary, medium: str, ax=None):
         ax.plot(flows, t_opt[i], "o-", color=c, label=f"optimised, {label}")
         ax.plot(flows, t_con[i], "s--", color=c, alpha=0.8, label=f"best constant, {label}")
         ax.plot(flows, bound[i], ":", color=c, alpha=0.6, label=f"kinematic bound, {label}")
+        if robust:
+            ax.plot(flows, p5_rob[i], "^-.", color=c, label=f"robust profile, Monte Carlo p5, {label}")
+            if np.any(np.isfinite(p5_con[i])):
+                ax.plot(flows, p5_con[i], "v:", color=c, alpha=0.8, label=f"best constant, Monte Carlo p5, {label}")
     for kind, name, marker in (("bisection-optimal", "measuring_time_s", "x"),
-                               ("bisection-constant", "best_constant_measuring_time_s", "+")):
+                               ("bisection-constant", "best_constant_measuring_time_s", "+"),
+                               ("bisection-robust", "robust_p5_s", "1")):
         pts = [(r["flow_m3_per_h"], r[name]) for r in rows if r["kind"] == kind and r["medium"] == medium
                and isinstance(r.get(name), float)]
         if pts:
@@ -62,8 +87,8 @@ def plot_envelope_lines(rows, summary, medium: str, ax=None):
 
 
 def plot_envelope_heatmap(rows, summary, medium: str, ax=None):
-    """Optimised measuring time over flow x pressure; T_req contours of constant and optimised,
-    and the headline flows (found by bisection) as markers."""
+    """Optimised measuring time over flow x pressure; T_req contours of constant and optimised
+    (and of the robust profile's p5), and the headline flows (found by bisection) as markers."""
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
@@ -75,17 +100,24 @@ def plot_envelope_heatmap(rows, summary, medium: str, ax=None):
     mesh = ax.pcolormesh(flows, bars, np.ma.masked_invalid(t_opt), shading="nearest", cmap="viridis")
     ax.figure.colorbar(mesh, ax=ax, label="optimised measuring time (s)")
     t_req = summary["required_time_s"]
-    for data, style in ((t_opt, "-"), (t_con, "--")):
+    robust = summary.get("robust") is not None
+    contours = [(t_opt, "-"), (t_con, "--")]
+    if robust:
+        contours.append((_robust_p5_grid(rows, summary, medium), ":"))
+    for data, style in contours:
         if data.shape[0] >= 2 and data.shape[1] >= 2 and np.nanmin(data) < t_req < np.nanmax(data):
             ax.contour(flows, bars, np.nan_to_num(data, nan=0.0), levels=[t_req], colors="w", linestyles=style)
     for h in summary["headline"]:
         if h["medium"] != medium:
             continue
-        for key, marker in (("max_flow_optimal_m3_per_h", "o"), ("max_flow_constant_m3_per_h", "s")):
+        for key, marker in (("max_flow_optimal_m3_per_h", "o"), ("max_flow_constant_m3_per_h", "s"),
+                            ("max_flow_robust_m3_per_h", "^")):
             if h.get(key) is not None:
                 ax.plot(h[key], h["pressure_bar"], marker, mfc="none", mec="w")
     ax.plot([], [], "w-o", mfc="none", label=f"T_req = {t_req:g} s, optimised")
     ax.plot([], [], "w--s", mfc="none", label=f"T_req = {t_req:g} s, best constant")
+    if robust:
+        ax.plot([], [], "w:^", mfc="none", label=f"T_req = {t_req:g} s, robust profile's Monte Carlo p5")
     ax.set_xlabel("flow (m³/h)")
     ax.set_ylabel("inlet pressure (bar)")
     ax.set_title(f"{summary['problem']}, {medium}: optimised measuring time")
