@@ -23,7 +23,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fcopt.errors import FcoptError, OptionError, SolverError
+from fcopt.errors import FcoptError, InputError, OptionError, SolverError
 from fcopt.problem import Problem
 
 #: Envelope defaults: a K = 2 solve takes about a minute at a point of the prototype (K = 8 takes
@@ -81,19 +81,29 @@ def monte_carlo_in_process(problem: Problem, schedules: Mapping[str, tuple[str, 
     """Every schedule on the same ``n_draws`` rigs, simulated here on the problem's grid.
 
     The draws are :func:`fcopt.studies.montecarlo.draw_rigs`'s; a run the integrator cannot
-    finish measures nothing (T = 0) and is counted, as in :func:`fcopt.studies.montecarlo.monte_carlo`.
+    finish, or a drawn rig the problem's checks refuse (two keys that together leave a law's
+    range), measures nothing (T = 0) and is counted, as in
+    :func:`fcopt.studies.montecarlo.monte_carlo` on the engine.
     """
     from fcopt.studies.montecarlo import Distribution, draw_rigs
     from fcopt.studies.tasks import SimulateTask
 
     draws = draw_rigs(problem, n_draws, seed)
-    rigs = [c.resolve(problem, origin="Monte Carlo draw") for c in draws.cases]
+    rigs: list[Problem | None] = []
+    for c in draws.cases:
+        try:
+            rigs.append(c.resolve(problem, origin="Monte Carlo draw"))
+        except InputError:
+            rigs.append(None)
     out = {}
     for label, (describe, schedule) in schedules.items():
         task = SimulateTask(schedule=schedule, series_step_s=0.0)
         t = np.zeros(len(rigs))
         failed = 0
         for i, rig in enumerate(rigs):
+            if rig is None:
+                failed += 1
+                continue
             try:
                 t[i] = float(task(rig).figures["measuring_time_s"])
             except SolverError:
