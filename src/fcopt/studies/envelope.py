@@ -16,6 +16,10 @@ does, by bisection on the flow once the grid brackets it (the measuring time fal
 the gas velocity, which the piston must follow, rises with it). The limit is named from the
 point just above it: the motor's velocity or the kinematic bound (thrust against the stroke),
 an infeasible optimisation's diagnosis, the stroke with the start-up, or the dp band.
+
+With a robust stage (:mod:`fcopt.studies.envelope_robust`) every grid point with a verified
+optimum also carries the robust profile and the Monte Carlo p5 of its measuring time, and a
+third headline is bisected the same way on p5 >= ``required_time_s``.
 """
 
 from __future__ import annotations
