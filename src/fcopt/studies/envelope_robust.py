@@ -26,8 +26,9 @@ import numpy as np
 from fcopt.errors import FcoptError, InputError, OptionError, SolverError
 from fcopt.problem import Problem
 
-#: Envelope defaults: a K = 2 solve takes about a minute at a point of the prototype (K = 8 takes
-#: ten); 30 draws put the 5th percentile between the 1st and 2nd smallest of the draws.
+#: Envelope defaults: a K = 2 solve takes one to two minutes at a point of the prototype on a
+#: shared machine (K = 8 about ten); with 30 draws the 5th percentile lies between the 2nd and
+#: 3rd smallest of the draws (linear interpolation at rank 0.05 x 29 = 1.45).
 DEFAULT_SCENARIOS = 2
 DEFAULT_DRAWS = 30
 
