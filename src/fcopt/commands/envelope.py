@@ -29,15 +29,15 @@ def envelope(
                                          "robust profile (multi-scenario collocation) and the Monte Carlo p5 of "
                                          "its measuring time, with its headline flow (docs/envelope.md)")] = False,
     scenarios: Annotated[int, typer.Option("--scenarios", min=1, help="--robust: rigs of the robust problem per "
-                                           "point, the nominal one included (a solve takes ~1 min with 2, ~10 "
-                                           "with 8)")] = DEFAULT_SCENARIOS,
+                                           "point, the nominal one included (a solve takes 1-2 min with 2, "
+                                           "~10 with 8)")] = DEFAULT_SCENARIOS,
     draws: Annotated[int, typer.Option("--draws", min=1, help="--robust: Monte Carlo rigs per point, drawn "
-                                       "from [uncertainty]")] = DEFAULT_DRAWS,
+                                       "from the problem's uncertainty section")] = DEFAULT_DRAWS,
     seed: Annotated[int, typer.Option("--seed", help="--robust: seed of the draws (the same rigs at every "
                                       "point)")] = 0,
     spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
-                                                    "standard uncertainties (default [robust] "
-                                                    "scenario_spread)")] = None,
+                                                    "standard uncertainties (default: the problem's "
+                                                    "robust.scenario_spread)")] = None,
     bisection_steps: Annotated[int, typer.Option("--bisection-steps", min=0, help="Bisection rounds of each "
                                                  "headline flow once the grid brackets it (each halves it)")] = 5,
     workers: WorkersOpt = None,
