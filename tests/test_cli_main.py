@@ -43,6 +43,25 @@ def test_version_help_and_module_entry_point():
     assert proc.returncode == 0 and proc.stdout.strip() == f"fcopt {fcopt.__version__}"
 
 
+def test_help_texts_lose_no_characters_to_rich_markup():
+    """Typer renders help as rich markup: an unescaped ``[uncertainty]`` would vanish from ``--help``.
+
+    Every help text, rendered, must keep all its characters but the escaping backslashes.
+    """
+    import typer.main
+    from rich.text import Text
+
+    group = typer.main.get_command(app)
+    checked = 0
+    for name, command in group.commands.items():
+        texts = [command.help or ""] + [getattr(p, "help", None) or "" for p in command.params]
+        for text in texts:
+            plain = Text.from_markup(text).plain
+            assert len(plain) == len(text) - text.count("\\["), f"fcopt {name}: markup eats part of {text!r}"
+            checked += 1
+    assert checked > 50
+
+
 def test_shell_completion_is_offered():
     res = runner.invoke(app, ["--help"])
     assert "--install-completion" in res.stdout and "--show-completion" in res.stdout

@@ -76,10 +76,10 @@ def fit(
                                                       "dynamic: add a plant parameter (repeatable)")] = None,
     start: Annotated[Optional[list[str]], typer.Option("--start", help="Start value KEY=VALUE (repeatable)")] = None,
     law: Annotated[Optional[LeakLaw], typer.Option("--law", help="Leakage law against dp (default: the problem's "
-                                                   "[leakage] model)")] = None,
+                                                   "\\[leakage] model)")] = None,
     max_flow: Annotated[Optional[float], typer.Option("--meter-max-flow-m3-per-h", help="Turbine: maximum flow "
                                                       "v_max of the meter in eq. 18 (default: the problem's "
-                                                      "[turbine] max_flow_m3_per_h, else 400)")] = None,
+                                                      "\\[turbine] max_flow_m3_per_h, else 400)")] = None,
     sigma: Annotated[Optional[list[str]], typer.Option("--sigma", help="Dynamic: standard deviation of a channel, "
                                                        "e.g. dp_pa=1.0 (default: estimated from the residuals)")]
     = None,

@@ -119,17 +119,17 @@ def optimize(
                                                            "verification fails (default "
                                                            f"{_SETTINGS.max_refinements})")] = None,
     robust: Annotated[bool, typer.Option("--robust", help="Also find the robust profile (one profile for the "
-                                         "nominal rig and the scenarios of [uncertainty]), check it by Monte Carlo "
+                                         "nominal rig and the scenarios of \\[uncertainty]), check it by Monte Carlo "
                                          "with the nominal optimum, the best constant voltage and a dp feedback "
                                          "(docs/robust.md)")] = False,
     scenarios: Annotated[int, typer.Option("--scenarios", min=1, help="--robust: rigs the robust profile is "
                                            "solved for (the nominal one included)")] = 8,
     draws: Annotated[int, typer.Option("--draws", min=1, help="--robust: Monte Carlo rigs drawn from "
-                                       "[uncertainty]")] = 200,
+                                       "\\[uncertainty]")] = 200,
     seed: Annotated[int, typer.Option("--seed", help="--robust: seed of the Monte Carlo draws and the sensor "
                                       "noise (the same seed gives the same draws)")] = 0,
     spread: Annotated[Optional[float], typer.Option("--spread", help="--robust: distance of the scenarios in "
-                                                    "standard uncertainties (default [robust] scenario_spread)")] = None,
+                                                    "standard uncertainties (default \\[robust] scenario_spread)")] = None,
     frontier: Annotated[str, typer.Option("--frontier", help="--robust: robustness levels (multiples of the "
                                           "scenario spread) of the frontier, each with its own Monte Carlo, "
                                           "comma-separated; 'none' skips them")] = "0.25,0.5,1.5",

@@ -35,7 +35,7 @@ def sensitivity(
                                                     "s_m,u_v by piston position, as fcopt optimize writes)")] = None,
     constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="A constant control "
                                                               "voltage in V (default, without --profile: the "
-                                                              "[baseline] voltage)")] = None,
+                                                              "\\[baseline] voltage)")] = None,
     optimal: Annotated[bool, typer.Option("--optimal", help="Sensitivity of the optimum instead: dT*/dp of the "
                                           "optimal measuring time from the NLP's parametric sensitivity (envelope "
                                           "theorem), checked by re-optimisation")] = False,
@@ -43,7 +43,7 @@ def sensitivity(
                                                    "elasticities) checked by central differences of warm-started "
                                                    "re-optimisation (default 5)")] = None,
     keys: Annotated[Optional[list[str]], typer.Option("--keys", help="Coefficients to study, comma-separated or "
-                                                      "repeated (default: every key of [uncertainty]; with "
+                                                      "repeated (default: every key of \\[uncertainty]; with "
                                                       "--optimal every NLP parameter)")] = None,
     multiples: Annotated[str, typer.Option("--multiples", help="Multiples of the standard uncertainty, each "
                                            "simulated both ways")] = "1,2,3",
@@ -71,7 +71,7 @@ def sensitivity(
 
     One at a time: T at +-1, 2, 3 standard uncertainties and each coefficient's tolerance (the
     smallest change each way that costs --loss of T), tornado plot, table sorted by tolerance.
-    With --global: Sobol' or Morris indices over the [uncertainty] section or a fit's
+    With --global: Sobol' or Morris indices over the \\[uncertainty] section or a fit's
     covariance (--params fitted.toml with its fit.json). Writes sensitivity.json,
     sensitivity.md, sensitivity.csv, cases.csv/.parquet, plots and study.sqlite (resumable).
     With --optimal: dT*/dp of the verified optimum for every NLP parameter (envelope theorem,

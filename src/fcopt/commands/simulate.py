@@ -18,7 +18,7 @@ def simulate(
     problem: ProblemArg,
     out: OutOpt = None,
     constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="Constant control voltage "
-                                                              "in V (default: the problem's [baseline] voltage_v)")] = None,
+                                                              "in V (default: the problem's \\[baseline] voltage_v)")] = None,
     voltage: Annotated[Optional[Path], typer.Option("--voltage", help="Voltage profile CSV with columns t_s,u_v "
                                                     "(by time) or s_m,u_v (by piston position)")] = None,
     strict: Annotated[bool, typer.Option("--strict", help="Refuse a --voltage profile that starts late or breaks the "

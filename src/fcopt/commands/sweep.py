@@ -62,7 +62,7 @@ def sweep(
                                                     "time) or s_m,u_v (by piston position)")] = None,
     constant_voltage: Annotated[Optional[float], typer.Option("--constant-voltage", help="simulate: constant "
                                                               "control voltage in V (default: each case's "
-                                                              "[baseline] voltage_v)")] = None,
+                                                              "\\[baseline] voltage_v)")] = None,
     method: Annotated[Method, typer.Option("--method", help="optimize: collocation or shooting")] = Method.collocation,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
