@@ -173,6 +173,30 @@ class CollocationResult:
     stats: dict
 
 
+def quadrature_states(phase, integrand: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """Node values of states ``z' = g`` on a phase's collocation polynomials, from ``initial``.
+
+    ``integrand`` holds g at the phase's nodes, shape (n_nodes, n). On every interval the
+    collocation equations ``diff @ Z = h g(points)`` are solved for Z at the collocation points
+    (``diff``'s rows sum to zero, so only the differences to the interval's start enter): the
+    values satisfy the transcription's defects to rounding.
+    """
+    c = phase.collocation
+    d = c.degree
+    step = d if c.end_is_node else d + 1      # Gauss-Legendre carries the interval's end as a node
+    g = np.asarray(integrand, dtype=float)
+    z = np.empty_like(g)
+    z[0] = initial
+    inv = np.linalg.inv(c.diff[:, 1:d + 1])
+    h = np.diff(phase.mesh_time)
+    for k in range(phase.n_intervals):
+        i0 = k * step
+        z[i0 + 1:i0 + d + 1] = z[i0] + h[k] * (inv @ g[i0 + 1:i0 + d + 1])
+        if not c.end_is_node:
+            z[i0 + d + 1] = c.end @ z[i0:i0 + d + 1]
+    return z
+
+
 class _PlantSymbols:
     """The plant's dynamics and outputs as CasADi Functions of the augmented state.
 
@@ -522,28 +546,24 @@ class MeasuringTimeOCP:
     def with_budget_states(self, sol):
         """A solution of the time problem extended by this problem's budget integrals (a warm start).
 
-        The integrands are evaluated at the solution's nodes and integrated by the trapezoidal
-        rule over all phases; the collocation then makes them exact.
+        The integrands are evaluated at the solution's nodes and integrated by the collocation's
+        own quadrature (``diff @ Z = h g`` on every interval, solved for the integrals), so the
+        extended start satisfies the integral states' defects exactly: it is as feasible as the
+        time optimum it came from. (A trapezoidal sum left defects of a few 1e-2 where the leak
+        law's slope peaks at dp = 0 and IPOPT started from an infeasible point.)
         """
         names = self.sym.budget_integrals
         pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]
         n_old = sol.phases[0].states.shape[1]
         total = np.zeros(len(names))
-        t_prev, g_prev = None, None
         phases = []
         for ph in sol.phases:
             t = ph.node_time
             X = np.hstack([ph.states, np.zeros((t.size, self.sym.nx - n_old))])
             U = ph.control(t).reshape(t.size, -1)
             reading = np.asarray(self._reading_fun.map(t.size)(X.T, U.T, pp)).ravel()
-            g = self.budget.integrand_values(reading)
-            cum = np.zeros((len(names), t.size))
-            for k in range(t.size):
-                if t_prev is not None:
-                    total = total + 0.5 * (g[:, k] + g_prev) * (t[k] - t_prev)
-                cum[:, k] = total
-                t_prev, g_prev = t[k], g[:, k]
-            X[:, n_old:] = cum.T
+            X[:, n_old:] = quadrature_states(ph, self.budget.integrand_values(reading).T, total)
+            total = X[-1, n_old:]
             phases.append(replace(ph, states=X, state_names=tuple(ph.state_names) + tuple(names)))
         return replace(sol, phases=tuple(phases))
 
