@@ -68,6 +68,15 @@ UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "max_iter": 300}
 #: Largest scaled constraint violation of an unconverged u(f) iterate that is kept.
 ACCEPT_VIOLATION = 1e-6
 
+#: Runtime parameters of the u(f) problem's objective ``w u(f)^2 / u_ref^2 - (1 - w) T / T_ref``
+#: (unit, meaning, default): one built solver serves the homotopy from the measuring time (w = 0)
+#: to u(f) (w = 1) and any normalisation of the two.
+OBJECTIVE_PARAMETERS: dict[str, tuple[str, str, float]] = {
+    "uf_weight": ("-", "weight w of u(f)^2 against the measuring time", 1.0),
+    "uf_variance_ref": ("-", "u(f)^2 that the objective divides by", 1e-8),
+    "time_ref_s": ("s", "measuring time that the objective divides by", 1.0),
+}
+
 #: Objectives of the collocation problem.
 OBJECTIVES = ("time", "uncertainty")
 
@@ -307,8 +316,9 @@ class MeasuringTimeOCP:
             from fcopt.design.uncertainty_objective import UncertaintyBudget
 
             self.budget = UncertaintyBudget(problem)
-        sym = _PlantSymbols(plant, n_p, extra_p=1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0,
-                            budget=self.budget)
+        n_extra = (1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0) + (
+            len(OBJECTIVE_PARAMETERS) if self.budget is not None else 0)
+        sym = _PlantSymbols(plant, n_p, extra_p=n_extra, budget=self.budget)
         self.sym = sym
         self._n_p = n_p
         if self.budget is not None:
@@ -375,6 +385,11 @@ class MeasuringTimeOCP:
         if lim.meter_flow_tolerance < 1.0 and not self.relaxed:
             params.append(ocp.Parameter("meter_mean", unit="-", lower=0.5, upper=1.5, guess=1.0,
                                         description="mean meter flow over the window, over the nominal flow"))
+        if self.budget is not None:
+            params += [ocp.RuntimeParameter(name, unit=unit, description=text, value=OBJECTIVE_PARAMETERS[name][2])
+                       for name, (unit, text, _) in OBJECTIVE_PARAMETERS.items()]
+        #: values of the objective's runtime parameters for the next solve (see set_objective)
+        self.objective_values: dict[str, float] = {}
         boundary = [ocp.BoundaryConstraint("valve closes at close_dp", self._valve_closes(n_p))]
         if not self.relaxed:
             boundary += self._window_boundary(problem, settings, plant, n_p)
@@ -525,11 +540,12 @@ class MeasuringTimeOCP:
                              meter_volume_m3=(xf[sym.i_meter] - x0[sym.i_meter]) * v_n, integrals=integrals)
 
     def _uncertainty_objective(self, s):
-        from fcopt.design.uncertainty_objective import U_REF
-
         fig = self._figures(s.initial("measure"), s.initial_control("measure"), s.final("measure"),
                             s.final_control("measure"), s.p, s.start_time("measure"), s.duration("measure"))
-        return self.budget.variance(fig)[1] / U_REF ** 2
+        weight = s.parameter("uf_weight")
+        variance = self.budget.variance(fig)[1]
+        return (weight * variance / s.parameter("uf_variance_ref")
+                - (1.0 - weight) * s.duration("measure") / s.parameter("time_ref_s"))
 
     def solution_figures(self, sol):
         """The window figures of a solution (numbers); needs the budget's integral states."""
@@ -570,7 +586,18 @@ class MeasuringTimeOCP:
     # -- solving and reading a solution ------------------------------------------------------------
     def solve(self, x0: np.ndarray, guess, callback=None):
         """Solve for the initial plant state ``x0`` (scaled) from ``guess``."""
-        return self.nlp.solve(x0=x0, guess=guess, callback=callback, params=self._runtime_params())
+        return self.nlp.solve(x0=x0, guess=guess, callback=callback,
+                              params={**self._runtime_params(), **self.objective_values})
+
+    def set_objective(self, *, uf_weight: float, uf_variance_ref: float, time_ref_s: float) -> None:
+        """The u(f) problem's objective for the next solves (see :data:`OBJECTIVE_PARAMETERS`)."""
+        if self.budget is None:
+            raise OptionError("set_objective: only the u(f) problem has objective parameters")
+        if not (0.0 <= uf_weight <= 1.0 and uf_variance_ref > 0 and time_ref_s > 0):
+            raise OptionError(f"set_objective: expected 0 <= uf_weight <= 1 and positive references, got "
+                              f"{uf_weight!r}, {uf_variance_ref!r}, {time_ref_s!r}")
+        self.objective_values = {"uf_weight": float(uf_weight), "uf_variance_ref": float(uf_variance_ref),
+                                 "time_ref_s": float(time_ref_s)}
 
     def _runtime_params(self):
         # the rig's parameters as last set (the build's unless retarget() changed them)
