@@ -175,3 +175,52 @@ def test_settings_refuse_an_unknown_objective():
     assert CollocationSettings().objective == "time"
     with pytest.raises(OptionError, match="objective"):
         CollocationSettings.from_options({"objective": "cost"})
+
+
+def _phase(scheme: str, mesh_time):
+    """The node layout of one phase (what quadrature_states reads), without a solve."""
+    from types import SimpleNamespace
+
+    from fcopt.ocp.collocation import collocation
+
+    c = collocation(3, scheme)
+    mesh_time = np.asarray(mesh_time, dtype=float)
+    h = np.diff(mesh_time)
+    taus = c.nodes if c.end_is_node else np.r_[c.nodes, 1.0]
+    step = c.degree if c.end_is_node else c.degree + 1
+    # per interval: its collocation points (and, for Gauss-Legendre, its end); the interval's
+    # start is the previous one's last node
+    t = [mesh_time[0]]
+    for k in range(h.size):
+        t += list(mesh_time[k] + taus[1:] * h[k])
+    ph = SimpleNamespace(collocation=c, mesh_time=mesh_time, n_intervals=h.size, node_time=np.asarray(t))
+    assert ph.node_time.size == h.size * step + 1
+    return ph
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_quadrature_states_solve_the_collocation_defects(scheme):
+    """The warm start's integral states: the transcription's own equations, not a trapezoidal sum."""
+    from fcopt.design.collocation import quadrature_states
+
+    ph = _phase(scheme, [0.0, 0.3, 0.35, 1.0, 2.2])
+    c, d = ph.collocation, ph.collocation.degree
+    step = d if c.end_is_node else d + 1
+    t = ph.node_time
+    # a polynomial of degree d - 1 is interpolated exactly by the d collocation points, so the
+    # collocation integral is exact: z = z0 + t^3 / 3 (rounding only)
+    g = np.column_stack([t ** 2, np.exp(-t / 0.05)])
+    z = quadrature_states(ph, g, np.array([1.0, 0.0]))
+    assert z[:, 0] == pytest.approx(1.0 + t ** 3 / 3.0, abs=1e-13)
+    # a sharp integrand (what the leak law's slope is at dp = 0): not integrated exactly, but the
+    # defects diff @ Z - h g vanish on every interval, which a trapezoidal sum misses by far
+    h = np.diff(ph.mesh_time)
+    for k in range(ph.n_intervals):
+        block = z[k * step:k * step + d + 1]
+        defect = c.diff @ block - h[k] * g[k * step + 1:k * step + d + 1]
+        assert np.max(np.abs(defect)) < 1e-14
+        if not c.end_is_node:   # the interval's end node is its polynomial's end value
+            assert z[k * step + d + 1] == pytest.approx(c.end @ block, abs=1e-15)
+    trapezoid = np.r_[0.0, np.cumsum(0.5 * (g[1:, 1] + g[:-1, 1]) * np.diff(t))]
+    block = trapezoid[:d + 1]
+    assert np.max(np.abs(c.diff @ block - h[0] * g[1:d + 1, 1])) > 1e-3
