@@ -122,11 +122,27 @@ class CollocationSession:
         return mt
 
     def _solve(self, mt: MeasuringTimeOCP, guess):
-        sol = mt.solve(self.init_x, guess, callback=self._hook)
+        best: dict = {}
+        hook = self._hook
+        if mt.budget is not None:
+            lower, upper = mt.nlp.constraints.lower, mt.nlp.constraints.upper
+
+            def hook(info):
+                # the u(f) problem: remember the best feasible iterate (see _pick)
+                self._hook(info)
+                if info.g is not None and info.objective < best.get("objective", np.inf):
+                    violation = float(np.max(np.maximum(np.maximum(lower - info.g, info.g - upper), 0.0),
+                                             initial=0.0))
+                    if violation <= ACCEPT_VIOLATION:
+                        best.update(objective=info.objective, info=info, violation=violation)
+
+        sol = mt.solve(self.init_x, guess, callback=hook)
         if sol.stats.status == "User_Requested_Stop":   # only Ctrl-C stops IPOPT here
             raise KeyboardInterrupt
         self.solve_time_s += sol.stats.solve_time
         self.iterations += sol.stats.iterations
+        self.best_iterate = mt.nlp.iterate_solution(best["info"], sol) if best else None
+        self.best_iterate_number = best["info"].iteration if best else None
         return sol
 
     def first(self) -> CollocationResult:
@@ -190,8 +206,6 @@ class CollocationSession:
         Starting from the time optimum, IPOPT's result can only lower u(f) on the collocation
         model (it is a descent from a feasible point), so the time optimum is the figure to beat.
         """
-        from fcopt.design.uncertainty_objective import U_REF
-
         time_session = CollocationSession(self.problem, best_voltage_v=self.best_voltage_v, progress=self.say,
                                           coarse_runs=self._coarse_runs,
                                           **{**self.settings.to_dict(), "objective": "time"})
@@ -210,26 +224,41 @@ class CollocationSession:
                            "guess_measuring_time_s": time_result.predicted_measuring_time_s}
         self.say("collocation", {"message": f"minimising u(f) from the time optimum ({time_result.predicted_measuring_time_s:.3f} s, "
                                             f"u(f) {1e6 * self.time_stage['predicted_u_f']:.0f}e-6 predicted)"})
-        self.start_objective = (self.time_stage["predicted_u_f"] / U_REF) ** 2
-        self.sol = self._solve(self.mt, start)
-        if not self._usable(self.sol):
+        # the objective in units of the start's: u(f)^2 / u_start^2 is 1 at the start whatever the
+        # budget's size (a fixed scale made it 70 at 65 m3/h against 20 at 116, and IPOPT's
+        # first steps traded feasibility for it)
+        self.objective_refs = {"uf_variance_ref": self.time_stage["predicted_u_f"] ** 2,
+                               "time_ref_s": time_result.predicted_measuring_time_s}
+        self.mt.set_objective(uf_weight=1.0, **self.objective_refs)
+        self.start_objective = 1.0
+        raw = self._solve(self.mt, start)
+        self.sol = self._pick(raw)
+        if self.sol is None:
             raise InfeasibleError(f"{self.problem.name}: minimising u(f) from the time optimum did not converge "
-                                  f"({self.sol.stats.status}); most violated: "
-                                  f"{'; '.join(str(r) for r in self.sol.violations(3))}")
+                                  f"({raw.stats.status}) and no feasible iterate below the start's u(f) was met; "
+                                  f"most violated: {'; '.join(str(r) for r in raw.violations(3))}")
         return self._result()
 
-    def _usable(self, sol) -> bool:
-        """A converged solution, or (objective "uncertainty") a feasible iterate below the start's u(f)."""
+    def _pick(self, sol):
+        """The solution to go on with: a converged one; for the u(f) problem also the best
+        feasible iterate (scaled violation <= ``ACCEPT_VIOLATION``) below the start's objective,
+        the last iterate or an earlier one; None when there is none."""
         if sol.stats.success:
-            return True
+            return sol
         if self.settings.objective != "uncertainty":
-            return False
-        worst = sol.violations(1)
-        violation = worst[0].violation if worst else 0.0
-        usable = violation <= ACCEPT_VIOLATION and sol.objective < self.start_objective
-        self.accepted.append({"status": sol.stats.status, "max_violation": violation, "objective": sol.objective,
-                              "kept": usable})
-        return usable
+            return None
+        candidates = [("last", sol, sol.max_violation, None)]
+        if self.best_iterate is not None:
+            candidates.append(("best feasible", self.best_iterate, self.best_iterate.max_violation,
+                               self.best_iterate_number))
+        chosen = None
+        for which, cand, violation, number in candidates:
+            usable = violation <= ACCEPT_VIOLATION and cand.objective < self.start_objective
+            if usable and (chosen is None or cand.objective < chosen.objective):
+                chosen = cand
+            self.accepted.append({"status": sol.stats.status, "iterate": which, "iteration": number,
+                                  "max_violation": violation, "objective": cand.objective, "usable": usable})
+        return chosen
 
     def can_refine(self) -> bool:
         """True while refinements are left."""
@@ -244,9 +273,12 @@ class CollocationSession:
         self.say("collocation", {"message": f"refining ({reason})"})
         previous = self.sol
         self.mt = self._build(settings, meshes)
-        self.sol = self._solve(self.mt, previous)
-        if not self._usable(self.sol):
-            raise InfeasibleError(f"{self.problem.name}: re-solve after refinement failed ({self.sol.stats.status})")
+        if self.mt.budget is not None:
+            self.mt.set_objective(uf_weight=1.0, **self.objective_refs)
+        raw = self._solve(self.mt, previous)
+        self.sol = self._pick(raw)
+        if self.sol is None:
+            raise InfeasibleError(f"{self.problem.name}: re-solve after refinement failed ({raw.stats.status})")
         return self._result(reason)
 
     def _result(self, reason: str = "") -> CollocationResult:
@@ -294,6 +326,7 @@ class CollocationSession:
         fig = mt.solution_figures(sol)
         top = list(mt.budget.contributions(fig).items())[:5]
         return {"predicted_u_f": mt.budget.u_f(fig), "unconverged_iterates": list(self.accepted),
+                "objective_refs": dict(getattr(self, "objective_refs", {})),
                 "predicted_contributions": [{"quantity": n, "contribution": c} for n, c in top],
                 "time_stage": getattr(self, "time_stage", None)}
 

@@ -11,12 +11,13 @@ import subprocess
 import tempfile
 import threading
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from fcopt import interrupt
 from fcopt.errors import OptionError, SolverError
@@ -86,7 +87,9 @@ class IterationInfo:
     ``objective`` is the objective in the problem's own units and sign (as
     :attr:`Solution.objective <fcopt.ocp.solution.Solution.objective>`); ``inf_pr``,
     ``inf_du`` and ``mu`` are IPOPT's primal and dual infeasibility and barrier parameter
-    on the scaled NLP.
+    on the scaled NLP. ``x`` and ``g`` are the iterate's NLP variables and constraint values
+    (copies; :meth:`Transcription.iterate_solution <fcopt.ocp.transcription.Transcription.iterate_solution>`
+    makes a solution of them), for a caller that keeps an iterate of its own choosing.
     """
 
     iteration: int
@@ -94,6 +97,8 @@ class IterationInfo:
     inf_pr: float
     inf_du: float
     mu: float
+    x: Any = field(default=None, repr=False, compare=False)
+    g: Any = field(default=None, repr=False, compare=False)
 
 
 #: A progress hook: receives an :class:`IterationInfo` per IPOPT iteration; returning
@@ -159,6 +164,7 @@ class IterationCallback(ca.Callback):
                 inf_pr=float(rec["inf_pr"][k]) if k >= 0 else float("nan"),
                 inf_du=float(rec["inf_du"][k]) if k >= 0 else float("nan"),
                 mu=float(mu[k]) if k >= 0 else float("nan"),
+                x=np.array(arg[0], dtype=float).ravel(), g=np.array(arg[2], dtype=float).ravel(),
             )
             stop = self.hook(info)
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt too: re-raised after the solve

@@ -9,6 +9,7 @@ graph stays small and CasADi sees the repeated structure.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from time import perf_counter
 from types import MappingProxyType
@@ -644,6 +645,17 @@ class Transcription:
             linear_solver=self.linear_solver,
         )
         return self._solution(res, p, stats)
+
+    def iterate_solution(self, info: Any, solution: Solution) -> Solution:
+        """A solution of an IPOPT iterate (:class:`~fcopt.ocp.solver.IterationInfo` with ``x``
+        and ``g``) of the solve that returned ``solution`` (its parameters and statistics, the
+        iterate's objective; multipliers zero: an iterate is no KKT point)."""
+        if info.x is None or info.g is None:
+            raise InputError("iterate_solution: the iteration record carries no iterate")
+        zeros = {"lam_x": np.zeros(self.n_variables), "lam_g": np.zeros(self.n_constraints),
+                 "lam_p": np.zeros(solution.p.size)}
+        stats = replace(solution.stats, objective=float(info.objective))
+        return self._solution({"x": info.x, "g": info.g, **zeros}, solution.p, stats)
 
     def _solution(self, res: Mapping[str, Any], p: np.ndarray, stats: Any) -> Solution:
         w = np.asarray(res["x"]).ravel()
