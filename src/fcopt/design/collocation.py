@@ -68,13 +68,10 @@ UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "max_iter": 300}
 #: Largest scaled constraint violation of an unconverged u(f) iterate that is kept.
 ACCEPT_VIOLATION = 1e-6
 
-#: Runtime parameters of the u(f) problem's objective ``w u(f)^2 / u_ref^2 - (1 - w) T / T_ref``
-#: (unit, meaning, default): one built solver serves the homotopy from the measuring time (w = 0)
-#: to u(f) (w = 1) and any normalisation of the two.
+#: Runtime parameters of the u(f) problem's objective ``u(f)^2 / uf_variance_ref`` (unit, meaning,
+#: default): the session sets the reference to the start's u(f)^2 once it knows it, on the built solver.
 OBJECTIVE_PARAMETERS: dict[str, tuple[str, str, float]] = {
-    "uf_weight": ("-", "weight w of u(f)^2 against the measuring time", 1.0),
-    "uf_variance_ref": ("-", "u(f)^2 that the objective divides by", 1e-8),
-    "time_ref_s": ("s", "measuring time that the objective divides by", 1.0),
+    "uf_variance_ref": ("-", "u(f)^2 that the objective divides by (default: (1e-4)^2, a budget's size)", 1e-8),
 }
 
 #: Objectives of the collocation problem.
@@ -542,10 +539,7 @@ class MeasuringTimeOCP:
     def _uncertainty_objective(self, s):
         fig = self._figures(s.initial("measure"), s.initial_control("measure"), s.final("measure"),
                             s.final_control("measure"), s.p, s.start_time("measure"), s.duration("measure"))
-        weight = s.parameter("uf_weight")
-        variance = self.budget.variance(fig)[1]
-        return (weight * variance / s.parameter("uf_variance_ref")
-                - (1.0 - weight) * s.duration("measure") / s.parameter("time_ref_s"))
+        return self.budget.variance(fig)[1] / s.parameter("uf_variance_ref")
 
     def solution_figures(self, sol):
         """The window figures of a solution (numbers); needs the budget's integral states."""
@@ -589,15 +583,13 @@ class MeasuringTimeOCP:
         return self.nlp.solve(x0=x0, guess=guess, callback=callback,
                               params={**self._runtime_params(), **self.objective_values})
 
-    def set_objective(self, *, uf_weight: float, uf_variance_ref: float, time_ref_s: float) -> None:
+    def set_objective(self, *, uf_variance_ref: float) -> None:
         """The u(f) problem's objective for the next solves (see :data:`OBJECTIVE_PARAMETERS`)."""
         if self.budget is None:
             raise OptionError("set_objective: only the u(f) problem has objective parameters")
-        if not (0.0 <= uf_weight <= 1.0 and uf_variance_ref > 0 and time_ref_s > 0):
-            raise OptionError(f"set_objective: expected 0 <= uf_weight <= 1 and positive references, got "
-                              f"{uf_weight!r}, {uf_variance_ref!r}, {time_ref_s!r}")
-        self.objective_values = {"uf_weight": float(uf_weight), "uf_variance_ref": float(uf_variance_ref),
-                                 "time_ref_s": float(time_ref_s)}
+        if not uf_variance_ref > 0:
+            raise OptionError(f"set_objective: uf_variance_ref must be positive, got {uf_variance_ref!r}")
+        self.objective_values = {"uf_variance_ref": float(uf_variance_ref)}
 
     def _runtime_params(self):
         # the rig's parameters as last set (the build's unless retarget() changed them)

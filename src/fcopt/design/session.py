@@ -227,9 +227,8 @@ class CollocationSession:
         # the objective in units of the start's: u(f)^2 / u_start^2 is 1 at the start whatever the
         # budget's size (a fixed scale made it 70 at 65 m3/h against 20 at 116, and IPOPT's
         # first steps traded feasibility for it)
-        self.objective_refs = {"uf_variance_ref": self.time_stage["predicted_u_f"] ** 2,
-                               "time_ref_s": time_result.predicted_measuring_time_s}
-        self.mt.set_objective(uf_weight=1.0, **self.objective_refs)
+        self.objective_refs = {"uf_variance_ref": self.time_stage["predicted_u_f"] ** 2}
+        self.mt.set_objective(**self.objective_refs)
         self.start_objective = 1.0
         raw = self._solve(self.mt, start)
         self.sol = self._pick(raw)
@@ -274,7 +273,7 @@ class CollocationSession:
         previous = self.sol
         self.mt = self._build(settings, meshes)
         if self.mt.budget is not None:
-            self.mt.set_objective(uf_weight=1.0, **self.objective_refs)
+            self.mt.set_objective(**self.objective_refs)
         raw = self._solve(self.mt, previous)
         self.sol = self._pick(raw)
         if self.sol is None:

@@ -45,9 +45,6 @@ from fcopt.calibration.reduction import LEAKAGE_QUANTITIES, Corrections, Reducti
 from fcopt.media import get_medium
 from fcopt.problem import Problem
 
-#: Scale of the objective: the NLP minimises u(f)^2 / U_REF^2 (a budget is a few 1e-4).
-U_REF = 1e-4
-
 #: Plant outputs read at the window's edges, and the names of the start and end figures.
 EDGE_OUTPUTS: dict[str, tuple[str, str]] = {
     "s_m": ("s_start_m", "s_end_m"),
