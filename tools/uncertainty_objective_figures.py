@@ -18,6 +18,7 @@ The section sits between ``<!-- uncertainty-objective:begin -->`` and
 from __future__ import annotations
 
 import argparse
+import math
 import datetime as _dt
 import sys
 import time
@@ -48,9 +49,9 @@ def _problem_part(name: str, figures: bool) -> list[str]:
     wall = time.perf_counter() - t0
     lines = [f"**{name}** ({problem.flow.flow_m3_per_h:g} m³/h, {problem.gas.medium}; u, bias and contributions "
              f"in 1e-6; u(f) by `fcopt calibrate`, the model's by the collocation problem)", "",
-             "| profile | window | pulses | max \\|Δp\\| | bias | u(f) | of which random | u(f) of the model | "
-             "largest contributions |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+             "| profile | window | pulses | max \\|Δp\\| | bias | of which rotor | u(f) | of which random | "
+             "√(u² + bias²) | u(f) of the model | largest contributions |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     model = {}
     opt_u = source.computed_optimum_uncertainty
     if opt_u is not None and "predicted_u_f" in opt_u.solver:
@@ -60,13 +61,15 @@ def _problem_part(name: str, figures: bool) -> list[str]:
     for row in rows:
         res = row.result
         if res is None:
-            lines.append(f"| {row.name} | not available: {row.error} | | | | | | | |")
+            lines.append(f"| {row.name} | not available: {row.error} | | | | | | | | | |")
             continue
         top = ", ".join(f"{r.quantity} {r.contribution * 1e6:.0f}" for r in res.gum.largest(4))
         m = model.get(row.name, float("nan"))
         lines.append(f"| {row.name} | {res.measuring_time_s:.3f} s | {res.evaluation.readings.pulse_intervals} | "
-                     f"{row.simulation.window.max_abs_dp_pa:.1f} Pa | {res.bias * 1e6:+.0f} | {res.u_f * 1e6:.0f} | "
-                     f"{res.gum.u_random * 1e6:.0f} | {m * 1e6:.0f} | {top} |")
+                     f"{row.simulation.window.max_abs_dp_pa:.1f} Pa | {res.bias * 1e6:+.0f} | "
+                     f"{res.bias_parts['meter_dynamics'] * 1e6:+.0f} | {res.u_f * 1e6:.0f} | "
+                     f"{res.gum.u_random * 1e6:.0f} | {math.hypot(res.u_f, res.bias) * 1e6:.0f} | {m * 1e6:.0f} | "
+                     f"{top} |")
     done = {r.name: r.result for r in rows if r.result is not None}
     lines.append("")
     if len(done) == 2:
@@ -76,10 +79,15 @@ def _problem_part(name: str, figures: bool) -> list[str]:
                      f"{b * 1e6:.0f}e-6 against {a * 1e6:.0f}e-6 ({100 * (b / a - 1):+.0f} %), for a window "
                      f"{done['optimal-uncertainty'].measuring_time_s:.3f} s instead of "
                      f"{done['optimal'].measuring_time_s:.3f} s.")
+        ea, eb = (math.hypot(done[k].u_f, done[k].bias) for k in ("optimal", "optimal-uncertainty"))
+        lines.append(f"Its bias is {done['optimal-uncertainty'].bias * 1e6:+.0f}e-6 against "
+                     f"{done['optimal'].bias * 1e6:+.0f}e-6, so the root of u(f)² + bias² is "
+                     f"{eb * 1e6:.0f}e-6 against {ea * 1e6:.0f}e-6 ({100 * (eb / ea - 1):+.0f} %).")
         if opt_u is not None:
             st = opt_u.solver
             lines.append(f"Collocation: {st.get('iterations')} IPOPT iterations in all (time stage "
-                         f"{(st.get('time_stage') or {}).get('iterations')}), {st.get('refinements')} refinement(s); "
+                         f"{(st.get('time_stage') or {}).get('iterations')}), {st.get('refinements')} refinement(s), "
+                         f"last IPOPT status {st.get('status')}{_kept(st)}; "
                          f"wall time of both optima and both calibrations {wall:.0f} s (2 shared cores).")
         lines.append("")
     if figures and done:
@@ -94,6 +102,17 @@ def _problem_part(name: str, figures: bool) -> list[str]:
         plt.close(axes[0].figure)
         lines += [f"![time- against u(f)-optimal profile, {name}](figures/{path.name})", ""]
     return lines
+
+
+def _kept(stats: dict) -> str:
+    """Which unconverged iterate the u(f) optimum is, if it is one."""
+    rows = [r for r in stats.get("unconverged_iterates") or [] if r.get("usable")]
+    if not rows:
+        return ""
+    best = min(rows, key=lambda r: r["objective"])
+    where = f" (iteration {best['iteration']})" if best.get("iteration") is not None else ""
+    return (f", kept the {best['iterate']} iterate{where}, feasible to a scaled violation of "
+            f"{best['max_violation']:.0e}")
 
 
 def section(problems, figures: bool) -> str:
