@@ -94,6 +94,25 @@ def test_callback_reports_every_iteration() -> None:
     assert again.stats.iterations == sol.stats.iterations
 
 
+def test_callback_carries_the_iterate() -> None:
+    pb = double_integrator(20).build()
+    seen: list[IterationInfo] = []
+    sol = pb.solve(x0=[-1.0, 0.0], callback=seen.append)
+    # the last iterate is the solution
+    assert np.array_equal(seen[-1].x, sol.x) and np.array_equal(seen[-1].g, sol.g)
+    # an earlier one, made a solution, is what IPOPT returns when stopped there (an independent
+    # path: the solver's own output at its stop)
+    stopped = pb.solve(x0=[-1.0, 0.0], callback=lambda info: info.iteration >= 3)
+    early = pb.iterate_solution(seen[3], sol)
+    assert np.array_equal(early.x, stopped.x) and np.allclose(early.g, stopped.g, rtol=0, atol=1e-14)
+    assert early.objective == pytest.approx(stopped.objective, rel=1e-12)
+    assert early.max_violation == pytest.approx(stopped.max_violation, rel=1e-12)
+    assert np.allclose(early.phases[0].states, stopped.phases[0].states, rtol=0, atol=1e-14)
+    assert not np.array_equal(early.x, sol.x)
+    with pytest.raises(Exception, match="no iterate"):
+        pb.iterate_solution(replace(seen[3], x=None), sol)
+
+
 def test_callback_can_stop_and_errors_propagate() -> None:
     pb = double_integrator(20).build()
     sol = pb.solve(x0=[-1.0, 0.0], callback=lambda info: info.iteration >= 3)
