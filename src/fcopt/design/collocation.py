@@ -559,8 +559,8 @@ class MeasuringTimeOCP:
         The integrands are evaluated at the solution's nodes and integrated by the collocation's
         own quadrature (``diff @ Z = h g`` on every interval, solved for the integrals), so the
         extended start satisfies the integral states' defects exactly: it is as feasible as the
-        time optimum it came from. (A trapezoidal sum left defects of a few 1e-2 where the leak
-        law's slope peaks at dp = 0 and IPOPT started from an infeasible point.)
+        time optimum it came from (a trapezoidal sum would leave defects of a few 1e-2 where the
+        leak law's slope peaks at dp = 0: an infeasible start).
         """
         names = self.sym.budget_integrals
         pp = np.r_[self.p, np.zeros(self.sym.p.numel() - self.p.size)]

@@ -225,8 +225,8 @@ class CollocationSession:
         self.say("collocation", {"message": f"minimising u(f) from the time optimum ({time_result.predicted_measuring_time_s:.3f} s, "
                                             f"u(f) {1e6 * self.time_stage['predicted_u_f']:.0f}e-6 predicted)"})
         # the objective in units of the start's: u(f)^2 / u_start^2 is 1 at the start whatever the
-        # budget's size (a fixed scale made it 70 at 65 m3/h against 20 at 116, and IPOPT's
-        # first steps traded feasibility for it)
+        # budget's size (with a fixed scale of (1e-4)^2 it would be 73 at 65 m3/h and 22 at 116,
+        # and IPOPT's first steps trade feasibility for the larger one)
         self.objective_refs = {"uf_variance_ref": self.time_stage["predicted_u_f"] ** 2}
         self.mt.set_objective(**self.objective_refs)
         self.start_objective = 1.0
