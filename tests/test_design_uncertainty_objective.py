@@ -230,3 +230,37 @@ def test_quadrature_states_solve_the_collocation_defects(scheme):
     trapezoid = np.r_[0.0, np.cumsum(0.5 * (g[1:, 1] + g[:-1, 1]) * np.diff(t))]
     block = trapezoid[:d + 1]
     assert np.max(np.abs(c.diff @ block - h[0] * g[1:d + 1, 1])) > 1e-3
+
+
+def test_an_unconverged_u_f_solve_keeps_the_best_feasible_iterate_below_the_start():
+    """The session's choice when IPOPT stops short (stand-ins for the solutions: the rule only)."""
+    from types import SimpleNamespace
+
+    from fcopt.design.collocation import ACCEPT_VIOLATION
+    from fcopt.design.session import CollocationSession
+
+    def solution(objective, violation, success=False):
+        return SimpleNamespace(objective=objective, max_violation=violation,
+                               stats=SimpleNamespace(success=success, status="Maximum_Iterations_Exceeded"))
+
+    def pick(last, best, objective="uncertainty"):
+        session = CollocationSession.__new__(CollocationSession)
+        session.settings = SimpleNamespace(objective=objective)
+        session.start_objective, session.accepted = 1.0, []
+        session.best_iterate, session.best_iterate_number = best, (280 if best is not None else None)
+        return session._pick(last), session.accepted
+
+    converged = solution(0.9, 0.0, success=True)
+    assert pick(converged, None)[0] is converged
+    # the last iterate infeasible, an earlier feasible one lower than the start: the earlier one
+    early = solution(0.15, 0.1 * ACCEPT_VIOLATION)
+    chosen, rows = pick(solution(0.14, 5e-4), early)
+    assert chosen is early and [r["usable"] for r in rows] == [False, True] and rows[1]["iteration"] == 280
+    # both feasible: the lower objective
+    last = solution(0.12, 0.0)
+    assert pick(last, early)[0] is last
+    # feasible but not below the start, or below it but infeasible: nothing is kept
+    assert pick(solution(1.2, 0.0), solution(1.1, 0.0))[0] is None
+    assert pick(solution(0.5, 2 * ACCEPT_VIOLATION), None)[0] is None
+    # the time problem keeps no unconverged iterate
+    assert pick(solution(-5.0, 0.0), None, objective="time")[0] is None
