@@ -136,14 +136,12 @@ def test_uncertainty_optimum_lowers_the_models_u_f_on_a_small_problem():
     # and the model's u(f) of a solution is the budget evaluated on that solution's figures
     fig = session.mt.solution_figures(session.sol)
     assert st["predicted_u_f"] == pytest.approx(session.mt.budget.u_f(fig), rel=1e-12)
-    # the NLP's objective is u(f)^2 in units of the start's (the time optimum's)
-    assert st["objective_refs"]["uf_variance_ref"] == pytest.approx(st["time_stage"]["predicted_u_f"] ** 2, rel=1e-12)
-    assert (st["predicted_u_f"] ** 2 / st["objective_refs"]["uf_variance_ref"]
-            == pytest.approx(session.sol.objective, rel=1e-6))
+    from fcopt.design.uncertainty_objective import U_REF
+    assert (st["predicted_u_f"] / U_REF) ** 2 == pytest.approx(session.sol.objective, rel=1e-6)
     # a kept iterate (IPOPT unconverged) is feasible and below the start
     for row in st["unconverged_iterates"]:
         if row["usable"]:
-            assert row["max_violation"] <= 1e-6 and row["objective"] < 1.0
+            assert row["max_violation"] <= 1e-6 and row["objective"] < (st["time_stage"]["predicted_u_f"] / U_REF) ** 2
 
 
 @pytest.mark.slow

@@ -68,12 +68,6 @@ UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "max_iter": 300}
 #: Largest scaled constraint violation of an unconverged u(f) iterate that is kept.
 ACCEPT_VIOLATION = 1e-6
 
-#: Runtime parameters of the u(f) problem's objective ``u(f)^2 / uf_variance_ref`` (unit, meaning,
-#: default): the session sets the reference to the start's u(f)^2 once it knows it, on the built solver.
-OBJECTIVE_PARAMETERS: dict[str, tuple[str, str, float]] = {
-    "uf_variance_ref": ("-", "u(f)^2 that the objective divides by (default: (1e-4)^2, a budget's size)", 1e-8),
-}
-
 #: Objectives of the collocation problem.
 OBJECTIVES = ("time", "uncertainty")
 
@@ -313,9 +307,8 @@ class MeasuringTimeOCP:
             from fcopt.design.uncertainty_objective import UncertaintyBudget
 
             self.budget = UncertaintyBudget(problem)
-        n_extra = (1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0) + (
-            len(OBJECTIVE_PARAMETERS) if self.budget is not None else 0)
-        sym = _PlantSymbols(plant, n_p, extra_p=n_extra, budget=self.budget)
+        sym = _PlantSymbols(plant, n_p, extra_p=1 if self.relaxed or lim.meter_flow_tolerance < 1.0 else 0,
+                            budget=self.budget)
         self.sym = sym
         self._n_p = n_p
         if self.budget is not None:
@@ -382,11 +375,6 @@ class MeasuringTimeOCP:
         if lim.meter_flow_tolerance < 1.0 and not self.relaxed:
             params.append(ocp.Parameter("meter_mean", unit="-", lower=0.5, upper=1.5, guess=1.0,
                                         description="mean meter flow over the window, over the nominal flow"))
-        if self.budget is not None:
-            params += [ocp.RuntimeParameter(name, unit=unit, description=text, value=OBJECTIVE_PARAMETERS[name][2])
-                       for name, (unit, text, _) in OBJECTIVE_PARAMETERS.items()]
-        #: values of the objective's runtime parameters for the next solve (see set_objective)
-        self.objective_values: dict[str, float] = {}
         boundary = [ocp.BoundaryConstraint("valve closes at close_dp", self._valve_closes(n_p))]
         if not self.relaxed:
             boundary += self._window_boundary(problem, settings, plant, n_p)
@@ -537,9 +525,11 @@ class MeasuringTimeOCP:
                              meter_volume_m3=(xf[sym.i_meter] - x0[sym.i_meter]) * v_n, integrals=integrals)
 
     def _uncertainty_objective(self, s):
+        from fcopt.design.uncertainty_objective import U_REF
+
         fig = self._figures(s.initial("measure"), s.initial_control("measure"), s.final("measure"),
                             s.final_control("measure"), s.p, s.start_time("measure"), s.duration("measure"))
-        return self.budget.variance(fig)[1] / s.parameter("uf_variance_ref")
+        return self.budget.variance(fig)[1] / U_REF ** 2
 
     def solution_figures(self, sol):
         """The window figures of a solution (numbers); needs the budget's integral states."""
@@ -580,16 +570,7 @@ class MeasuringTimeOCP:
     # -- solving and reading a solution ------------------------------------------------------------
     def solve(self, x0: np.ndarray, guess, callback=None):
         """Solve for the initial plant state ``x0`` (scaled) from ``guess``."""
-        return self.nlp.solve(x0=x0, guess=guess, callback=callback,
-                              params={**self._runtime_params(), **self.objective_values})
-
-    def set_objective(self, *, uf_variance_ref: float) -> None:
-        """The u(f) problem's objective for the next solves (see :data:`OBJECTIVE_PARAMETERS`)."""
-        if self.budget is None:
-            raise OptionError("set_objective: only the u(f) problem has objective parameters")
-        if not uf_variance_ref > 0:
-            raise OptionError(f"set_objective: uf_variance_ref must be positive, got {uf_variance_ref!r}")
-        self.objective_values = {"uf_variance_ref": float(uf_variance_ref)}
+        return self.nlp.solve(x0=x0, guess=guess, callback=callback, params=self._runtime_params())
 
     def _runtime_params(self):
         # the rig's parameters as last set (the build's unless retarget() changed them)

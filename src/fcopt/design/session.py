@@ -206,6 +206,8 @@ class CollocationSession:
         Starting from the time optimum, IPOPT's result can only lower u(f) on the collocation
         model (it is a descent from a feasible point), so the time optimum is the figure to beat.
         """
+        from fcopt.design.uncertainty_objective import U_REF
+
         time_session = CollocationSession(self.problem, best_voltage_v=self.best_voltage_v, progress=self.say,
                                           coarse_runs=self._coarse_runs,
                                           **{**self.settings.to_dict(), "objective": "time"})
@@ -224,12 +226,7 @@ class CollocationSession:
                            "guess_measuring_time_s": time_result.predicted_measuring_time_s}
         self.say("collocation", {"message": f"minimising u(f) from the time optimum ({time_result.predicted_measuring_time_s:.3f} s, "
                                             f"u(f) {1e6 * self.time_stage['predicted_u_f']:.0f}e-6 predicted)"})
-        # the objective in units of the start's: u(f)^2 / u_start^2 is 1 at the start whatever the
-        # budget's size (with a fixed scale of (1e-4)^2 it would be 73 at 65 m3/h and 22 at 116,
-        # and IPOPT's first steps trade feasibility for the larger one)
-        self.objective_refs = {"uf_variance_ref": self.time_stage["predicted_u_f"] ** 2}
-        self.mt.set_objective(**self.objective_refs)
-        self.start_objective = 1.0
+        self.start_objective = (self.time_stage["predicted_u_f"] / U_REF) ** 2
         raw = self._solve(self.mt, start)
         self.sol = self._pick(raw)
         if self.sol is None:
@@ -272,8 +269,6 @@ class CollocationSession:
         self.say("collocation", {"message": f"refining ({reason})"})
         previous = self.sol
         self.mt = self._build(settings, meshes)
-        if self.mt.budget is not None:
-            self.mt.set_objective(**self.objective_refs)
         raw = self._solve(self.mt, previous)
         self.sol = self._pick(raw)
         if self.sol is None:
@@ -325,7 +320,6 @@ class CollocationSession:
         fig = mt.solution_figures(sol)
         top = list(mt.budget.contributions(fig).items())[:5]
         return {"predicted_u_f": mt.budget.u_f(fig), "unconverged_iterates": list(self.accepted),
-                "objective_refs": dict(getattr(self, "objective_refs", {})),
                 "predicted_contributions": [{"quantity": n, "contribution": c} for n, c in top],
                 "time_stage": getattr(self, "time_stage", None)}
 

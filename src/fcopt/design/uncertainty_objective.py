@@ -45,6 +45,11 @@ from fcopt.calibration.reduction import LEAKAGE_QUANTITIES, Corrections, Reducti
 from fcopt.media import get_medium
 from fcopt.problem import Problem
 
+#: Scale of the objective: the NLP minimises u(f)^2 / U_REF^2 (a budget is a few 1e-4). Measured
+#: against the start's u(f)^2 as the scale (1 at the start): no better at 65 m3/h and worse at
+#: 116 m3/h (IPOPT's path through this flat, sharp objective moves with the scaling).
+U_REF = 1e-4
+
 #: Plant outputs read at the window's edges, and the names of the start and end figures.
 EDGE_OUTPUTS: dict[str, tuple[str, str]] = {
     "s_m": ("s_start_m", "s_end_m"),
