@@ -3,7 +3,8 @@
 For each problem the verified time optimum (``fcopt optimize``) and the verified u(f) optimum
 (``fcopt optimize --objective uncertainty``) are calibrated the same way (``fcopt calibrate
 --compare optimal,optimal-uncertainty``: default instruments, all corrections, seed 0) and
-shown side by side, with the collocation model's own u(f) of both, and one figure per problem
+shown side by side, with the bias (and its rotor part) and √(u(f)² + bias²) beside u(f), the
+collocation model's own u(f) of both, which iterate the u(f) optimum is, and one figure per problem
 (voltage, Δp with the windows, the budget's largest contributions). Run from the repository
 root (several minutes per problem on 2 shared cores):
 
