@@ -244,7 +244,7 @@ def test_an_unconverged_u_f_solve_keeps_the_best_feasible_iterate_below_the_star
     def pick(last, best, objective="uncertainty"):
         session = CollocationSession.__new__(CollocationSession)
         session.settings = SimpleNamespace(objective=objective)
-        session.start_objective, session.accepted = 1.0, []
+        session.start_objective, session.accepted, session.refinements = 1.0, [], 0
         session.best_iterate, session.best_iterate_number = best, (280 if best is not None else None)
         return session._pick(last), session.accepted
 

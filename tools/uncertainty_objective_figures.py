@@ -106,8 +106,9 @@ def _problem_part(name: str, figures: bool) -> list[str]:
 
 
 def _kept(stats: dict) -> str:
-    """Which unconverged iterate the u(f) optimum is, if it is one."""
-    rows = [r for r in stats.get("unconverged_iterates") or [] if r.get("usable")]
+    """Which unconverged iterate the u(f) optimum is, if it is one (rows of its own, the last, solve)."""
+    rows = [r for r in stats.get("unconverged_iterates") or []
+            if r.get("usable") and r.get("solve") == stats.get("refinements")]
     if not rows:
         return ""
     best = min(rows, key=lambda r: r["objective"])

@@ -252,7 +252,8 @@ class CollocationSession:
             usable = violation <= ACCEPT_VIOLATION and cand.objective < self.start_objective
             if usable and (chosen is None or cand.objective < chosen.objective):
                 chosen = cand
-            self.accepted.append({"status": sol.stats.status, "iterate": which, "iteration": number,
+            self.accepted.append({"solve": self.refinements, "status": sol.stats.status, "iterate": which,
+                                  "iteration": number,
                                   "max_violation": violation, "objective": cand.objective, "usable": usable})
         return chosen
 
