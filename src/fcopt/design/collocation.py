@@ -1,11 +1,16 @@
 """The measuring-time problem by direct collocation (on the generic :mod:`fcopt.ocp` layer).
 
-Three phases, one per state of the check valve's hysteresis, so the optimiser uses the same
+Three phases (more where the valve reopens), one per state of the check valve's hysteresis, so the optimiser uses the same
 switched plant model as the simulator (no smoothed valve):
 
 1. ``release``: valve open (target 1), from the steady initial state; ``dp >= close_dp`` on
    the way, and the phase ends where dp reaches ``close_dp`` (the valve's closing event).
 2. ``accelerate``: valve closed; ``dp <= open_dp`` (it stays closed).
+   Where every simulated start-up reopens the valve (the piston lags the gas after the first
+   closing: at a rest dp just above ``close_dp`` the valve closes as soon as the piston starts),
+   ``reopenings`` pairs of phases come before it: ``closed j`` (valve closed, ending where dp
+   reaches ``open_dp``) and ``reopened j`` (valve open, ending where dp falls to ``close_dp``),
+   the same hysteresis the simulator follows.
 3. ``measure``: the valid measuring window (:mod:`fcopt.simulate.metrics`), whose duration is
    maximised: ``|dp| <= dp_max - margin``, ``s <= s_max``, the check valve shut (its plate's
    open fraction low enough that even at dp_max it passes less than the window allows), the meter
@@ -67,6 +72,11 @@ IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-4,
 UNCERTAINTY_IPOPT_OPTIONS = {**IPOPT_OPTIONS, "max_iter": 300}
 #: Largest scaled constraint violation of an unconverged u(f) iterate that is kept.
 ACCEPT_VIOLATION = 1e-6
+
+#: Mesh intervals of each closed and reopened phase of a start-up on which the check valve
+#: reopens: such a phase lasts a few hundredths of a second (the valve plate's time constant),
+#: 6 intervals resolve it as finely as the release phase's 16 resolve the ramp.
+REOPENING_INTERVALS = 6
 
 #: Objectives of the collocation problem.
 OBJECTIVES = ("time", "uncertainty")
@@ -160,7 +170,8 @@ class CollocationResult:
     ----------
     profile_time : optimal voltage by time (knots at the mesh points).
     predicted_measuring_time_s : the optimiser's measuring time (duration of ``measure``).
-    durations_s : durations of release, accelerate, measure.
+    durations_s : durations of the phases (release, [closed j, reopened j, ...,] accelerate,
+        measure).
     max_abs_dp_between_nodes_pa : largest |dp| of the collocation polynomials in the
         measuring phase, sampled between the nodes.
     stats : JSON-safe solver statistics and settings.
@@ -168,7 +179,7 @@ class CollocationResult:
 
     profile_time: VoltageProfile
     predicted_measuring_time_s: float
-    durations_s: tuple[float, float, float]
+    durations_s: tuple[float, ...]
     max_abs_dp_between_nodes_pa: float
     stats: dict
 
@@ -265,10 +276,14 @@ class MeasuringTimeOCP:
                                               "check_valve.zeta": ("state", "valve")}
 
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
+                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None,
+                 reopenings: int = 0):
         self.problem = self.built_problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
+        self.reopenings = int(reopenings)
+        if self.reopenings < 0 or (self.reopenings and self.relaxed):
+            raise OptionError(f"reopenings {reopenings!r}: expected an integer >= 0 (0 for the relaxed problem)")
         self.plant = plant = self._plant(problem, settings, plant)
         self.p = plant.parameters(problem)
         names = plant.parameter_names
@@ -325,20 +340,34 @@ class MeasuringTimeOCP:
         valve_closed = ocp.PathConstraint("valve closed: dp <= open_dp - valve margin",
                                           sym.function("valve_closed_dp", (dp - p[self._i_open]) / DP_SCALE_PA),
                                           upper=-settings.valve_margin_pa / DP_SCALE_PA, unit="100 Pa")
+        # a closed phase that ends where the valve reopens: dp up to open_dp itself (the event)
+        valve_shut = ocp.PathConstraint("valve closed: dp <= open_dp",
+                                        sym.function("valve_shut_dp", (dp - p[self._i_open]) / DP_SCALE_PA),
+                                        upper=0.0, unit="100 Pa")
         measure_path = [valve_closed, motor_range] + self._window_path(problem, settings, sym, dp, n_p)
 
         # ---- phases -------------------------------------------------------------------------------
-        self.meshes = meshes if meshes is not None else self.default_meshes(problem, settings)
+        self.meshes = meshes if meshes is not None else self.default_meshes(problem, settings, self.reopenings)
+        if len(self.meshes) != 3 + 2 * self.reopenings:
+            raise OptionError(f"meshes: expected {3 + 2 * self.reopenings} phases, got {len(self.meshes)}")
         plant_states = [st.name for st in plant.states]
         phases = [
             ocp.Phase("release", ocp.Duration(0.02, 5.0, 0.6), self.meshes[0], dynamics=sym.f["open"],
                       runtime_initial=plant_states, initial={"meter_volume": 0.0, "leak_volume": 0.0,
                                                              **{n: 0.0 for n in sym.budget_integrals}},
-                      path=[valve_open, motor_range]),
-            ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[1], dynamics=sym.f["closed"],
+                      path=[valve_open, motor_range])]
+        # a start-up on which the valve reopens (the piston lags the gas after the first closing):
+        # closed until dp reaches open_dp, open until it falls to close_dp, per reopening
+        for j in range(1, self.reopenings + 1):
+            phases += [ocp.Phase(f"closed {j}", ocp.Duration(1e-3, 5.0, 0.05), self.meshes[2 * j - 1],
+                                 dynamics=sym.f["closed"], path=[valve_shut, motor_range]),
+                       ocp.Phase(f"reopened {j}", ocp.Duration(1e-3, 5.0, 0.05), self.meshes[2 * j],
+                                 dynamics=sym.f["open"], path=[valve_open, motor_range])]
+        phases += [
+            ocp.Phase("accelerate", ocp.Duration(1e-3, 5.0, 0.1), self.meshes[-2], dynamics=sym.f["closed"],
                       path=[valve_closed, motor_range]),
             ocp.Phase("measure", ocp.Duration.fixed(relaxed_duration_s) if self.relaxed else
-                      ocp.Duration(0.05, 60.0, 3.0), self.meshes[2], dynamics=sym.f["closed"], path_at_ends=True,
+                      ocp.Duration(0.05, 60.0, 3.0), self.meshes[-1], dynamics=sym.f["closed"], path_at_ends=True,
                       path=measure_path, bounds=self._valve_shut_bound(problem, settings),
                       lagrange=None if self.relaxed or self.budget is not None or settings.dp_weight_s <= 0 else
                       sym.function("dp_weight", settings.dp_weight_s * (dp / lim.dp_max_pa) ** 2)),
@@ -351,7 +380,12 @@ class MeasuringTimeOCP:
         if lim.meter_flow_tolerance < 1.0 and not self.relaxed:
             params.append(ocp.Parameter("meter_mean", unit="-", lower=0.5, upper=1.5, guess=1.0,
                                         description="mean meter flow over the window, over the nominal flow"))
-        boundary = [ocp.BoundaryConstraint("valve closes at close_dp", self._valve_closes(n_p))]
+        boundary = [ocp.BoundaryConstraint("valve closes at close_dp", self._valve_event("release", self._i_close, n_p))]
+        for j in range(1, self.reopenings + 1):
+            boundary += [ocp.BoundaryConstraint(f"valve reopens at open_dp ({j})",
+                                                self._valve_event(f"closed {j}", self._i_open, n_p)),
+                         ocp.BoundaryConstraint(f"valve closes at close_dp ({j + 1})",
+                                                self._valve_event(f"reopened {j}", self._i_close, n_p))]
         if not self.relaxed:
             boundary += self._window_boundary(problem, settings, plant, n_p)
         if self.relaxed:
@@ -386,8 +420,9 @@ class MeasuringTimeOCP:
         return build_plant(problem, cfg)
 
     @staticmethod
-    def default_meshes(problem: Problem, settings: CollocationSettings) -> list:
-        """Interval fractions of the three phases (see :class:`CollocationSettings`)."""
+    def default_meshes(problem: Problem, settings: CollocationSettings, reopenings: int = 0) -> list:
+        """Interval fractions of the phases (see :class:`CollocationSettings`): release, the
+        ``reopenings`` pairs of closed and reopened phases, accelerate, measure."""
         area = np.pi / 4.0 * problem.cylinder.diameter_m ** 2
         longest_s = (problem.cylinder.end_of_measurement_m - problem.cylinder.start_position_m) / (
             problem.flow.flow_m3_per_h / 3600.0 / area)
@@ -395,7 +430,8 @@ class MeasuringTimeOCP:
         n_start = settings.measure_start_intervals
         n_rest = max(settings.intervals_measure_min - n_start,
                      int(np.ceil((1.0 - frac) * longest_s / settings.measure_interval_s)))
-        return [settings.intervals_release, settings.intervals_accelerate,
+        return [settings.intervals_release, *[REOPENING_INTERVALS] * (2 * int(reopenings)),
+                settings.intervals_accelerate,
                 np.r_[np.full(n_start, frac / n_start), np.full(n_rest, (1 - frac) / n_rest)]]
 
     def _window_path(self, problem, settings, sym: _PlantSymbols, dp, n_p) -> list:
@@ -443,14 +479,16 @@ class MeasuringTimeOCP:
         f_max = settings.validity_share * lim.max_valve_flow_fraction * self.plant.nominal_mass_flow_kg_per_s / open_flow
         return {"valve": (None, min(f_max, 1.0))}
 
-    def _valve_closes(self, n_p):
-        plant, i_close = self.plant, self._i_close
+    def _valve_event(self, phase: str, i_threshold: int, n_p):
+        """The valve's switching event at the end of ``phase``: dp there equals the threshold
+        parameter (close_dp or open_dp)."""
+        plant = self.plant
 
-        def valve_closes(s):
-            xf = s.final("release")
-            return (plant.dp(xf[:plant.nx], s.p[:n_p]) - s.p[i_close]) / DP_SCALE_PA
+        def valve_event(s):
+            xf = s.final(phase)
+            return (plant.dp(xf[:plant.nx], s.p[:n_p]) - s.p[i_threshold]) / DP_SCALE_PA
 
-        return valve_closes
+        return valve_event
 
     def _window_boundary(self, problem, settings, plant, n_p) -> list:
         """The valid window's whole-window conditions on the measuring phase."""

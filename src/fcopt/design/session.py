@@ -43,19 +43,79 @@ def augmented_guess(runs: RigSimulations, result, durations) -> ocp.Guess:
     return ocp.Guess(trajectory=trajectory, durations=list(durations), parameters=params or None)
 
 
-def guess_from_schedule(runs: RigSimulations, schedule) -> tuple[Any, float] | None:
-    """A collocation guess from a simulated schedule whose valid window follows the valve's closing."""
-    res = runs.run(schedule)
-    tr = res.trajectory
-    switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
-    w = res.window
-    if switches.size == 0 or w.duration_s <= 0:
+def _valve_switch_times(result) -> np.ndarray:
+    tr = result.trajectory
+    return tr.t_s[np.nonzero(np.diff(tr["valve_target"]) != 0)[0]]
+
+
+def start_up_reopenings(result) -> int | None:
+    """How often the check valve reopens before a simulated run's valid window (None: no window
+    after a closing of the valve)."""
+    w = result.window
+    before = _valve_switch_times(result)
+    before = before[before < w.start_s] if w.duration_s > 0 else before[:0]
+    if before.size % 2 == 0:      # no closing, or the valve open at the window's start
         return None
-    t_close = float(tr.t_s[switches[0]])
-    if w.start_s <= t_close:
+    return (before.size - 1) // 2
+
+
+def start_from_result(runs: RigSimulations, result, reopenings: int = 0) -> tuple[Any, float] | None:
+    """A collocation guess (and its window) from a simulated run, for the phases of
+    :class:`MeasuringTimeOCP` with ``reopenings`` (None if the run's valve does not switch so).
+
+    With 0 the accelerate phase runs from the valve's first closing to the window, whatever the
+    valve does between; with ``reopenings`` > 0 the run must reopen it exactly that often."""
+    w = result.window
+    times = _valve_switch_times(result)
+    if times.size == 0 or w.duration_s <= 0:
         return None
-    guess = augmented_guess(runs, res, [t_close, max(w.start_s - t_close, 2e-3), w.duration_s])
-    return guess, w.duration_s
+    if reopenings == 0:
+        t_close = float(times[0])
+        if w.start_s <= t_close:
+            return None
+        durations = [t_close, max(w.start_s - t_close, 2e-3), w.duration_s]
+    else:
+        before = times[times < w.start_s]
+        if before.size != 2 * reopenings + 1:
+            return None
+        durations = [*np.maximum(np.diff(np.r_[0.0, before]), 2e-3), max(w.start_s - before[-1], 2e-3),
+                     w.duration_s]
+    return augmented_guess(runs, result, durations), w.duration_s
+
+
+def guess_from_schedule(runs: RigSimulations, schedule, reopenings: int = 0) -> tuple[Any, float] | None:
+    """A collocation guess from a simulated schedule whose valid window follows the valve's closing
+    (see :func:`start_from_result`)."""
+    return start_from_result(runs, runs.run(schedule), reopenings)
+
+
+def choose_start(runs: RigSimulations, schedules) -> tuple[Any, float, Any, int] | None:
+    """The best start among simulated schedules: (guess, window s, schedule, reopenings).
+
+    The longest window wins. Where one schedule's start-up keeps the valve closed after its
+    first closing, the phases are the usual three (any schedule's run can start them); only
+    where every start-up with a window reopens the valve do the phases follow the best one's
+    reopenings (:class:`MeasuringTimeOCP` ``reopenings``): the three phases then admit no
+    start from a simulation.
+    """
+    runs_ = [(sched, runs.run(sched)) for sched in schedules]
+    plain = [(start_from_result(runs, res), sched, start_up_reopenings(res)) for sched, res in runs_]
+    plain = [(g[1], g[0], sched, k) for g, sched, k in plain if g is not None]
+    if not plain:
+        return None
+    if any(k == 0 for *_, k in plain):
+        t, g, sched, _ = max(plain, key=lambda c: c[0])
+        return g, t, sched, 0
+    reopening = []
+    for sched, res in runs_:
+        k = start_up_reopenings(res)
+        g = start_from_result(runs, res, k) if k else None
+        if g is not None:
+            reopening.append((g[1], g[0], sched, k))
+    if not reopening:
+        return None
+    t, g, sched, k = max(reopening, key=lambda c: c[0])
+    return g, t, sched, k
 
 
 #: Peak-return-ramp start-ups tried as guesses around the best constant voltage: (peak above it,
@@ -78,6 +138,13 @@ def candidate_guesses(runs: RigSimulations, u_best_v: float):
     for peak, drop in _CANDIDATE_SHAPES_V:
         yield PeakReturnRamp(clip(u_best_v + peak), *_CANDIDATE_PEAK_S, clip(u_best_v - drop),
                              _CANDIDATE_RAMP_V_PER_S, slew)
+
+
+def reopening_note(reopenings: int) -> str:
+    """`` (the valve reopens n times during the start-up)`` for n > 0, else ""."""
+    if not reopenings:
+        return ""
+    return f" (the valve reopens {reopenings} time{'s' if reopenings > 1 else ''} during the start-up)"
 
 
 class CollocationSession:
@@ -112,12 +179,14 @@ class CollocationSession:
         self.say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
                            "inf_du": info.inf_du, "mu": info.mu})
 
-    def _build(self, settings: CollocationSettings, meshes=None, relaxed_duration_s=None) -> MeasuringTimeOCP:
+    def _build(self, settings: CollocationSettings, meshes=None, relaxed_duration_s=None,
+               reopenings: int = 0) -> MeasuringTimeOCP:
         self.say("collocation", {"message": "building the NLP" + (
             " (JIT: the first build of a structure compiles for ~2-3 min, then it is cached)"
             if settings.jit else "")})
         reuse = self._coarse_runs.plant if self._coarse_runs is not None else None
-        mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s, plant=reuse)
+        mt = MeasuringTimeOCP(self.problem, settings, meshes, relaxed_duration_s=relaxed_duration_s, plant=reuse,
+                              reopenings=reopenings)
         self.build_time_s += mt.build_time_s
         return mt
 
@@ -134,7 +203,6 @@ class CollocationSession:
         if self.settings.objective == "uncertainty":
             return self._first_uncertainty()
         prob, settings = self.problem, self.settings
-        self.mt = self._build(settings)
         cr = self._coarse_runs
         if cr is not None and (cr.plant.config.cells_per_volume, cr.plant.config.cells_pipe) == (
                 settings.cells_per_volume, settings.cells_pipe):
@@ -144,17 +212,13 @@ class CollocationSession:
                                     cells_pipe=settings.cells_pipe, options=SimulationOptions.from_problem(prob))
         best_u = (self.best_voltage_v if self.best_voltage_v is not None
                   else best_constant_voltage(self.opt_runs).voltage_v)
-        candidates = []
-        for sched in candidate_guesses(self.opt_runs, best_u):
-            g = guess_from_schedule(self.opt_runs, sched)
-            if g is not None:
-                candidates.append((g[1], g[0], sched))
+        chosen = choose_start(self.opt_runs, candidate_guesses(self.opt_runs, best_u))
+        self.mt = self._build(settings, reopenings=chosen[3] if chosen is not None else 0)
         init = steady_initial_state(self.mt.plant, self.mt.p, s0_m=prob.cylinder.start_position_m)
         self.init_x = init.x
-        if candidates:
-            candidates.sort(key=lambda c: -c[0])
-            guess_time, guess, guess_sched = candidates[0]
-            described = guess_sched.describe()
+        if chosen is not None:
+            guess, guess_time, guess_sched, _ = chosen
+            described = guess_sched.describe() + reopening_note(self.mt.reopenings)
         else:
             # no simulated schedule has a valid window: find a feasible start with the relaxed
             # problem (band half-width minimised over a short measuring phase); if even that
@@ -164,7 +228,7 @@ class CollocationSession:
             relaxed, message = self.relaxed(why, best_u)
             if relaxed is None:
                 raise InfeasibleError(message)
-            guess, guess_time = relaxed, float(relaxed.durations[2])
+            guess, guess_time = relaxed, float(relaxed.durations[-1])
             described = f"relaxed problem (band half-width {relaxed.parameters['band_pa']:.2f} Pa)"
         self.guess_info = {"guess": described, "guess_measuring_time_s": guess_time}
         self.say("collocation", {"message": f"solving (guess: {described}, {guess_time:.3f} s)"})
@@ -172,12 +236,15 @@ class CollocationSession:
         if not self.sol.stats.success:
             why = (f"IPOPT did not converge from {described} ({self.sol.stats.status}); most violated: "
                    f"{'; '.join(str(r) for r in self.sol.violations(3))}")
+            if self.mt.reopenings:
+                # the relaxed problem's start-up (and so its solution) has the three phases
+                self.mt = self._build(settings)
             relaxed, message = self.relaxed(why, best_u)
             if relaxed is None:
                 raise InfeasibleError(message)
             # the relaxed problem found a start inside the band: solve again from it
             self.guess_info = {"guess": f"relaxed problem (band half-width {relaxed.parameters['band_pa']:.2f} Pa) "
-                                        f"after: {why}", "guess_measuring_time_s": float(relaxed.durations[2])}
+                                        f"after: {why}", "guess_measuring_time_s": float(relaxed.durations[-1])}
             self.sol = self._solve(self.mt, relaxed)
             if not self.sol.stats.success:
                 raise InfeasibleError(f"{prob.name}: {why}; and again from the relaxed problem's start "
@@ -243,7 +310,7 @@ class CollocationSession:
         settings = replace(self.mt.settings, margin_pa=self.mt.settings.margin_pa + 1.0)
         self.say("collocation", {"message": f"refining ({reason})"})
         previous = self.sol
-        self.mt = self._build(settings, meshes)
+        self.mt = self._build(settings, meshes, reopenings=self.mt.reopenings)
         self.sol = self._solve(self.mt, previous)
         if not self._usable(self.sol):
             raise InfeasibleError(f"{self.problem.name}: re-solve after refinement failed ({self.sol.stats.status})")
@@ -255,7 +322,7 @@ class CollocationSession:
         self.history.append({
             "intervals": [ph.n_intervals for ph in mt.ocp.phases], "margin_pa": mt.settings.margin_pa,
             "status": sol.stats.status, "iterations": sol.stats.iterations,
-            "predicted_measuring_time_s": float(sol.durations[2]), "max_abs_dp_between_nodes_pa": dp_nodes,
+            "predicted_measuring_time_s": float(sol.durations[-1]), "max_abs_dp_between_nodes_pa": dp_nodes,
             "reason": reason})
         stats = {
             "method": "collocation",
@@ -267,7 +334,8 @@ class CollocationSession:
             "n_variables": mt.nlp.n_variables,
             "n_constraints": mt.nlp.n_constraints,
             "refinements": self.refinements,
-            "predicted_measuring_time_s": float(sol.durations[2]),
+            "predicted_measuring_time_s": float(sol.durations[-1]),
+            "valve_reopenings": mt.reopenings,
             "durations_s": [float(d) for d in sol.durations],
             "max_abs_dp_between_nodes_pa": dp_nodes,
             "dp_solve_limit_pa": mt.dp_solve_pa,
@@ -283,7 +351,7 @@ class CollocationSession:
                                "derivatives": mt.nlp.derivatives,
                                "verification_cells_per_volume": self.problem.grid.cells_per_volume},
         }
-        return CollocationResult(profile_time=mt.profile(sol), predicted_measuring_time_s=float(sol.durations[2]),
+        return CollocationResult(profile_time=mt.profile(sol), predicted_measuring_time_s=float(sol.durations[-1]),
                                  durations_s=tuple(float(d) for d in sol.durations),
                                  max_abs_dp_between_nodes_pa=dp_nodes, stats=stats)
 
