@@ -26,7 +26,7 @@ import numpy as np
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
                                     usable_voltage_range)
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
-from fcopt.design.session import CollocationSession, candidate_guesses, guess_from_schedule
+from fcopt.design.session import CollocationSession, candidate_guesses, choose_start, reopening_note
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
@@ -169,6 +169,8 @@ class FlowChain:
         self.settings = settings or CollocationSettings()
         t0 = time.perf_counter()
         self.mt = MeasuringTimeOCP(reference, self.settings)
+        # by the number of valve reopenings of the start-up (built when a point needs one)
+        self._mts = {0: self.mt}
         # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
         # are simulated with it, not with a plant built for the point
         self.runs = RigSimulations(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
@@ -201,21 +203,22 @@ class FlowChain:
         return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
 
     def _cold_guess(self, best_u: float):
-        candidates = []
-        for sched in candidate_guesses(self.runs, best_u):
-            g = guess_from_schedule(self.runs, sched)
-            if g is not None:
-                candidates.append((g[1], g[0], sched.describe()))
-        if not candidates:
-            return None
-        candidates.sort(key=lambda c: -c[0])
-        return candidates[0][1], candidates[0][2]
+        """The best simulated start-up near ``best_u`` (see :func:`fcopt.design.session.choose_start`)."""
+        return choose_start(self.runs, candidate_guesses(self.runs, best_u))
 
-    def solve(self, problem: Problem, guess):
-        """Solve the chain's NLP at ``problem``'s flow from ``guess``."""
-        self.mt.retarget(problem)
+    def ocp(self, reopenings: int = 0) -> MeasuringTimeOCP:
+        """The chain's NLP for start-ups with ``reopenings`` of the check valve (built once)."""
+        if reopenings not in self._mts:
+            self._mts[reopenings] = MeasuringTimeOCP(self.reference, self.settings, plant=self.mt.plant,
+                                                     reopenings=reopenings)
+        return self._mts[reopenings]
+
+    def solve(self, problem: Problem, guess, reopenings: int = 0):
+        """Solve the chain's NLP (with ``reopenings``) at ``problem``'s flow from ``guess``."""
+        mt = self.ocp(reopenings)
+        mt.retarget(problem)
         self.runs.retarget(problem)
-        return self.mt.solve(self.runs.initial.x, guess)
+        return mt.solve(self.runs.initial.x, guess)
 
     # ---- a point ------------------------------------------------------------------------------
     def point(self, problem: Problem, warm: WarmStart | None = None, *, constant_only: bool = False) -> PointResult:
@@ -240,38 +243,43 @@ class FlowChain:
                                profile_position=None, start="not optimised (kinematics)", iterations=0,
                                solve_time_s=0.0, wall_time_s=time.perf_counter() - t0, warm=None, solver={})
         iterations, solve_time = 0, 0.0
-        sol, start = None, "cold"
+        sol, start, k = None, "cold", 0
         if warm is not None:
             self.runs.retarget(problem)
-            predicted_start = guess_from_schedule(self.runs, warm.schedule(problem))
+            predicted_start = choose_start(self.runs, [warm.schedule(problem)])
             if predicted_start is None:
                 start = "cold (the neighbour's scaled profile holds no window here)"
             else:
-                sol = self.solve(problem, predicted_start[0])
+                k = predicted_start[3]
+                sol = self.solve(problem, predicted_start[0], k)
                 iterations += sol.stats.iterations
                 solve_time += sol.stats.solve_time
-                start = "continued"
+                start = "continued" + reopening_note(k)
                 if not sol.stats.success:
                     start = f"cold after the warm start failed ({sol.stats.status})"
                     sol = None
         if sol is None:
             cold = self._cold_guess(best.voltage_v)
             if cold is not None:
-                sol = self.solve(problem, cold[0])
+                k = cold[3]
+                if start == "cold":
+                    start += reopening_note(k)
+                sol = self.solve(problem, cold[0], k)
                 iterations += sol.stats.iterations
                 solve_time += sol.stats.solve_time
                 if not sol.stats.success:
                     sol = None
         report = simulation = prof_pos = None
         if sol is not None:
-            profile = self.mt.profile(sol)
-            predicted = float(sol.durations[2])
+            mt = self.ocp(k)
+            profile = mt.profile(sol)
+            predicted = float(sol.durations[-1])
             report, simulation, prof_pos = verify_profile(problem, profile, runs=fine,
                                                           predicted_measuring_time_s=predicted,
-                                                          between_nodes_dp_pa=self.mt.dp_between_nodes(sol))
+                                                          between_nodes_dp_pa=mt.dp_between_nodes(sol))
             solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
-                      "n_variables": self.mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in self.mt.ocp.phases],
-                      "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
+                      "n_variables": mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in mt.ocp.phases],
+                      "valve_reopenings": k, "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
         if sol is None or not report.verified:
             # the production path at this point: its own mesh, guesses, relaxed start and refinement
             why = "no warm or simulated start converged" if sol is None else report.message
@@ -295,6 +303,7 @@ class FlowChain:
             solve_time += session.solve_time_s
             solver = {"status": session.sol.stats.status, "iterations": session.iterations,
                       "n_variables": session.mt.nlp.n_variables, "refinements": session.refinements,
+                      "valve_reopenings": session.mt.reopenings,
                       "intervals": [ph.n_intervals for ph in session.mt.ocp.phases]}
             profile = session_profile
         warm_next = WarmStart(problem.flow.flow_m3_per_h, tuple(profile.knots), tuple(profile.voltages_v),

@@ -103,7 +103,7 @@ def choose_start(runs: RigSimulations, schedules) -> tuple[Any, float, Any, int]
     plain = [(g[1], g[0], sched, k) for g, sched, k in plain if g is not None]
     if not plain:
         return None
-    if any(k == 0 for *_, k in plain):
+    if any(not k for *_, k in plain):   # 0, or a run that defies the count: the usual phases
         t, g, sched, _ = max(plain, key=lambda c: c[0])
         return g, t, sched, 0
     reopening = []
