@@ -38,6 +38,14 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult,
 #: time is non-zero on a band a few tenths of a volt wide, this holds it with room to spare.
 NEIGHBOUR_VOLTAGE_HALF_WIDTH_V = 0.3
 
+#: IPOPT options of a chain over :data:`fcopt.design.collocation.IPOPT_OPTIONS`. Where the
+#: KKT matrix's inertia needs a large Hessian regularisation (seen at 1e8 some 20 iterations
+#: into a continued solve), IPOPT lowers it by ``perturb_dec_fact`` per iteration: with the
+#: default 1/3 a continued solve then spends some 20 iterations with tiny steps while it decays,
+#: with 0.1 about a third of them (prototype-116 from the 100 m3/h optimum: 65, 97 iterations at
+#: 110, 120 m3/h down to 45, 63, the same optimum to 1e-6 s; 0.01 ends in another local optimum).
+CHAIN_IPOPT_OPTIONS = {"perturb_dec_fact": 0.1}
+
 
 @dataclass(frozen=True)
 class WarmStart:
@@ -162,13 +170,16 @@ class FlowChain:
     reference : the problem the NLP is built for; its flow should be the chain's lowest
         (its mesh is then fine enough at every flow of the chain).
     settings : collocation settings.
+    ipopt_options : IPOPT options of the chain's NLPs (default :data:`CHAIN_IPOPT_OPTIONS`).
     """
 
-    def __init__(self, reference: Problem, settings: CollocationSettings | None = None):
+    def __init__(self, reference: Problem, settings: CollocationSettings | None = None,
+                 ipopt_options: dict | None = None):
         self.reference = reference
         self.settings = settings or CollocationSettings()
+        self.ipopt_options = dict(CHAIN_IPOPT_OPTIONS if ipopt_options is None else ipopt_options)
         t0 = time.perf_counter()
-        self.mt = MeasuringTimeOCP(reference, self.settings)
+        self.mt = MeasuringTimeOCP(reference, self.settings, ipopt_options=self.ipopt_options)
         # by the number of valve reopenings of the start-up (built when a point needs one)
         self._mts = {0: self.mt}
         # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
@@ -224,7 +235,7 @@ class FlowChain:
         """The chain's NLP for start-ups with ``reopenings`` of the check valve (built once)."""
         if reopenings not in self._mts:
             self._mts[reopenings] = MeasuringTimeOCP(self.reference, self.settings, plant=self.mt.plant,
-                                                     reopenings=reopenings)
+                                                     ipopt_options=self.ipopt_options, reopenings=reopenings)
         return self._mts[reopenings]
 
     def solve(self, problem: Problem, guess, reopenings: int = 0):
@@ -293,7 +304,8 @@ class FlowChain:
                                                           between_nodes_dp_pa=mt.dp_between_nodes(sol))
             solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
                       "n_variables": mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in mt.ocp.phases],
-                      "valve_reopenings": k, "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
+                      "valve_reopenings": k, "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h,
+                      "ipopt": dict(mt.ipopt_options)}
         if sol is None or not report.verified:
             # the production path at this point: its own mesh, guesses, relaxed start and refinement
             why = "no warm or simulated start converged" if sol is None else report.message
@@ -342,4 +354,4 @@ class FlowChain:
         return report, sim, prof_pos, colloc.predicted_measuring_time_s, session, colloc.profile_time
 
 
-__all__ = ["FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]
+__all__ = ["CHAIN_IPOPT_OPTIONS", "FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]
