@@ -384,7 +384,7 @@ def _check(mt, pmap: _ParameterMap, sol, key: str, value: float, dT: float, dJ: 
                                    note=f"no central difference: {exc}", wall_time_s=time.perf_counter() - start)
         res.append(mt.nlp.solve(params=params, x0=x0, guess=sol))
     lo, hi = res
-    t_lo, t_hi = lo.durations[2], hi.durations[2]
+    t_lo, t_hi = lo.durations[-1], hi.durations[-1]
     central = (t_hi - t_lo) / (2 * h)
     fwd, bwd = (t_hi - t0) / h, (t0 - t_lo) / h
     dj = (hi.objective - lo.objective) / (2 * h)
@@ -465,7 +465,7 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None,
             raise InputError(f"fd_keys: {dropped[0]} is not an NLP parameter at this optimum: {excluded[dropped[0]]}")
     say("sensitivity", {"message": "parametric sensitivity (KKT system, active-set checks)"})
     ps = parametric_sensitivity(mt.nlp, sol, {"T": lambda s: s.duration("measure")})
-    t0 = float(sol.durations[2])
+    t0 = float(sol.durations[-1])
     g_t, g_j, g_jk = ps.gradients["T"], ps.objective_gradient, ps.objective_gradient_kkt
     n_plant = len(mt.plant.parameter_names)
     t_sens = time.perf_counter() - t_start - t_opt - t_tight
@@ -509,7 +509,7 @@ def optimum_sensitivity(problem: Problem, *, keys: Sequence[str] | None = None,
                 "n_constraints": mt.nlp.n_constraints, "tight_iterations": sol.stats.iterations}
     return OptimumSensitivity(
         problem=problem, verified_measuring_time_s=res.measuring_time_s, verified=res.verified,
-        nlp_measuring_time_s=t0, nlp_measuring_time_default_tol_s=float(session.sol.durations[2]),
+        nlp_measuring_time_s=t0, nlp_measuring_time_default_tol_s=float(session.sol.durations[-1]),
         nlp_objective=float(sol.objective), penalty_s=float(sol.objective) + t0, conditions=ps.conditions,
         keys=tuple(out), excluded=excluded,
         nlp_gradient={n: {"dT_dp": float(-b + c + a), "dJ_dp": float(b), "dT_dp_kkt": float(a), "dJ_dp_kkt": float(c)}
