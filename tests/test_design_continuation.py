@@ -76,3 +76,4 @@ def test_an_optimiser_failure_where_a_constant_voltage_holds_a_window_is_not_inf
     out = chain.point(at_flow(problem_116, 116.0))
     assert out.best_constant.measuring_time_s > 2.0
     assert out.status == "failed" and "not infeasible" in out.message and out.measuring_time_s == 0.0
+

@@ -28,7 +28,7 @@ from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_co
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
 from fcopt.design.session import CollocationSession, candidate_guesses, choose_start, reopening_note
 from fcopt.design.runs import RigSimulations
-from fcopt.design.verification import VerificationReport, fine_simulations, verify_profile
+from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
 from fcopt.problem import Problem, with_values
 from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult, VoltageProfile
@@ -185,21 +185,7 @@ class FlowChain:
         # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
         # are simulated with it, not with a plant built for the point
         self.runs = RigSimulations(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
-        # the problem grid's and the verification's finer grid's simulations, built at the first
-        # point and retargeted after (their plants and simulators are the same for every flow)
-        self._grid_runs: RigSimulations | None = None
-        self._fine_runs: RigSimulations | None = None
         self.build_time_s = time.perf_counter() - t0
-
-    def _verification_runs(self, problem: Problem) -> tuple[RigSimulations, RigSimulations]:
-        """The problem grid's and the finer grid's simulations, at ``problem``'s flow."""
-        if self._grid_runs is None:
-            self._grid_runs = RigSimulations(problem)
-            self._fine_runs = fine_simulations(problem)
-        else:
-            self._grid_runs.retarget(problem)
-            self._fine_runs.retarget(problem)
-        return self._grid_runs, self._fine_runs
 
     # ---- pieces -----------------------------------------------------------------------------
     def best_constant(self, problem: Problem, warm: WarmStart | None) -> tuple[BestConstantVoltage, RigSimulations]:
@@ -224,7 +210,10 @@ class FlowChain:
                     best = None
         if best is None:
             best = best_constant_voltage(self.runs)
-        fine = self._verification_runs(problem)[0]
+        # the reported figures are simulated on a plant built for the point (its state scaling
+        # is the point's): a plant retargeted from another flow moves the measuring time by
+        # ~3e-4 s on the problem grid, integrator error, but not that of `fcopt optimize`
+        fine = RigSimulations(problem)
         return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
 
     def _cold_guess(self, best_u: float):
@@ -299,7 +288,7 @@ class FlowChain:
             mt = self.ocp(k)
             profile = mt.profile(sol)
             predicted = float(sol.durations[-1])
-            report, simulation, prof_pos = verify_profile(problem, profile, runs=fine, fine_runs=self._fine_runs,
+            report, simulation, prof_pos = verify_profile(problem, profile, runs=fine,
                                                           predicted_measuring_time_s=predicted,
                                                           between_nodes_dp_pa=mt.dp_between_nodes(sol))
             solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
@@ -343,12 +332,12 @@ class FlowChain:
     def _session(self, problem: Problem, best: BestConstantVoltage, fine: RigSimulations):
         session = CollocationSession(problem, best_voltage_v=best.voltage_v, **self.settings.to_dict())
         colloc = session.first()
-        report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine, fine_runs=self._fine_runs,
+        report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine,
                                                predicted_measuring_time_s=colloc.predicted_measuring_time_s,
                                                between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
         while not report.verified and session.can_refine():
             colloc = session.refine(report.message)
-            report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine, fine_runs=self._fine_runs,
+            report, sim, prof_pos = verify_profile(problem, colloc.profile_time, runs=fine,
                                                    predicted_measuring_time_s=colloc.predicted_measuring_time_s,
                                                    between_nodes_dp_pa=colloc.max_abs_dp_between_nodes_pa)
         return report, sim, prof_pos, colloc.predicted_measuring_time_s, session, colloc.profile_time

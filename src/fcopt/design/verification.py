@@ -92,31 +92,16 @@ def position_profile(result: SimulationResult, max_knots: int = 400) -> VoltageP
     return VoltageProfile(by="position", knots=tuple(float(v) for v in s_k), voltages_v=tuple(float(v) for v in u_k))
 
 
-def fine_simulations(problem: Problem, *, fine_cells: int | None = None, fine_rtol: float = 1e-8,
-                     atol: float | None = None) -> RigSimulations:
-    """The finer grid of :func:`verify_profile`: ``fine_cells`` (default twice the problem's) cells
-    per volume, ``fine_rtol``, atol at most 1e-5 (and at most ``atol``, default the problem's)."""
-    cells = fine_cells or 2 * problem.grid.cells_per_volume
-    options = SimulationOptions.from_problem(problem)
-    atol = options.atol if atol is None else atol
-    return RigSimulations(problem, cells_per_volume=cells,
-                          options=replace(options, rtol=fine_rtol, atol=min(atol, 1e-5)))
-
-
 def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigSimulations | None = None,
                    predicted_measuring_time_s: float = float("nan"),
                    between_nodes_dp_pa: float = float("nan"), fine_cells: int | None = None,
-                   fine_rtol: float = 1e-8, tolerance: float = 0.01,
-                   fine_runs: RigSimulations | None = None) -> tuple[VerificationReport, SimulationResult,
-                                                                     VoltageProfile]:
+                   fine_rtol: float = 1e-8, tolerance: float = 0.01) -> tuple[VerificationReport, SimulationResult,
+                                                                              VoltageProfile]:
     """Re-simulate a time profile on the problem grid and on a finer grid; also by position.
 
     ``predicted_measuring_time_s`` and ``between_nodes_dp_pa`` (the optimiser's measuring time
     and largest |dp| between collocation nodes) must agree with the simulation: within
     ``tolerance`` relative, and within dp_max + 0.5 Pa.
-
-    ``fine_runs``: the finer grid's simulations to reuse (:func:`fine_simulations` of this
-    problem, or of one that differs only in the flow, retargeted to this one); default built here.
 
     Returns the report, the simulation on the problem grid (the reported trajectory) and the
     profile by position derived from it.
@@ -129,11 +114,10 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigS
     by_pos = runs.run(prof_pos)
     records.append(_record("problem grid, profile by position", by_pos, problem.grid.cells_per_volume,
                            runs.options.rtol, "position"))
-    if fine_runs is None:
-        fine_runs = fine_simulations(problem, fine_cells=fine_cells, fine_rtol=fine_rtol, atol=runs.options.atol)
-    cells, rtol = fine_runs.plant.config.cells_per_volume, fine_runs.options.rtol
-    fine = fine_runs.run(profile_time)
-    records.append(_record(f"{cells} cells, rtol {rtol:g}, profile by time", fine, cells, rtol, "time"))
+    cells = fine_cells or 2 * problem.grid.cells_per_volume
+    fine_opts = replace(SimulationOptions.from_problem(problem), rtol=fine_rtol, atol=min(runs.options.atol, 1e-5))
+    fine = RigSimulations(problem, cells_per_volume=cells, options=fine_opts).run(profile_time)
+    records.append(_record(f"{cells} cells, rtol {fine_rtol:g}, profile by time", fine, cells, fine_rtol, "time"))
     w = nominal.window
     grid_dp = (series_difference(nominal.trajectory, fine.trajectory, "dp_pa", t_from_s=w.start_s, t_to_s=w.end_s)
                if w.duration_s > 0 else SeriesDifference(float("nan"), float("nan"), float("nan")))
