@@ -38,13 +38,14 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult,
 #: time is non-zero on a band a few tenths of a volt wide, this holds it with room to spare.
 NEIGHBOUR_VOLTAGE_HALF_WIDTH_V = 0.3
 
-#: IPOPT options of a chain over :data:`fcopt.design.collocation.IPOPT_OPTIONS`. Where the
-#: KKT matrix's inertia needs a large Hessian regularisation (seen at 1e8 some 20 iterations
-#: into a continued solve), IPOPT lowers it by ``perturb_dec_fact`` per iteration: with the
-#: default 1/3 a continued solve then spends some 20 iterations with tiny steps while it decays,
-#: with 0.1 about a third of them (prototype-116 from the 100 m3/h optimum: 65, 97 iterations at
-#: 110, 120 m3/h down to 45, 63, the same optimum to 1e-6 s; 0.01 ends in another local optimum).
-CHAIN_IPOPT_OPTIONS = {"perturb_dec_fact": 0.1}
+#: IPOPT options of a chain over :data:`fcopt.design.collocation.IPOPT_OPTIONS`: none. Options
+#: that cut a continued solve's iterations at single points change the path enough to land in
+#: neighbouring local optima along the chain: ``perturb_dec_fact`` 0.1 (the Hessian
+#: regularisation lowered faster after an inertia correction of ~1e8) took 65, 97 iterations at
+#: 110, 120 m3/h from the 100 m3/h optimum down to 45, 63 at the same optimum, but along the
+#: benchmark's chain it ended 7e-3 to 1.7e-2 s away from the cold start's optimum at every point,
+#: with no fewer iterations in all.
+CHAIN_IPOPT_OPTIONS: dict = {}
 
 
 @dataclass(frozen=True)
