@@ -26,7 +26,8 @@ import numpy as np
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
                                     usable_voltage_range)
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
-from fcopt.design.session import CollocationSession, candidate_guesses, choose_start, reopening_note
+from fcopt.design.session import (CollocationSession, candidate_guesses, choose_start, reopening_note,
+                                  start_from_result)
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
@@ -64,12 +65,14 @@ class WarmStart:
     flow_m3_per_h : the neighbour's flow.
     knots_s, voltages_v : its optimal voltage by time.
     best_voltage_v : its best constant voltage (centre of the next search).
+    reopenings : the valve reopenings of its optimum's start-up (the phases of the next solve).
     """
 
     flow_m3_per_h: float
     knots_s: tuple[float, ...]
     voltages_v: tuple[float, ...]
     best_voltage_v: float
+    reopenings: int = 0
 
     def schedule(self, problem: Problem) -> VoltageProfile:
         """The predicted profile at ``problem``'s flow (within the usable voltage range)."""
@@ -81,16 +84,16 @@ class WarmStart:
     def to_series(self) -> dict[str, np.ndarray]:
         """Arrays for a study's store (see :meth:`from_series`)."""
         return {"warm_knots_s": np.asarray(self.knots_s), "warm_voltages_v": np.asarray(self.voltages_v),
-                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v])}
+                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v, self.reopenings])}
 
     @classmethod
     def from_series(cls, series: Mapping[str, np.ndarray]) -> "WarmStart | None":
         """The warm start stored by :meth:`to_series` (None if the series hold none)."""
         if "warm_knots_s" not in series:
             return None
-        flow, u_best = (float(v) for v in series["warm_scalars"])
+        flow, u_best, *rest = (float(v) for v in series["warm_scalars"])
         return cls(flow, tuple(map(float, series["warm_knots_s"])), tuple(map(float, series["warm_voltages_v"])),
-                   u_best)
+                   u_best, int(rest[0]) if rest else 0)
 
 
 @dataclass(frozen=True)
@@ -261,7 +264,13 @@ class FlowChain:
         sol, start, k = None, "cold", 0
         if warm is not None:
             self.runs.retarget(problem)
-            predicted_start = choose_start(self.runs, [warm.schedule(problem)])
+            # the phases of the neighbour's optimum (with none, the usual three take any run that
+            # has a window after the valve's first closing, as a cold start's guess does); the
+            # predicted run's own reopenings where it cannot start those
+            res = self.runs.run(warm.schedule(problem))
+            g = start_from_result(self.runs, res, warm.reopenings)
+            predicted_start = (g[0], g[1], None, warm.reopenings) if g is not None else choose_start(
+                self.runs, [warm.schedule(problem)])
             if predicted_start is None:
                 start = "cold (the neighbour's scaled profile holds no window here)"
             else:
@@ -323,7 +332,7 @@ class FlowChain:
                       "intervals": [ph.n_intervals for ph in session.mt.ocp.phases]}
             profile = session_profile
         warm_next = WarmStart(problem.flow.flow_m3_per_h, tuple(profile.knots), tuple(profile.voltages_v),
-                              best.voltage_v)
+                              best.voltage_v, int(solver["valve_reopenings"]))
         return PointResult(**common, status="ok" if report.verified else "unverified", message=report.message,
                            measuring_time_s=report.measuring_time_s, predicted_measuring_time_s=predicted,
                            verification=report, simulation=simulation, profile_position=prof_pos, start=start,
