@@ -41,6 +41,11 @@ def test_the_scaled_neighbour_profile_is_the_warm_start(problem_116):
     sched = warm.schedule(at_flow(problem_116, 120.0))
     np.testing.assert_allclose(sched.voltages_v, [1.8, 2.4, 2.4], rtol=1e-12)
     assert WarmStart.from_series(warm.to_series()) == warm
+    # the neighbour's valve reopenings travel with it; a store written before they did reads 0
+    chatter = WarmStart(100.0, (0.0, 1.0, 8.0), (1.5, 2.0, 2.0), 1.7, reopenings=3)
+    assert WarmStart.from_series(chatter.to_series()) == chatter
+    old = {**warm.to_series(), "warm_scalars": np.asarray([100.0, 1.7])}
+    assert WarmStart.from_series(old) == warm
 
 
 def test_continued_and_cold_starts_reach_the_same_optimum(problem_116):
