@@ -86,9 +86,10 @@ def test_a_problem_with_reopenings_has_the_switching_phases_and_events(ng_20bar)
 
 @pytest.mark.slow
 def test_natural_gas_at_20_bar_is_optimised_and_verified(ng_20bar):
-    """Formerly an optimiser failure at every flow (the three phases admitted no start): with the
-    reopenings of the best simulated start-up the optimum converges, is verified by simulation on
-    the problem's grid and a finer one (1 %), and beats the best constant voltage (2.04 s)."""
+    """The three phases admit no start here (above); with the reopenings of the best simulated
+    start-up the optimum converges, is verified by simulation on the problem's grid and a finer
+    one (1 %), beats the best constant voltage (2.04 s) by half and stays within the kinematic
+    bound."""
     from fcopt.design.continuation import FlowChain
 
     out = FlowChain(ng_20bar).point(ng_20bar)
