@@ -8,6 +8,10 @@ parameters and the one flow-dependent bound). Each point starts from its solved 
 first point of a chain, and any point whose warm start fails, starts cold from simulated
 start-ups as :func:`fcopt.design.optimize.optimize_problem` does.
 
+Where the start-ups of a point reopen the check valve, the chain builds the NLP with that
+many reopening phases once (:meth:`FlowChain.ocp`); a continued point takes the phases of its
+neighbour's optimum.
+
 The chain is built at its reference flow, the lowest of the chain: its measuring phase has the
 most intervals (the window is longest there), so the mesh is fine enough at every flow of the
 chain. Every optimum is verified by simulation on the point's own problem grid; a point whose
@@ -214,9 +218,9 @@ class FlowChain:
                     best = None
         if best is None:
             best = best_constant_voltage(self.runs)
-        # the reported figures are simulated on a plant built for the point (its state scaling
-        # is the point's): a plant retargeted from another flow moves the measuring time by
-        # ~3e-4 s on the problem grid, integrator error, but not that of `fcopt optimize`
+        # the point's figures are simulated on a plant built for it, as `fcopt optimize` does: one
+        # retargeted from another flow keeps that flow's state scaling, which moves the measuring
+        # time by up to ~3.5e-4 s (integrator error), more than continued and cold optima differ
         fine = RigSimulations(problem)
         return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
 
