@@ -8,6 +8,10 @@ parameters and the one flow-dependent bound). Each point starts from its solved 
 first point of a chain, and any point whose warm start fails, starts cold from simulated
 start-ups as :func:`fcopt.design.optimize.optimize_problem` does.
 
+Where the start-ups of a point reopen the check valve, the chain builds the NLP with that
+many reopening phases once (:meth:`FlowChain.ocp`); a continued point takes the phases of its
+neighbour's optimum.
+
 The chain is built at its reference flow, the lowest of the chain: its measuring phase has the
 most intervals (the window is longest there), so the mesh is fine enough at every flow of the
 chain. Every optimum is verified by simulation on the point's own problem grid; a point whose
@@ -26,7 +30,8 @@ import numpy as np
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
                                     usable_voltage_range)
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
-from fcopt.design.session import CollocationSession, candidate_guesses, guess_from_schedule
+from fcopt.design.session import (CollocationSession, candidate_guesses, choose_start, reopening_note,
+                                  start_from_result)
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError
@@ -37,6 +42,15 @@ from fcopt.simulate import ConstantVoltage, SimulationOptions, SimulationResult,
 #: flow ratio (the piston's velocity is about proportional to the voltage): the measuring
 #: time is non-zero on a band a few tenths of a volt wide, this holds it with room to spare.
 NEIGHBOUR_VOLTAGE_HALF_WIDTH_V = 0.3
+
+#: IPOPT options of a chain over :data:`fcopt.design.collocation.IPOPT_OPTIONS`: none. Options
+#: that cut a continued solve's iterations at single points change the path enough to land in
+#: neighbouring local optima along the chain: ``perturb_dec_fact`` 0.1 (the Hessian
+#: regularisation lowered faster after an inertia correction of ~1e8) took 65, 97 iterations at
+#: 110, 120 m3/h from the 100 m3/h optimum down to 45, 63 at the same optimum, but along the
+#: benchmark's chain it ended 7e-3 to 1.7e-2 s away from the cold start's optimum at every point,
+#: with no fewer iterations in all.
+CHAIN_IPOPT_OPTIONS: dict = {}
 
 
 @dataclass(frozen=True)
@@ -55,12 +69,14 @@ class WarmStart:
     flow_m3_per_h : the neighbour's flow.
     knots_s, voltages_v : its optimal voltage by time.
     best_voltage_v : its best constant voltage (centre of the next search).
+    reopenings : the valve reopenings of its optimum's start-up (the phases of the next solve).
     """
 
     flow_m3_per_h: float
     knots_s: tuple[float, ...]
     voltages_v: tuple[float, ...]
     best_voltage_v: float
+    reopenings: int = 0
 
     def schedule(self, problem: Problem) -> VoltageProfile:
         """The predicted profile at ``problem``'s flow (within the usable voltage range)."""
@@ -72,16 +88,16 @@ class WarmStart:
     def to_series(self) -> dict[str, np.ndarray]:
         """Arrays for a study's store (see :meth:`from_series`)."""
         return {"warm_knots_s": np.asarray(self.knots_s), "warm_voltages_v": np.asarray(self.voltages_v),
-                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v])}
+                "warm_scalars": np.asarray([self.flow_m3_per_h, self.best_voltage_v, self.reopenings])}
 
     @classmethod
     def from_series(cls, series: Mapping[str, np.ndarray]) -> "WarmStart | None":
         """The warm start stored by :meth:`to_series` (None if the series hold none)."""
         if "warm_knots_s" not in series:
             return None
-        flow, u_best = (float(v) for v in series["warm_scalars"])
+        flow, u_best, *rest = (float(v) for v in series["warm_scalars"])
         return cls(flow, tuple(map(float, series["warm_knots_s"])), tuple(map(float, series["warm_voltages_v"])),
-                   u_best)
+                   u_best, int(rest[0]) if rest else 0)
 
 
 @dataclass(frozen=True)
@@ -162,13 +178,18 @@ class FlowChain:
     reference : the problem the NLP is built for; its flow should be the chain's lowest
         (its mesh is then fine enough at every flow of the chain).
     settings : collocation settings.
+    ipopt_options : IPOPT options of the chain's NLPs (default :data:`CHAIN_IPOPT_OPTIONS`).
     """
 
-    def __init__(self, reference: Problem, settings: CollocationSettings | None = None):
+    def __init__(self, reference: Problem, settings: CollocationSettings | None = None,
+                 ipopt_options: dict | None = None):
         self.reference = reference
         self.settings = settings or CollocationSettings()
+        self.ipopt_options = dict(CHAIN_IPOPT_OPTIONS if ipopt_options is None else ipopt_options)
         t0 = time.perf_counter()
-        self.mt = MeasuringTimeOCP(reference, self.settings)
+        self.mt = MeasuringTimeOCP(reference, self.settings, ipopt_options=self.ipopt_options)
+        # by the number of valve reopenings of the start-up (built when a point needs one)
+        self._mts = {0: self.mt}
         # the cold guesses must be states of the NLP's plant (its scaling is the build's), so they
         # are simulated with it, not with a plant built for the point
         self.runs = RigSimulations(reference, plant=self.mt.plant, options=SimulationOptions.from_problem(reference))
@@ -197,25 +218,29 @@ class FlowChain:
                     best = None
         if best is None:
             best = best_constant_voltage(self.runs)
+        # the point's figures are simulated on a plant built for it, as `fcopt optimize` does: one
+        # retargeted from another flow keeps that flow's state scaling, which moves the measuring
+        # time by up to ~3.5e-4 s (integrator error), more than continued and cold optima differ
         fine = RigSimulations(problem)
         return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
 
     def _cold_guess(self, best_u: float):
-        candidates = []
-        for sched in candidate_guesses(self.runs, best_u):
-            g = guess_from_schedule(self.runs, sched)
-            if g is not None:
-                candidates.append((g[1], g[0], sched.describe()))
-        if not candidates:
-            return None
-        candidates.sort(key=lambda c: -c[0])
-        return candidates[0][1], candidates[0][2]
+        """The best simulated start-up near ``best_u`` (see :func:`fcopt.design.session.choose_start`)."""
+        return choose_start(self.runs, candidate_guesses(self.runs, best_u))
 
-    def solve(self, problem: Problem, guess):
-        """Solve the chain's NLP at ``problem``'s flow from ``guess``."""
-        self.mt.retarget(problem)
+    def ocp(self, reopenings: int = 0) -> MeasuringTimeOCP:
+        """The chain's NLP for start-ups with ``reopenings`` of the check valve (built once)."""
+        if reopenings not in self._mts:
+            self._mts[reopenings] = MeasuringTimeOCP(self.reference, self.settings, plant=self.mt.plant,
+                                                     ipopt_options=self.ipopt_options, reopenings=reopenings)
+        return self._mts[reopenings]
+
+    def solve(self, problem: Problem, guess, reopenings: int = 0):
+        """Solve the chain's NLP (with ``reopenings``) at ``problem``'s flow from ``guess``."""
+        mt = self.ocp(reopenings)
+        mt.retarget(problem)
         self.runs.retarget(problem)
-        return self.mt.solve(self.runs.initial.x, guess)
+        return mt.solve(self.runs.initial.x, guess)
 
     # ---- a point ------------------------------------------------------------------------------
     def point(self, problem: Problem, warm: WarmStart | None = None, *, constant_only: bool = False) -> PointResult:
@@ -240,38 +265,50 @@ class FlowChain:
                                profile_position=None, start="not optimised (kinematics)", iterations=0,
                                solve_time_s=0.0, wall_time_s=time.perf_counter() - t0, warm=None, solver={})
         iterations, solve_time = 0, 0.0
-        sol, start = None, "cold"
+        sol, start, k = None, "cold", 0
         if warm is not None:
             self.runs.retarget(problem)
-            predicted_start = guess_from_schedule(self.runs, warm.schedule(problem))
+            # the phases of the neighbour's optimum (with none, the usual three take any run that
+            # has a window after the valve's first closing, as a cold start's guess does); the
+            # predicted run's own reopenings where it cannot start those
+            res = self.runs.run(warm.schedule(problem))
+            g = start_from_result(self.runs, res, warm.reopenings)
+            predicted_start = (g[0], g[1], None, warm.reopenings) if g is not None else choose_start(
+                self.runs, [warm.schedule(problem)])
             if predicted_start is None:
                 start = "cold (the neighbour's scaled profile holds no window here)"
             else:
-                sol = self.solve(problem, predicted_start[0])
+                k = predicted_start[3]
+                sol = self.solve(problem, predicted_start[0], k)
                 iterations += sol.stats.iterations
                 solve_time += sol.stats.solve_time
-                start = "continued"
+                start = "continued" + reopening_note(k)
                 if not sol.stats.success:
                     start = f"cold after the warm start failed ({sol.stats.status})"
                     sol = None
         if sol is None:
             cold = self._cold_guess(best.voltage_v)
             if cold is not None:
-                sol = self.solve(problem, cold[0])
+                k = cold[3]
+                if start == "cold":
+                    start += reopening_note(k)
+                sol = self.solve(problem, cold[0], k)
                 iterations += sol.stats.iterations
                 solve_time += sol.stats.solve_time
                 if not sol.stats.success:
                     sol = None
         report = simulation = prof_pos = None
         if sol is not None:
-            profile = self.mt.profile(sol)
-            predicted = float(sol.durations[2])
+            mt = self.ocp(k)
+            profile = mt.profile(sol)
+            predicted = float(sol.durations[-1])
             report, simulation, prof_pos = verify_profile(problem, profile, runs=fine,
                                                           predicted_measuring_time_s=predicted,
-                                                          between_nodes_dp_pa=self.mt.dp_between_nodes(sol))
+                                                          between_nodes_dp_pa=mt.dp_between_nodes(sol))
             solver = {"status": sol.stats.status, "iterations": sol.stats.iterations,
-                      "n_variables": self.mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in self.mt.ocp.phases],
-                      "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h}
+                      "n_variables": mt.nlp.n_variables, "intervals": [ph.n_intervals for ph in mt.ocp.phases],
+                      "valve_reopenings": k, "reference_flow_m3_per_h": self.reference.flow.flow_m3_per_h,
+                      "ipopt": dict(mt.ipopt_options)}
         if sol is None or not report.verified:
             # the production path at this point: its own mesh, guesses, relaxed start and refinement
             why = "no warm or simulated start converged" if sol is None else report.message
@@ -295,10 +332,11 @@ class FlowChain:
             solve_time += session.solve_time_s
             solver = {"status": session.sol.stats.status, "iterations": session.iterations,
                       "n_variables": session.mt.nlp.n_variables, "refinements": session.refinements,
+                      "valve_reopenings": session.mt.reopenings,
                       "intervals": [ph.n_intervals for ph in session.mt.ocp.phases]}
             profile = session_profile
         warm_next = WarmStart(problem.flow.flow_m3_per_h, tuple(profile.knots), tuple(profile.voltages_v),
-                              best.voltage_v)
+                              best.voltage_v, int(solver["valve_reopenings"]))
         return PointResult(**common, status="ok" if report.verified else "unverified", message=report.message,
                            measuring_time_s=report.measuring_time_s, predicted_measuring_time_s=predicted,
                            verification=report, simulation=simulation, profile_position=prof_pos, start=start,
@@ -319,4 +357,4 @@ class FlowChain:
         return report, sim, prof_pos, colloc.predicted_measuring_time_s, session, colloc.profile_time
 
 
-__all__ = ["FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]
+__all__ = ["CHAIN_IPOPT_OPTIONS", "FlowChain", "NEIGHBOUR_VOLTAGE_HALF_WIDTH_V", "PointResult", "WarmStart", "at_flow"]
