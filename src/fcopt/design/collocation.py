@@ -246,6 +246,9 @@ class MeasuringTimeOCP:
         measuring phase of this fixed length whose band half-width is minimised.
     plant : a built plant of the optimisation grid's structure to reuse.
     ipopt_options : IPOPT options over :data:`IPOPT_OPTIONS` (e.g. a tighter ``tol``).
+    build : transcribe the problem and create its solver (``nlp``); False keeps only the
+        declarations (``ocp``, ``sym``, the plant), for a caller that assembles its own NLP
+        from them (the multi-scenario problem).
     """
 
     #: Rig coefficients of the plant's parameter vector that this class also reads as constants
@@ -265,7 +268,8 @@ class MeasuringTimeOCP:
                                               "check_valve.zeta": ("state", "valve")}
 
     def __init__(self, problem: Problem, settings: CollocationSettings, meshes: list | None = None,
-                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None):
+                 relaxed_duration_s: float | None = None, plant=None, ipopt_options: dict | None = None,
+                 build: bool = True):
         self.problem = self.built_problem = problem
         self.settings = settings
         self.relaxed = relaxed_duration_s is not None
@@ -370,7 +374,7 @@ class MeasuringTimeOCP:
         base_options = IPOPT_OPTIONS if self.budget is None else UNCERTAINTY_IPOPT_OPTIONS
         self.ipopt_options = {**base_options, **(ipopt_options or {})}
         self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=self.ipopt_options,
-                                  jit=settings.jit, derivatives="mx" if settings.jit else "structured")
+                                  jit=settings.jit, derivatives="mx" if settings.jit else "structured") if build else None
         self.build_time_s = time.perf_counter() - t0
         self._dp_fun = ca.Function("dp", [x, p], [dp])
 

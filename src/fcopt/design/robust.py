@@ -135,7 +135,7 @@ class MultiScenarioOCP:
         self.settings = settings
         self.labels = list(labels or [f"scenario {k}" for k in range(K)])
         plants = list(plants) if plants is not None else [None] * K
-        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k]) for k, pk in enumerate(self.problems)]
+        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k], build=False) for k, pk in enumerate(self.problems)]
         m0 = self.members[0]
         nxa = self.nxa = m0.sym.nx
         if any(m.sym.nx != nxa for m in self.members):
