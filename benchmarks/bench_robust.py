@@ -5,13 +5,17 @@ Measured in one run on prototype-116 (optimisation grid, the same collocation se
 * the nominal problem from its best simulated guess (``CollocationSession.first``): build, IPOPT
   iterations, solve time;
 * the K-scenario problem (``robust_optimum``: scenarios from the screening at ``--spread``,
-  one cold start from the best guess, with its verification on every scenario) for each K.
+  one cold start from the best guess, with its verification on every scenario) for each K;
+* with ``--previous``, the same K-scenario problems with the settings before the solver's
+  speed-up (IPOPT's monotone barrier rule, no guesses between the best constant voltage and
+  the nominal optimum), in the same run.
 
-``ratio_vs_nominal`` = robust wall time / nominal solve wall time (same machine, same run).
+``ratio_vs_nominal`` = robust wall time / nominal solve wall time (same machine, same run);
+``ratio_vs_previous`` = robust wall time / the previous settings' wall time.
 The issue's target is K >= 8 in <= 120 s on 2 cores. The machine these figures come from is
 shared, so only ratios within one run mean much.
 
-Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1]``.
+Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--previous]``.
 """
 
 from __future__ import annotations
@@ -27,6 +31,25 @@ from fcopt.problem import load_problem
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_K = 8
 TARGET_WALL_S = 120.0
+#: The settings before the speed-up, for ``--previous``.
+PREVIOUS = {"ipopt_options": {"mu_strategy": "monotone"}, "blend_shares": ()}
+
+
+def run(problem, k: int, spread: float, nominal, **kwargs) -> tuple[float, float, object]:
+    """(wall time of screening and solve, screening time, result)."""
+    t1 = time.perf_counter()
+    scen = choose_scenarios(problem, k, nominal.profile_time, spread=spread)
+    t_screen = time.perf_counter() - t1
+    r = robust_optimum(problem, scen, reference_profiles=[nominal.profile_time], **kwargs)
+    return time.perf_counter() - t1, t_screen, r
+
+
+def line(label: str, k: int, wall: float, t_screen: float, r) -> str:
+    sv = r.solver
+    return (f"{label} K={k}: wall {wall:.1f} s (screening {t_screen:.1f} s, build {sv['build_time_s']:.1f} s, "
+            f"solve {sv['solve_time_s']:.1f} s, {sv['iterations']} iterations, {sv['n_variables']} variables; "
+            f"guess {sv['guess']}), common window {r.predicted_measuring_time_s:.6f} s, shortest simulated "
+            f"{r.min_scenario_measuring_time_s:.6f} s, verified {r.verified}")
 
 
 def main() -> None:
@@ -34,8 +57,10 @@ def main() -> None:
     ap.add_argument("--problem", type=Path, default=ROOT / "problems" / "prototype-116.toml")
     ap.add_argument("--k", default="1,2,4,8", help="scenario counts, comma-separated")
     ap.add_argument("--spread", type=float, default=1.0)
+    ap.add_argument("--previous", action="store_true", help="also solve with the settings before the speed-up")
     args = ap.parse_args()
     problem = load_problem(args.problem)
+    print("shared machine: 2 cores shared with other jobs; only ratios within one run mean much")
     t0 = time.perf_counter()
     session = CollocationSession(problem)
     nominal = session.first()
@@ -43,17 +68,15 @@ def main() -> None:
     print(f"nominal: wall {t_nom:.1f} s, {session.iterations} iterations, {nominal.stats['n_variables']} variables, "
           f"T {nominal.predicted_measuring_time_s:.4f} s")
     for k in (int(v) for v in args.k.split(",")):
-        t1 = time.perf_counter()
-        scen = choose_scenarios(problem, k, nominal.profile_time, spread=args.spread)
-        t_screen = time.perf_counter() - t1
-        r = robust_optimum(problem, scen, reference_profiles=[nominal.profile_time])
-        wall = time.perf_counter() - t1
-        sv = r.solver
-        print(f"K={k}: wall {wall:.1f} s (screening {t_screen:.1f} s, solve {sv['solve_time_s']:.1f} s, "
-              f"{sv['iterations']} iterations, {sv['n_variables']} variables), common window "
-              f"{r.predicted_measuring_time_s:.4f} s, verified {r.verified}; ratio_vs_nominal {wall / t_nom:.1f}"
+        before = None
+        if args.previous:
+            before = run(problem, k, args.spread, nominal, **PREVIOUS)
+            print(line("previous", k, *before), flush=True)
+        wall, t_screen, r = run(problem, k, args.spread, nominal)
+        print(line("current", k, wall, t_screen, r) + f"; ratio_vs_nominal {wall / t_nom:.1f}"
+              + (f"; ratio_vs_previous {wall / before[0]:.2f}" if before else "")
               + (f"; target {TARGET_WALL_S:g} s {'met' if wall <= TARGET_WALL_S else 'missed'}" if k >= TARGET_K
-                 else ""))
+                 else ""), flush=True)
 
 
 if __name__ == "__main__":

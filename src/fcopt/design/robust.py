@@ -62,8 +62,12 @@ TIE_BAND_PA = 5.0
 #: "acceptable" point once 5 iterations in a row change the objective by < 1e-5 (relative)
 #: with the constraints met to 1e-6 and the scaled NLP error < 1e-4: with K rigs IPOPT spends
 #: its last ~100 iterations trading 1e-4 of the window between the scenarios, far inside the
-#: 1 % that the verification by simulation resolves.
-ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"acceptable_tol": 1e-4, "acceptable_iter": 5,
+#: 1 % that the verification by simulation resolves. The barrier parameter follows IPOPT's
+#: adaptive rule instead of the nominal problem's monotone decrease: with 8 rigs the monotone
+#: rule held mu at 3e-5 for ~100 iterations of short steps (prototype-116 at 1 u from the best
+#: constant voltage: 200 iterations, adaptive 160, the same window to 1e-4).
+ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"mu_strategy": "adaptive",
+                                       "acceptable_tol": 1e-4, "acceptable_iter": 5,
                                        "acceptable_constr_viol_tol": 1e-6, "acceptable_obj_change_tol": 1e-5}
 
 
@@ -120,11 +124,13 @@ class MultiScenarioOCP:
     labels : names of the scenarios for constraint labels.
     plants : built plants of the optimisation grid's structure, one per scenario, to reuse.
     ipopt_options : IPOPT settings (default :data:`ROBUST_IPOPT_OPTIONS`).
+    map_parallelization : ``Function.map`` mode of the interval functions ("serial" or
+        "thread": the intervals' evaluations, K plant copies each, run on threads).
     """
 
     def __init__(self, problems: Sequence[Problem], settings: CollocationSettings, order: Sequence[int],
                  meshes: list | None = None, labels: Sequence[str] | None = None, plants: Sequence | None = None,
-                 ipopt_options: dict | None = None):
+                 ipopt_options: dict | None = None, map_parallelization: str = "serial"):
         t0 = time.perf_counter()
         self.problems = list(problems)
         K = self.K = len(self.problems)
@@ -246,8 +252,7 @@ class MultiScenarioOCP:
                            degree=settings.degree, scheme=settings.scheme)
         t1 = time.perf_counter()
         self.nlp = self.ocp.build(linear_solver=settings.linear_solver, ipopt_options=ipopt_options or ROBUST_IPOPT_OPTIONS,
-                                  jit=False,
-                                  derivatives="structured")
+                                  jit=False, derivatives="structured", map_parallelization=map_parallelization)
         self.build_time_s = time.perf_counter() - t0
         self.nlp_build_time_s = time.perf_counter() - t1
         self.x0 = np.concatenate([steady_initial_state(m.plant, m.p, s0_m=pk.cylinder.start_position_m).x
@@ -426,15 +431,39 @@ class RobustResult:
                 "solver": self.solver, "wall_time_s": self.wall_time_s}
 
 
-def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, extra: Sequence = ()):
+#: Shares of the way from the best constant voltage to a reference profile by time (the nominal
+#: optimum) that are tried as starting guesses. The nominal optimum itself rides on the band's
+#: edge and loses its window on the off-nominal rigs, the constant voltage keeps a short window
+#: everywhere; half-way keeps most of the optimum's shape and a common window on all rigs.
+#: Measured on prototype-116, 8 scenarios at 1 u: common windows 2.5, 3.2, 3.6, 3.3, 2.1 s at
+#: 0.2, 0.4, 0.5, 0.6, 0.8 (constant 2.0 s).
+BLEND_SHARES = (0.25, 0.5, 0.75)
+
+
+def blended_profile(reference: VoltageProfile, voltage_v: float, share: float) -> VoltageProfile:
+    """``voltage_v + share (reference - voltage_v)`` at the reference's knots."""
+    v = np.asarray(reference.voltages_v, dtype=float)
+    return VoltageProfile(by=reference.by, knots=tuple(reference.knots),
+                          voltages_v=tuple(float(x) for x in voltage_v + share * (v - voltage_v)),
+                          source=f"{share:g} of the way from constant {voltage_v:g} V to the "
+                                 f"{reference.source or 'reference'}")
+
+
+def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, extra: Sequence = (),
+                shares: Sequence[float] = BLEND_SHARES):
     best_u = best_constant_voltage(nominal_runs).voltage_v
     for sched in list(extra) + list(candidate_guesses(nominal_runs, best_u)):
         yield sched
+    for ref in extra:
+        if isinstance(ref, VoltageProfile) and ref.by == "time":
+            for share in shares:
+                yield blended_profile(ref, best_u, share)
 
 
 def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profiles: Sequence = (),
                    progress: Progress | None = None, options: dict | None = None,
-                   tolerance: float = 0.01, warm: RobustResult | None = None) -> RobustResult:
+                   tolerance: float = 0.01, warm: RobustResult | None = None, ipopt_options: dict | None = None,
+                   blend_shares: Sequence[float] = BLEND_SHARES) -> RobustResult:
     """Solve the multi-scenario problem for ``scenarios`` and check the profile on every one.
 
     Parameters
@@ -447,6 +476,9 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     tolerance : relative agreement of the simulated windows with the prediction.
     warm : a result for the same scenario directions at another robustness level: its valve
         closing order, mesh and solution start this solve (a continuation in the spread).
+    ipopt_options : IPOPT settings over :data:`ROBUST_IPOPT_OPTIONS`.
+    blend_shares : the shares of :data:`BLEND_SHARES` (starting guesses between the best
+        constant voltage and each reference profile by time); empty: none.
     """
     t0 = time.perf_counter()
     settings = check_options(dict(options or {}))
@@ -464,7 +496,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                             _Described(f"the robust optimum at spread {warm.scenarios.spread:g} u"))
     else:
         say("robust", {"message": f"starting guesses on {len(problems)} scenarios"})
-    for sched in (() if warm is not None else _candidates(runs, runs[0], reference_profiles)):
+    ipopt = ROBUST_IPOPT_OPTIONS | dict(ipopt_options or {})
+    for sched in (() if warm is not None else _candidates(runs, runs[0], reference_profiles, blend_shares)):
         g = stacked_guess(runs, sched)
         tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0})
         if g is not None and (best is None or g.common_measuring_time_s > best.common_measuring_time_s):
@@ -475,7 +508,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                               f"the scenario spread or the number of scenarios")
     say("robust", {"message": f"building the {len(problems)}-scenario NLP"})
     mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs],
-                          meshes=list(warm.meshes) if warm is not None and warm.meshes else None)
+                          meshes=list(warm.meshes) if warm is not None and warm.meshes else None,
+                          ipopt_options=ipopt)
     history = []
     iterations, solve_time = 0, 0.0
 
@@ -512,7 +546,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
         new_settings = replace(mt.settings, margin_pa=mt.settings.margin_pa + 1.0)
         previous = sol
         mt = MultiScenarioOCP(problems, new_settings, best.order, meshes=meshes, labels=labels,
-                              plants=[r.plant for r in runs])
+                              plants=[r.plant for r in runs], ipopt_options=ipopt)
         sol = mt.solve(previous, callback=hook)
         iterations += sol.stats.iterations
         solve_time += sol.stats.solve_time
@@ -526,7 +560,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
               "valve_closing_order": [[labels[k] for k in g] for g in best.order], "guess": best.schedule.describe(),
               "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
               "durations_s": [float(d) for d in sol.durations], "history": history,
-              "settings": mt.settings.to_dict() | {"ipopt": ROBUST_IPOPT_OPTIONS},
+              "settings": mt.settings.to_dict() | {"ipopt": ipopt},
               "discretisation": {"optimisation_cells_per_volume": settings.cells_per_volume,
                                  "optimisation_cells_pipe": settings.cells_pipe,
                                  "intervals": [ph.n_intervals for ph in mt.ocp.phases], "degree": settings.degree,
@@ -571,6 +605,6 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
     return tuple(checks), report, sim, prof_pos, "; ".join(problems_found)
 
 
-__all__ = ["MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
-           "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "scaled_set",
+__all__ = ["BLEND_SHARES", "MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
+           "blended_profile", "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "scaled_set",
            "stacked_guess"]
