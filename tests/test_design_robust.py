@@ -107,3 +107,17 @@ def test_scaled_scenarios_move_along_the_same_direction(problem_116):
     out = scaled_scenarios(problem_116, ScenarioSet((nominal, s), 1.0, (), "", 0.0), 2.0)
     assert out[0] is problem_116
     assert out[1].motor.sync_velocity_m_per_s_v == pytest.approx(problem_116.motor.sync_velocity_m_per_s_v + 2 * u)
+
+
+def test_blended_profile_runs_from_the_constant_to_the_reference():
+    """Share 0 is the constant voltage, 1 the reference, 0.5 the mean of both at every knot."""
+    from fcopt.design.robust import blended_profile
+    from fcopt.simulate import VoltageProfile
+
+    ref = VoltageProfile(by="time", knots=(0.0, 0.5, 2.0), voltages_v=(1.0, 3.0, 2.5), source="nominal optimum")
+    assert blended_profile(ref, 2.0, 0.0).voltages_v == pytest.approx((2.0, 2.0, 2.0))
+    assert blended_profile(ref, 2.0, 1.0).voltages_v == pytest.approx(ref.voltages_v)
+    half = blended_profile(ref, 2.0, 0.5)
+    assert half.knots == ref.knots and half.by == "time"
+    assert half.voltages_v == pytest.approx((1.5, 2.5, 2.25))
+    assert "nominal optimum" in half.describe()
