@@ -62,12 +62,8 @@ TIE_BAND_PA = 5.0
 #: "acceptable" point once 5 iterations in a row change the objective by < 1e-5 (relative)
 #: with the constraints met to 1e-6 and the scaled NLP error < 1e-4: with K rigs IPOPT spends
 #: its last ~100 iterations trading 1e-4 of the window between the scenarios, far inside the
-#: 1 % that the verification by simulation resolves. The barrier parameter follows IPOPT's
-#: adaptive rule instead of the nominal problem's monotone decrease: with 8 rigs the monotone
-#: rule held mu at 3e-5 for ~100 iterations of short steps (prototype-116 at 1 u from the best
-#: constant voltage: 200 iterations, adaptive 160, the same window to 1e-4).
-ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"mu_strategy": "adaptive",
-                                       "acceptable_tol": 1e-4, "acceptable_iter": 5,
+#: 1 % that the verification by simulation resolves.
+ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"acceptable_tol": 1e-4, "acceptable_iter": 5,
                                        "acceptable_constr_viol_tol": 1e-6, "acceptable_obj_change_tol": 1e-5}
 
 
