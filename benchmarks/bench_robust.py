@@ -6,16 +6,16 @@ Measured in one run on prototype-116 (optimisation grid, the same collocation se
   iterations, solve time;
 * the K-scenario problem (``robust_optimum``: scenarios from the screening at ``--spread``,
   one cold start from the best guess, with its verification on every scenario) for each K;
-* with ``--previous``, the same K-scenario problems with the settings before the solver's
-  speed-up (IPOPT's monotone barrier rule, no guesses between the best constant voltage and
-  the nominal optimum), in the same run.
+* with ``--blend``, the same K-scenario problems with the starting guesses between the best
+  constant voltage and the nominal optimum added (``blend_shares=BLEND_SHARES``), in the
+  same run.
 
 ``ratio_vs_nominal`` = robust wall time / nominal solve wall time (same machine, same run);
-``ratio_vs_previous`` = robust wall time / the previous settings' wall time.
+``ratio_vs_default`` = the blended start's wall time / the default's.
 The issue's target is K >= 8 in <= 120 s on 2 cores. The machine these figures come from is
 shared, so only ratios within one run mean much.
 
-Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--previous]``.
+Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--blend]``.
 """
 
 from __future__ import annotations
@@ -25,14 +25,12 @@ import time
 from pathlib import Path
 
 from fcopt.design.session import CollocationSession
-from fcopt.design.robust import choose_scenarios, robust_optimum
+from fcopt.design.robust import BLEND_SHARES, choose_scenarios, robust_optimum
 from fcopt.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_K = 8
 TARGET_WALL_S = 120.0
-#: The settings before the speed-up, for ``--previous``.
-PREVIOUS = {"ipopt_options": {"mu_strategy": "monotone"}, "blend_shares": ()}
 
 
 def run(problem, k: int, spread: float, nominal, **kwargs) -> tuple[float, float, object]:
@@ -57,7 +55,7 @@ def main() -> None:
     ap.add_argument("--problem", type=Path, default=ROOT / "problems" / "prototype-116.toml")
     ap.add_argument("--k", default="1,2,4,8", help="scenario counts, comma-separated")
     ap.add_argument("--spread", type=float, default=1.0)
-    ap.add_argument("--previous", action="store_true", help="also solve with the settings before the speed-up")
+    ap.add_argument("--blend", action="store_true", help="also solve from the blended starting guesses")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     print("shared machine: 2 cores shared with other jobs; only ratios within one run mean much")
@@ -68,16 +66,14 @@ def main() -> None:
     print(f"nominal: wall {t_nom:.1f} s, {session.iterations} iterations, {nominal.stats['n_variables']} variables, "
           f"T {nominal.predicted_measuring_time_s:.4f} s")
     for k in (int(v) for v in args.k.split(",")):
-        before = None
-        if args.previous:
-            before = run(problem, k, args.spread, nominal, **PREVIOUS)
-            print(line("previous", k, *before), flush=True)
         wall, t_screen, r = run(problem, k, args.spread, nominal)
-        print(line("current", k, wall, t_screen, r) + f"; ratio_vs_nominal {wall / t_nom:.1f}"
-              + (f"; ratio_vs_previous {wall / before[0]:.2f}" if before else "")
-              + (f"; target {TARGET_WALL_S:g} s {'met' if wall <= TARGET_WALL_S else 'missed'}" if k >= TARGET_K
-                 else ""), flush=True)
-
+        target = (f"; target {TARGET_WALL_S:g} s {'met' if wall <= TARGET_WALL_S else 'missed'}"
+                  if k >= TARGET_K else "")
+        print(line("default", k, wall, t_screen, r) + f"; ratio_vs_nominal {wall / t_nom:.1f}" + target, flush=True)
+        if args.blend:
+            bw, bs, br = run(problem, k, args.spread, nominal, blend_shares=BLEND_SHARES)
+            print(line("blended start", k, bw, bs, br) + f"; ratio_vs_nominal {bw / t_nom:.1f}; ratio_vs_default "
+                  f"{bw / wall:.2f}", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -428,11 +428,13 @@ class RobustResult:
 
 
 #: Shares of the way from the best constant voltage to a reference profile by time (the nominal
-#: optimum) that are tried as starting guesses. The nominal optimum itself rides on the band's
-#: edge and loses its window on the off-nominal rigs, the constant voltage keeps a short window
-#: everywhere; half-way keeps most of the optimum's shape and a common window on all rigs.
-#: Measured on prototype-116, 8 scenarios at 1 u: common windows 2.5, 3.2, 3.6, 3.3, 2.1 s at
-#: 0.2, 0.4, 0.5, 0.6, 0.8 (constant 2.0 s).
+#: optimum) for ``robust_optimum(blend_shares=...)``. The nominal optimum itself rides on the
+#: band's edge and loses its window on the off-nominal rigs, the constant voltage keeps a short
+#: window everywhere; half-way keeps most of the optimum's shape and a common window on all
+#: rigs (prototype-116, 8 scenarios at 1 u: common windows 2.5, 3.2, 3.6, 3.3, 2.1 s at 0.2,
+#: 0.4, 0.5, 0.6, 0.8; constant 2.0 s). Not the default: from half-way IPOPT took 179
+#: iterations instead of 200 to a window 1e-4 shorter (another valve closing order), a gain
+#: within the noise of a shared machine (``benchmarks/bench_robust.py --blend``).
 BLEND_SHARES = (0.25, 0.5, 0.75)
 
 
@@ -446,7 +448,7 @@ def blended_profile(reference: VoltageProfile, voltage_v: float, share: float) -
 
 
 def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, extra: Sequence = (),
-                shares: Sequence[float] = BLEND_SHARES):
+                shares: Sequence[float] = ()):
     best_u = best_constant_voltage(nominal_runs).voltage_v
     for sched in list(extra) + list(candidate_guesses(nominal_runs, best_u)):
         yield sched
@@ -459,7 +461,7 @@ def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, ex
 def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profiles: Sequence = (),
                    progress: Progress | None = None, options: dict | None = None,
                    tolerance: float = 0.01, warm: RobustResult | None = None, ipopt_options: dict | None = None,
-                   blend_shares: Sequence[float] = BLEND_SHARES) -> RobustResult:
+                   blend_shares: Sequence[float] = ()) -> RobustResult:
     """Solve the multi-scenario problem for ``scenarios`` and check the profile on every one.
 
     Parameters
@@ -473,8 +475,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     warm : a result for the same scenario directions at another robustness level: its valve
         closing order, mesh and solution start this solve (a continuation in the spread).
     ipopt_options : IPOPT settings over :data:`ROBUST_IPOPT_OPTIONS`.
-    blend_shares : the shares of :data:`BLEND_SHARES` (starting guesses between the best
-        constant voltage and each reference profile by time); empty: none.
+    blend_shares : starting guesses between the best constant voltage and each reference
+        profile by time at these shares (e.g. :data:`BLEND_SHARES`); empty: none.
     """
     t0 = time.perf_counter()
     settings = check_options(dict(options or {}))
