@@ -433,8 +433,8 @@ class RobustResult:
 #: window everywhere; half-way keeps most of the optimum's shape and a common window on all
 #: rigs (prototype-116, 8 scenarios at 1 u: common windows 2.5, 3.2, 3.6, 3.3, 2.1 s at 0.2,
 #: 0.4, 0.5, 0.6, 0.8; constant 2.0 s). Not the default: from half-way IPOPT took 179
-#: iterations instead of 200 to a window 1e-4 shorter (another valve closing order), a gain
-#: within the noise of a shared machine (``benchmarks/bench_robust.py --blend``).
+#: iterations instead of 200, to a common window 1e-4 shorter (another valve closing order;
+#: ``benchmarks/bench_robust.py --blend``).
 BLEND_SHARES = (0.25, 0.5, 0.75)
 
 
