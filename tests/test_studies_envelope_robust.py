@@ -137,6 +137,11 @@ def test_a_failing_robust_stage_returns_its_status(problem):
     skipped, _ = robust_point(prob, SimpleNamespace(status="infeasible", warm=None, profile_position=None),
                               RobustOptions(), {}, 2.5)
     assert skipped["robust_status"] == "skipped"
+    reopening = SimpleNamespace(status="ok", warm=WarmStart(170.0, (0.0, 10.0), (u, u), u, reopenings=2),
+                                profile_position=SimpleNamespace(knots=(0.45, 0.55)),
+                                best_constant=SimpleNamespace(voltage_v=u))
+    skipped, _ = robust_point(prob, reopening, RobustOptions(), {}, 2.5)
+    assert skipped["robust_status"] == "skipped" and "reopens the check valve 2" in skipped["robust_message"]
 
 
 def test_the_robust_options_enter_the_case_key(problem):

@@ -140,6 +140,11 @@ def robust_point(problem: Problem, point, options: RobustOptions, collocation: M
 
     if point.status != "ok" or point.warm is None or point.profile_position is None:
         return _empty("skipped", f"no verified nominal optimum (status {point.status})"), {}
+    if point.warm.reopenings:
+        # the multi-scenario problem has the three-phase start-up only: IPOPT would spend
+        # minutes on a problem that cannot hold this point's start-up
+        return _empty("skipped", f"the nominal optimum's start-up reopens the check valve {point.warm.reopenings} "
+                                 "time(s); the robust problem has no reopening phases"), {}
     t0 = time.perf_counter()
     nominal_time = VoltageProfile(by="time", knots=point.warm.knots_s, voltages_v=point.warm.voltages_v)
     try:
