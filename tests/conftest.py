@@ -41,3 +41,15 @@ def bare_band_116(problem_116, plant_116):
     from fcopt.simulate import simulate_problem
 
     return simulate_problem(problem_116.replace(**BARE_BAND_LIMITS), plant=plant_116)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One Dask LocalCluster on loopback per test module (2 single-threaded workers), as the
+    studies engine starts it."""
+    from distributed import LocalCluster
+
+    from fcopt.studies.engine import local_cluster_options
+
+    with LocalCluster(**local_cluster_options(2)) as c:
+        yield c

@@ -23,7 +23,7 @@ from fcopt.plant import PARAMETER_KEYS, build_plant, steady_initial_state
 from fcopt.problem import load_problem, with_values
 from fcopt.simulate import ConstantVoltage, simulate_problem
 from fcopt.studies.cases import Case, case_key
-from fcopt.studies.engine import StudyEngine, execute_case, local_cluster_options
+from fcopt.studies.engine import StudyEngine, execute_case
 from fcopt.studies.store import StudyStore
 from fcopt.studies.tasks import (_NOT_BUILT, BUILD_REFERENCE_KEYS, RigCache, SimulateTask, TaskOutput,
                                  plant_signature)
@@ -41,14 +41,6 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])
 def small():
     return load_problem(P116, overrides=SMALL)
 
-
-@pytest.fixture(scope="module")
-def cluster():
-    """One LocalCluster on loopback for the module's tests (2 single-threaded workers)."""
-    from distributed import LocalCluster
-
-    with LocalCluster(**local_cluster_options(2)) as c:
-        yield c
 
 
 @dataclass(frozen=True)

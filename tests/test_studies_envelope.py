@@ -23,7 +23,7 @@ import pytest
 
 from fcopt.errors import InfeasibleError, OptionError
 from fcopt.problem import load_problem
-from fcopt.studies.engine import StudyEngine, local_cluster_options
+from fcopt.studies.engine import StudyEngine
 from fcopt.studies.envelope import (EnvelopePointTask, make_plan, point_id, problem_point_id, run_envelope,
                                     write_envelope)
 from fcopt.studies.tasks import TaskOutput
@@ -78,13 +78,6 @@ def analytic_flow(t0: float, t_req: float, bar: float) -> float:
 def problem():
     return load_problem(P116)
 
-
-@pytest.fixture(scope="module")
-def cluster():
-    from distributed import LocalCluster
-
-    with LocalCluster(**local_cluster_options(2)) as c:
-        yield c
 
 
 def _engine(path, cluster):

@@ -20,7 +20,7 @@ import pytest
 from fcopt.design.continuation import WarmStart
 from fcopt.problem import load_problem, with_values
 from fcopt.studies.cases import case_key
-from fcopt.studies.engine import StudyEngine, local_cluster_options
+from fcopt.studies.engine import StudyEngine
 from fcopt.studies.envelope import EnvelopePointTask, make_plan, point_case, run_envelope, write_envelope
 from fcopt.studies.envelope_robust import RobustOptions, robust_point
 from fcopt.studies.tasks import TaskOutput
@@ -65,13 +65,6 @@ class RobustStandIn:
 def problem():
     return load_problem(P116)
 
-
-@pytest.fixture(scope="module")
-def cluster():
-    from distributed import LocalCluster
-
-    with LocalCluster(**local_cluster_options(2)) as c:
-        yield c
 
 
 def _rows(path):

@@ -442,8 +442,7 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
 
     from fcopt.design.continuation import at_flow
     from fcopt.problem import with_values
-    from fcopt.results import csv_header, write_json
-    from fcopt.simulate import VoltageProfile, write_voltage_profile
+    from fcopt.results import write_json
     from fcopt.studies.export import write_table_csv
 
     folder = Path(folder)
@@ -463,37 +462,28 @@ def write_envelope(result: EnvelopeResult, folder, run: str = "") -> None:
                                                         DURATION_KEY: result.plan.duration_s},
                                        origin="envelope point"), pt.flow_m3_per_h)
         if "profile_s_m" in series:
-            name = profile_name(pt, several)
             verdict = "verified" if pt.case.status == "ok" else f"NOT VERIFIED ({pt.case.message[:200]})"
-            lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
-                     "the optimal control voltage by piston position: the inverter's input",
-                     f"measuring time: {pt.measuring_time_s:.4f} s ({verdict} by simulation, |dp| <= "
-                     f"{result.problem.limits.dp_max_pa:g} Pa)")
-            write_voltage_profile(lib / name, VoltageProfile(by="position", knots=tuple(series["profile_s_m"]),
-                                                             voltages_v=tuple(series["profile_u_v"])),
-                                  comments=csv_header(prob, "envelope", run=run, lines=lines))
-            entry["profile"] = f"profiles/{name}"
+            entry["profile"] = _write_library_profile(
+                lib, pt, several, series, "", prob, "envelope", run, "the optimal control voltage by piston position: the inverter's input",
+                f"measuring time: {pt.measuring_time_s:.4f} s ({verdict} by simulation, |dp| <= "
+                f"{result.problem.limits.dp_max_pa:g} Pa)")
         if result.robust is not None:
             entry.update({"robust_status": pt.case.figures.get("robust_status"),
                           "robust_measuring_time_s": pt.case.figures.get("robust_measuring_time_s"),
                           "robust_p5_s": pt.case.figures.get("robust_p5_s"), "robust_profile": ""})
         if "robust_profile_s_m" in series:
-            name = profile_name(pt, several, "-robust")
             f = pt.case.figures
             rob = result.robust or {}
             verdict = ("verified" if f.get("robust_status") == "ok"
                        else f"NOT VERIFIED ({str(f.get('robust_message', ''))[:200]})")
-            lines = (f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h",
-                     "the robust control voltage by piston position: the inverter's input",
-                     f"robust over {rob.get('n_scenarios')} scenarios at {rob.get('spread')} u: "
-                     f"{f.get('robust_scenarios', '')}",
-                     f"measuring time on the nominal rig: {f['robust_measuring_time_s']:.4f} s ({verdict} by simulation)",
-                     f"Monte Carlo over {rob.get('n_draws')} drawn rigs (seed {rob.get('seed')}): p5 "
-                     f"{f['robust_p5_s']:.4f} s, p50 {f['robust_p50_s']:.4f} s")
-            write_voltage_profile(lib / name, VoltageProfile(by="position", knots=tuple(series["robust_profile_s_m"]),
-                                                             voltages_v=tuple(series["robust_profile_u_v"])),
-                                  comments=csv_header(prob, "envelope --robust", run=run, lines=lines))
-            entry["robust_profile"] = f"profiles/{name}"
+            entry["robust_profile"] = _write_library_profile(
+                lib, pt, several, series, "robust_", prob, "envelope --robust", run,
+                "the robust control voltage by piston position: the inverter's input",
+                f"robust over {rob.get('n_scenarios')} scenarios at {rob.get('spread')} u: "
+                f"{f.get('robust_scenarios', '')}",
+                f"measuring time on the nominal rig: {f['robust_measuring_time_s']:.4f} s ({verdict} by simulation)",
+                f"Monte Carlo over {rob.get('n_draws')} drawn rigs (seed {rob.get('seed')}): p5 "
+                f"{f['robust_p5_s']:.4f} s, p50 {f['robust_p50_s']:.4f} s")
         index.append(entry)
     write_table_csv(index, lib / "index.csv")
 
@@ -522,6 +512,21 @@ def read_envelope(folder) -> tuple[list[dict[str, Any]], dict]:
 
 
 # ---- the driver ----------------------------------------------------------------------------------
+
+def _write_library_profile(lib, pt: EnvelopePoint, several_media: bool, series: Mapping[str, Any], prefix: str,
+                           problem: Problem, command: str, run, *lines: str) -> str:
+    """The point's stored profile ``<prefix>profile_s_m``/``_u_v`` as a file of the library
+    ``lib`` (``-robust`` appended for the robust one), with ``#`` lines; its path in the folder."""
+    from fcopt.results import csv_header
+    from fcopt.simulate import VoltageProfile, write_voltage_profile
+
+    name = profile_name(pt, several_media, "-robust" if prefix == "robust_" else "")
+    point = f"envelope point: {pt.medium}, {pt.pressure_pa / 1e5:.6g} bar, {pt.flow_m3_per_h:.6g} m3/h"
+    profile = VoltageProfile(by="position", knots=tuple(series[f"{prefix}profile_s_m"]),
+                             voltages_v=tuple(series[f"{prefix}profile_u_v"]))
+    write_voltage_profile(lib / name, profile, comments=csv_header(problem, command, run=run, lines=(point, *lines)))
+    return f"profiles/{name}"
+
 
 def _segments(flows: Sequence[float], n: int) -> list[list[float]]:
     """Split the flow axis into ``n`` runs of neighbours (each a chain segment started cold)."""
