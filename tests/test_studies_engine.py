@@ -355,3 +355,26 @@ def test_ctrl_c_stops_the_study_and_keeps_its_store(tmp_path):
     _, alive = psutil.wait_procs(children, timeout=30)
     assert not alive
     assert 3 <= len(_stored(store)) < 400
+
+
+def test_cluster_teardown_keeps_dasks_shutdown_noise_off_stderr(capsys):
+    """The scheduler's CRITICAL "Closed comm" race at shutdown (seen after Ctrl-C in CI) must not
+    reach the user's terminal; the handler's level is restored afterwards."""
+    import io
+    import logging
+
+    from fcopt.studies.engine import _quiet_teardown
+
+    stream = io.StringIO()
+    handler = logging.StreamHandler(stream)
+    logger = logging.getLogger("distributed")
+    logger.addHandler(handler)
+    try:
+        with _quiet_teardown():
+            logging.getLogger("distributed.scheduler").critical("Closed comm while trying to write")
+        assert stream.getvalue() == ""
+        assert handler.level == logging.NOTSET
+        logging.getLogger("distributed.scheduler").critical("after teardown")
+        assert "after teardown" in stream.getvalue()
+    finally:
+        logger.removeHandler(handler)

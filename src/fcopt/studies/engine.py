@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -307,12 +308,13 @@ class StudyEngine:
 
     def close(self) -> None:
         """Stop the local cluster (an external one is left running) and close the store."""
-        if self._client is not None:
-            self._client.close()
-            self._client = None
-        if self._cluster is not None:
-            self._cluster.close()
-            self._cluster = None
+        with _quiet_teardown():
+            if self._client is not None:
+                self._client.close()
+                self._client = None
+            if self._cluster is not None:
+                self._cluster.close()
+                self._cluster = None
         if self._own_store:
             self.store.close()
 
@@ -417,6 +419,26 @@ class StudyEngine:
         return StudyResult(cases=tuple(results), task=spec, run_id=run_id, n_computed=len(pending),
                            n_reused=len(reused), wall_time_s=time.perf_counter() - t0, workers=threads,
                            store=self.store.path)
+
+
+@contextlib.contextmanager
+def _quiet_teardown():
+    """Silence Dask's log while the cluster closes.
+
+    A worker that leaves while the client's connection is already closed (as after Ctrl-C,
+    when the nannies stop their workers) makes the in-process scheduler log a CRITICAL
+    "Closed comm ... while trying to write" with a traceback. It reports nothing the user
+    can act on: the study's outcome is already in the store.
+    """
+    handlers = [h for h in logging.getLogger("distributed").handlers if isinstance(h, logging.StreamHandler)]
+    levels = [h.level for h in handlers]
+    for h in handlers:
+        h.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for h, level in zip(handlers, levels, strict=True):
+            h.setLevel(level)
 
 
 def _dask_version() -> str:
