@@ -7,10 +7,11 @@ with the cable mass varied, the problem's grid, time series stored as ``fcopt sw
   this process's cache of built plants warm) - the baseline;
 * the engine with a ``LocalCluster`` of 1 and of 2 workers, each into a fresh store, after a
   warm-up case per worker (the cluster's start, the workers' imports and their plant builds
-  are fixed costs, reported apart).
+  are fixed costs, reported apart). Both clusters stay up and their runs alternate (1-2, 2-1,
+  1-2, ...), because the shared host's speed drifts within minutes.
 
-``speedup_2_workers`` = wall(1 worker) / wall(2 workers); ``overhead_s_per_case`` =
-(wall(1 worker) - wall(direct)) / cases: resolving and keying cases, Dask's scheduling and
+``speedup_2_workers`` = the median over the alternating pairs of wall(1 worker) / wall(2 workers);
+``overhead_s_per_case`` = (best wall(1 worker) - best wall(direct)) / cases: resolving and keying cases, Dask's scheduling and
 transfers, and the store's transaction per case. Targets: speedup >= 1.8 on 2 cores, overhead
 <= 50 ms. On a shared machine the speedup is bounded by the cores the workers actually got:
 their CPU time over the wall time is printed ("cores obtained") with the load average, and the
@@ -53,35 +54,44 @@ def _worker_cpu_s() -> float:
     return t.user + t.system
 
 
-def _engine_runs(problem, task, n: int, workers: int, repeat: int, offset: float) -> dict:
-    """Best wall time of ``repeat`` runs of n cases on one cluster, with the CPU time its workers
-    got, the sum of the task's own times on the workers, and the start-up."""
-    with tempfile.TemporaryDirectory() as tmp:
+class _Engine:
+    """One study engine on a LocalCluster of ``workers`` workers, warmed up, into a fresh store."""
+
+    def __init__(self, problem, task, workers: int, tmp: Path):
+        self.problem, self.task = problem, task
         t0 = time.perf_counter()
-        with StudyEngine(Path(tmp) / "study.sqlite", workers=workers) as engine:
-            client = engine.client()
-            engine.run(problem, [Case.of({"cable.mass_kg": 1.9 - 0.01 * k}) for k in range(2 * workers)], task)
-            startup = time.perf_counter() - t0
-            best = None
-            for r in range(repeat):
-                cpu0 = sum(client.run(_worker_cpu_s).values())
-                t1 = time.perf_counter()
-                result = engine.run(problem, _cases(n, offset + 0.025 * r), task)
-                wall = time.perf_counter() - t1
-                cpu = sum(client.run(_worker_cpu_s).values()) - cpu0
-                assert result.statuses() == {"ok": n}, result.statuses()
-                task_s = sum(c.wall_time_s for c in result.cases)
-                if best is None or wall < best["wall"]:
-                    best = {"wall": wall, "cpu": cpu, "task_s": task_s, "offset": offset + 0.025 * r,
-                            "T": [c.figure("measuring_time_s") for c in result.cases]}
-    best["startup"] = startup
-    return best
+        self.engine = StudyEngine(tmp / f"study-{workers}.sqlite", workers=workers)
+        self.client = self.engine.client()
+        self.engine.run(problem, [Case.of({"cable.mass_kg": 1.9 - 0.01 * k}) for k in range(2 * workers)], task)
+        self.startup = time.perf_counter() - t0
+        self.runs: list[dict] = []
+
+    def measure(self, n: int, offset: float) -> dict:
+        """Wall time of n new cases, with the CPU time the workers got and the task's own time."""
+        cpu0 = sum(self.client.run(_worker_cpu_s).values())
+        own0 = time.process_time()
+        t1 = time.perf_counter()
+        result = self.engine.run(self.problem, _cases(n, offset), self.task)
+        wall = time.perf_counter() - t1
+        own = time.process_time() - own0           # the client's and the in-process scheduler's CPU
+        cpu = sum(self.client.run(_worker_cpu_s).values()) - cpu0
+        assert result.statuses() == {"ok": n}, result.statuses()
+        run = {"wall": wall, "cpu": cpu, "client_cpu": own, "task_s": sum(c.wall_time_s for c in result.cases), "offset": offset,
+               "T": [c.figure("measuring_time_s") for c in result.cases]}
+        self.runs.append(run)
+        return run
+
+    def best(self) -> dict:
+        return {**min(self.runs, key=lambda r: r["wall"]), "startup": self.startup}
+
+    def close(self) -> None:
+        self.engine.close()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=48)
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each configuration; the best counts")
+    ap.add_argument("--repeat", type=int, default=6, help="alternating pairs of 1- and 2-worker runs")
     ap.add_argument("--problem", default=str(ROOT / "problems" / "prototype-116.toml"))
     args = ap.parse_args()
     problem = load_problem(args.problem)
@@ -99,10 +109,23 @@ def main() -> None:
             wall_direct, direct = wall, out
     assert all(o.status == "ok" for o in direct)
 
-    one = _engine_runs(problem, task, n, 1, args.repeat, 0.5)
-    two = _engine_runs(problem, task, n, 2, args.repeat, 0.0)
+    # the host's speed drifts (a shared VM: the task's own time moved 87 -> 158 ms within an
+    # hour): both clusters stay up and their runs alternate, 1-2, 2-1, 1-2, ..., so that each
+    # pair of runs sees the same machine; the speedup is the median of the pairs' ratios
+    pairs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        engines = {w: _Engine(problem, task, w, Path(tmp)) for w in (1, 2)}
+        try:
+            for r in range(args.repeat):
+                order = (1, 2) if r % 2 == 0 else (2, 1)
+                walls = {w: engines[w].measure(n, (0.5 if w == 1 else 0.0) + 0.025 * r)["wall"] for w in order}
+                pairs.append(walls[1] / walls[2])
+            one, two = engines[1].best(), engines[2].best()
+        finally:
+            for e in engines.values():
+                e.close()
     load_after = os.getloadavg()
-    speedup = one["wall"] / two["wall"]
+    speedup = float(np.median(pairs))
     overhead = (one["wall"] - wall_direct) / n
     # the engine computes what the direct calls compute
     for r in (one, two):
@@ -113,11 +136,13 @@ def main() -> None:
     print(f"  direct (this process):  {wall_direct:7.2f} s  {wall_direct / n * 1e3:6.1f} ms/case")
     for name, r in (("1 worker: ", one), ("2 workers:", two)):
         print(f"  engine, {name}      {r['wall']:7.2f} s  {r['wall'] / n * 1e3:6.1f} ms/case  "
-              f"cores obtained {r['cpu'] / r['wall']:.2f}  task time on workers {r['task_s'] / n * 1e3:.1f} ms/case  "
+              f"cores obtained {r['cpu'] / r['wall']:.2f}  client + scheduler CPU {r['client_cpu'] / n * 1e3:.1f} ms/case  task time on workers {r['task_s'] / n * 1e3:.1f} ms/case  "
               f"(start + warm-up {r['startup']:.1f} s)")
     cores = (two["cpu"] / two["wall"]) / (one["cpu"] / one["wall"])
-    print(f"  speedup 1 -> 2 workers: {speedup:.2f}x  (target >= {TARGET_SPEEDUP}); the 2 workers obtained {cores:.2f}x "
-          f"the CPU of 1: speedup per CPU obtained {speedup / cores:.2f}")
+    print(f"  speedup 1 -> 2 workers: {speedup:.2f}x, median of {len(pairs)} alternating pairs "
+          f"({', '.join(f'{p:.2f}' for p in pairs)}; best against best {one['wall'] / two['wall']:.2f}x)  "
+          f"(target >= {TARGET_SPEEDUP}); the 2 workers obtained {cores:.2f}x the CPU of 1: speedup per CPU obtained "
+          f"{one['wall'] / two['wall'] / cores:.2f}")
     print(f"  engine overhead:        {overhead * 1e3:.1f} ms/case against the direct calls, "
           f"{(one['wall'] - one['task_s']) / n * 1e3:.1f} ms/case against the task's time on the worker "
           f"(target <= {TARGET_OVERHEAD_S * 1e3:.0f} ms)")

@@ -81,6 +81,21 @@ class FailingTask:
         return TaskOutput({"mass_kg": m})
 
 
+@dataclass(frozen=True)
+class WorkerKillingTask:
+    """Takes its worker process down (``os._exit``) at a piston mass of 31 kg; quick otherwise."""
+
+    name: str = "worker-killing"
+
+    def spec(self):
+        return {"task": self.name}
+
+    def __call__(self, problem):
+        if problem.piston.mass_kg == 31.0:
+            os._exit(1)
+        return TaskOutput({"mass_kg": problem.piston.mass_kg})
+
+
 def _masses(values):
     return [Case.of({"piston.mass_kg": float(m)}) for m in values]
 
@@ -378,3 +393,38 @@ def test_cluster_teardown_keeps_dasks_shutdown_noise_off_stderr(capsys):
         assert "after teardown" in stream.getvalue()
     finally:
         logger.removeHandler(handler)
+
+
+def test_batch_sizes_follow_the_measured_case_times():
+    """Single cases until a time is known; then about BATCH_TARGET_S of work per batch, at most
+    MAX_BATCH cases; cases longer than the target go alone."""
+    from fcopt.studies.engine import BATCH_TARGET_S, MAX_BATCH, _Batcher
+
+    b = _Batcher(threads=2)
+    assert b.in_flight == 4 and b.size() == 1
+    b.record(float("nan"))                               # a crashed case has no time
+    assert b.size() == 1
+    for _ in range(3):
+        b.record(0.07)
+    assert b.size() == int(BATCH_TARGET_S // 0.07)
+    b.record(1e-5)
+    assert b.size() == int(BATCH_TARGET_S // ((3 * 0.07 + 1e-5) / 4))
+    fast = _Batcher(threads=1)
+    fast.record(1e-6)
+    assert fast.size() == MAX_BATCH
+    slow = _Batcher(threads=1)
+    slow.record(5.0)
+    assert slow.size() == 1
+
+
+def test_a_case_that_kills_its_worker_is_stored_as_crashed_and_its_batch_goes_on(tmp_path, small):
+    """The quick cases travel in batches; the batch with the killing case is split, so that only
+    that case is stored as crashed and every other case of the batch as ok."""
+    cases = _masses([20 + 0.5 * k for k in range(30)])          # 31.0 kg is the 23rd case
+    with StudyEngine(tmp_path / "study.sqlite", workers=2) as engine:
+        res = engine.run(small, cases, WorkerKillingTask())
+    status = {c.case.overrides[0][1]: c.status for c in res.cases}
+    assert status.pop(31.0) == "crashed"
+    assert set(status.values()) == {"ok"} and len(status) == 29
+    crashed = next(c for c in res.cases if c.status == "crashed")
+    assert "KilledWorker" in crashed.message

@@ -12,8 +12,11 @@
   cluster (``scheduler="tcp://HOST:PORT"``). The cluster is started only if something is left
   to compute.
 * Each finished case is written by the client in its own transaction, so a kill loses at
-  most the cases in flight. A worker killed mid-case is replaced by its nanny and its case
-  rescheduled; a case that kills three workers is stored as "crashed".
+  most the cases in flight. Short cases travel in small batches (about 0.3 s of work per Dask
+  task), and only two batches per worker are in flight at a time. A worker killed mid-case is replaced by its nanny and its case
+  rescheduled; a case that keeps killing its workers (more often than Dask's
+  ``distributed.scheduler.allowed-failures``, 3) is stored as "crashed" (a batch that does is
+  split, and its cases run one by one).
 * A task's failure is a result: integrator failures ("failed"), infeasible problems
   ("infeasible"), failed verifications ("unverified"), invalid values ("invalid") and any other
   exception ("error", with its type) are stored with their message and the study goes on.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import time
 import traceback
@@ -79,6 +83,46 @@ def execute_case(task, problem: Problem) -> CaseOutcome:
         status = "error"
         message = f"{type(exc).__name__}: {exc} (at {Path(where.filename).name}:{where.lineno})"
     return CaseOutcome(status, message, figures, series, time.perf_counter() - t0, _worker_name())
+
+
+def execute_batch(task, problems: Sequence[Problem]) -> list[CaseOutcome]:
+    """:func:`execute_case` for each of a few short cases (one Dask task, runs on a worker)."""
+    return [execute_case(task, problem) for problem in problems]
+
+
+#: Short cases go to the workers in batches of about this many seconds of work: Dask's own
+#: cost per task (scheduling, messages, the nannies' and the scheduler's event loops) was
+#: 5-7 ms of the client's CPU per task on the 2-core development machine, on the same cores as
+#: the workers, against ~70 ms for a simulation of the prototype.
+BATCH_TARGET_S = 0.3
+#: Most cases in one batch: a kill loses at most the batches in flight.
+MAX_BATCH = 16
+
+
+class _Batcher:
+    """Batch sizes from the cases' measured times; how many batches to keep in flight.
+
+    The first batches are single cases (nothing is known yet); then as many cases as take
+    :data:`BATCH_TARGET_S` by the mean time so far, at most :data:`MAX_BATCH`. Two batches per
+    worker thread are in flight: one running, one waiting on the scheduler, so a worker never
+    waits for the client, and the scheduler never holds the whole study.
+    """
+
+    def __init__(self, threads: int):
+        self.in_flight = 2 * max(1, threads)
+        self._n = 0
+        self._sum_s = 0.0
+
+    def record(self, wall_time_s: float) -> None:
+        if math.isfinite(wall_time_s):
+            self._n += 1
+            self._sum_s += wall_time_s
+
+    def size(self) -> int:
+        if self._n == 0:
+            return 1
+        mean = self._sum_s / self._n
+        return int(min(MAX_BATCH, max(1, BATCH_TARGET_S // max(mean, 1e-6))))
 
 
 def _worker_name() -> str:
@@ -381,33 +425,58 @@ class StudyEngine:
             from distributed import as_completed
 
             t_submit = time.perf_counter()
-            futures = {}
-            for k in todo:
-                fut = client.submit(execute_case, task, resolved[k][1], key=f"fcopt-case-{k}-{run_id}", pure=False)
-                futures[fut] = k
+            batcher = _Batcher(threads)
+            queue = list(todo)
+            futures: dict = {}
+            running = as_completed()
+
+            def submit(batch: list[str]) -> None:
+                fut = client.submit(execute_batch, task, [resolved[k][1] for k in batch],
+                                    key=f"fcopt-cases-{batch[0]}-{len(batch)}-{run_id}", pure=False)
+                futures[fut] = batch
+                running.add(fut)
+
+            def refill() -> None:
+                while queue and len(futures) < batcher.in_flight:
+                    size = batcher.size()
+                    submit(queue[:size])
+                    del queue[:size]
+
+            refill()
             computed = 0
-            for fut in as_completed(list(futures)):
-                k = futures.pop(fut)
-                case = resolved[k][0]
+            for fut in running:
+                batch = futures.pop(fut)
+                if fut.status == "error" and len(batch) > 1:
+                    # a case of the batch took its worker down (or the batch failed as a whole):
+                    # run its cases one by one, so that only the culprit is stored as crashed
+                    fut.release()
+                    for k in batch:
+                        submit([k])
+                    continue
                 if fut.status == "error":
                     exc = fut.exception()
-                    outcome = CaseOutcome("crashed", f"{type(exc).__name__}: {exc}", {}, None, float("nan"), "")
+                    outcomes = [CaseOutcome("crashed", f"{type(exc).__name__}: {exc}", {}, None, float("nan"), "")]
                 elif fut.status == "cancelled":  # pragma: no cover - only if the cluster goes away
-                    raise SolverError(f"dask: case {case.label()} was cancelled (did the scheduler stop?)")
+                    raise SolverError(f"dask: case {resolved[batch[0]][0].label()} was cancelled (did the scheduler "
+                                      f"stop?)")
                 else:
-                    outcome = fut.result()
+                    outcomes = fut.result()
                 fut.release()
-                self.store.write(k, task=task.name, status=outcome.status, message=outcome.message,
-                                 overrides=dict(case.overrides), figures=outcome.figures, series=outcome.series,
-                                 wall_time_s=outcome.wall_time_s, worker=outcome.worker, run_id=run_id)
-                computed += 1
-                done += 1
-                n_failed += outcome.status in FAILED
+                for k, outcome in zip(batch, outcomes, strict=True):
+                    case = resolved[k][0]
+                    self.store.write(k, task=task.name, status=outcome.status, message=outcome.message,
+                                     overrides=dict(case.overrides), figures=outcome.figures, series=outcome.series,
+                                     wall_time_s=outcome.wall_time_s, worker=outcome.worker, run_id=run_id)
+                    batcher.record(outcome.wall_time_s)
+                    computed += 1
+                    done += 1
+                    n_failed += outcome.status in FAILED
+                refill()
                 elapsed = time.perf_counter() - t_submit
                 rate = computed / elapsed if elapsed > 0 else 0.0
                 remaining = total - len(reused) - done
                 say(StudyProgress(total, len(reused), done, n_failed, min(remaining, threads), elapsed, rate,
-                                  remaining / rate if rate > 0 else float("nan"), case.label()))
+                                  remaining / rate if rate > 0 else float("nan"), resolved[batch[-1]][0].label()))
         rows = self.store.get(resolved, with_series=series)
         results = []
         for case, k in zip(cases, keys, strict=True):
@@ -448,4 +517,4 @@ def _dask_version() -> str:
 
 
 __all__ = ["CaseOutcome", "CaseResult", "FAILED", "STATUSES", "StudyEngine", "StudyProgress", "StudyResult",
-           "default_workers", "execute_case", "local_cluster_options"]
+           "default_workers", "execute_batch", "execute_case", "local_cluster_options"]
