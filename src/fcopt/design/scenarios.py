@@ -12,7 +12,7 @@ import numpy as np
 
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.runs import RigSimulations
-from fcopt.errors import OptionError, SolverError
+from fcopt.errors import InfeasibleError, OptionError, SolverError
 from fcopt.problem import Problem, with_values
 from fcopt.simulate import SimulationOptions
 from fcopt.studies.uncertainty import UncertainInputs, uncertain_inputs
@@ -167,8 +167,17 @@ def choose_scenarios(problem: Problem, n_scenarios: int, reference, *, spread: f
         for sign in (-1.0, 1.0):
             z = np.zeros(d)
             z[j] = sign * spread
-            side[sign] = _screen(coarse_simulations(Scenario("s", (), _overrides(problem, inputs, z), "")
-                                              .problem(problem), settings), reference, window)
+            over = _overrides(problem, inputs, z)
+            try:
+                side[sign] = _screen(coarse_simulations(Scenario("s", (), over, "").problem(problem), settings),
+                                     reference, window)
+            except InfeasibleError as exc:
+                # a rig without a steady start (e.g. close_dp moved above the held piston's dp:
+                # the valve chatters at rest) cannot be a scenario, and leaving it out would hide it
+                value = ", ".join(f"{k} = {v:g}" for k, v in over.items())
+                raise InfeasibleError(f"scenario screening: the rig at {'+' if sign > 0 else '-'}{spread:g}u {key} "
+                                      f"({value}): {exc}; lower --spread (or that key's [uncertainty] "
+                                      "standard)") from exc
         worse = -1.0 if side[-1.0][1] > side[1.0][1] else 1.0
         rows.append({"key": key, "index": j, "minus_s": side[-1.0][0], "plus_s": side[1.0][0],
                      "minus_max_abs_dp_pa": side[-1.0][1], "plus_max_abs_dp_pa": side[1.0][1], "worse_sign": worse,

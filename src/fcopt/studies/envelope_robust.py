@@ -23,7 +23,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fcopt.errors import FcoptError, InputError, OptionError, SolverError
+from fcopt.errors import FcoptError, InfeasibleError, InputError, OptionError, SolverError
 from fcopt.problem import Problem
 
 #: Envelope defaults: a K = 2 solve takes one to two minutes at a point of the prototype on a
@@ -82,9 +82,10 @@ def monte_carlo_in_process(problem: Problem, schedules: Mapping[str, tuple[str, 
     """Every schedule on the same ``n_draws`` rigs, simulated here on the problem's grid.
 
     The draws are :func:`fcopt.studies.montecarlo.draw_rigs`'s; a run the integrator cannot
-    finish, or a drawn rig the problem's checks refuse (two keys that together leave a law's
-    range), measures nothing (T = 0) and is counted, as in
-    :func:`fcopt.studies.montecarlo.monte_carlo` on the engine.
+    finish, a drawn rig the problem's checks refuse (two keys that together leave a law's
+    range) or one without a steady initial state (the valve would chatter at rest) measures
+    nothing (T = 0) and is counted, as in :func:`fcopt.studies.montecarlo.monte_carlo` on the
+    engine.
     """
     from fcopt.studies.montecarlo import Distribution, draw_rigs
     from fcopt.studies.tasks import SimulateTask
@@ -107,7 +108,7 @@ def monte_carlo_in_process(problem: Problem, schedules: Mapping[str, tuple[str, 
                 continue
             try:
                 t[i] = float(task(rig).figures["measuring_time_s"])
-            except SolverError:
+            except (SolverError, InfeasibleError):   # InfeasibleError: a rig with no steady start
                 failed += 1
         out[label] = Distribution(label, describe, t, failed, required_s)
     return out
