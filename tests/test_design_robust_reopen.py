@@ -6,12 +6,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from fcopt.design.collocation import CollocationSettings
-from fcopt.design.robust import choose_scenarios
+from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP
+from fcopt.design.robust import MultiScenarioOCP, choose_scenarios, stacked_guess
 from fcopt.design.runs import RigSimulations
-from fcopt.errors import InfeasibleError
+from fcopt.design.session import start_from_result, start_up_reopenings
+from fcopt.errors import InfeasibleError, OptionError
+from fcopt.plant import steady_initial_state
 from fcopt.problem import load_problem, with_values
 from fcopt.simulate import ConstantVoltage, SimulationOptions
 
@@ -49,3 +52,79 @@ def test_a_scenario_without_a_steady_start_is_named_by_the_screening(ng_20bar):
     # at 0.4u (64 Pa) the rig starts: the screening ranks it
     ok = choose_scenarios(ng_20bar, 2, ConstantVoltage(U_START_V), spread=0.4, keys=[key])
     assert [r["key"] for r in ok.screening] == [key]
+
+
+def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20bar, runs):
+    """A rig whose valve reseats 3 Pa higher closes first: with k reopenings each, the guess
+    has 2 (2k + 1) valve events; the phases follow them, each valve's thresholds alternate
+    (close_dp, open_dp, close_dp, ...), and a count that is not the same on every scenario is
+    refused."""
+    sched = ConstantVoltage(U_START_V)
+    k = start_up_reopenings(runs.run(sched))
+    assert k is not None and k >= 1
+    rig = ng_20bar.replace(**{"check_valve.close_dp_pa": 63.0})
+    s = CollocationSettings()
+    both = [runs, RigSimulations(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
+    k1 = start_up_reopenings(both[1].run(sched))
+    if k1 != k:
+        pytest.skip(f"the +3 Pa rig reopens {k1} times, the nominal {k}")
+    assert stacked_guess(both, sched, reopenings=k + 1) is None
+    g = stacked_guess(both, sched, reopenings=k)
+    assert g is not None
+    flat = [i for grp in g.order for i in grp]
+    assert sorted(flat) == [0] * (2 * k + 1) + [1] * (2 * k + 1)
+    multi = MultiScenarioOCP([ng_20bar, rig], s, g.order, plants=[r.plant for r in both])
+    assert multi.reopenings == k
+    assert len(multi.ocp.phases) == len(g.order) + 2
+    for i in (0, 1):
+        events = [b.name for b in multi.ocp.boundary if b.name.startswith("valve") and b.name.endswith(f"{i}]")]
+        # ties close together: a follower has no row of its own
+        leaders = sum(grp[0] == i for grp in g.order)
+        assert len(events) == leaders
+    with pytest.raises(OptionError, match="same odd number"):
+        MultiScenarioOCP([ng_20bar, rig], s, [(0,), (1,), (0,)], plants=[r.plant for r in both])
+
+
+def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_20bar, runs):
+    """K = 1 on a start-up with k reopenings: the same NLP as MeasuringTimeOCP(reopenings=k)
+    (same size), and from the same guess IPOPT takes the same steps. Compared after 15
+    iterations (the full solve takes a minute on this point; the slow test below solves it):
+    identical NLPs give the same iterate to rounding (1e-9 relative), a difference in any row or
+    scaling would move it by far more."""
+    settings = CollocationSettings()
+    sched = ConstantVoltage(U_START_V)
+    res = runs.run(sched)
+    k = start_up_reopenings(res)
+    opts = IPOPT_OPTIONS | {"max_iter": 15}
+    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=runs.plant, reopenings=k, ipopt_options=opts)
+    guess, _ = start_from_result(runs, res, k)
+    x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=ng_20bar.cylinder.start_position_m).x
+    g = stacked_guess([runs], sched, reopenings=k)
+    assert g is not None and g.order == ((0,),) * (2 * k + 1)
+    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[runs.plant], ipopt_options=opts)
+    assert [ph.n_intervals for ph in multi.ocp.phases] == [ph.n_intervals for ph in nominal.ocp.phases]
+    assert (multi.nlp.n_variables, multi.nlp.n_constraints) == (nominal.nlp.n_variables, nominal.nlp.n_constraints)
+    sol_n, sol_m = nominal.solve(x0, guess), multi.solve(g.guess)
+    assert sol_n.stats.iterations == sol_m.stats.iterations == 15
+    np.testing.assert_allclose(np.asarray(sol_m.durations, dtype=float), np.asarray(sol_n.durations, dtype=float),
+                               rtol=1e-9)
+    np.testing.assert_allclose(multi.profile(sol_m).voltages_v, nominal.profile(sol_n).voltages_v, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_one_scenario_with_reopenings_reaches_the_nominal_optimum(ng_20bar, runs):
+    """The full solve of both (about a minute each): the same measuring time to 1e-6 relative,
+    as for the three-phase problem (tests/test_design_robust.py)."""
+    settings = CollocationSettings()
+    sched = ConstantVoltage(U_START_V)
+    res = runs.run(sched)
+    k = start_up_reopenings(res)
+    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=runs.plant, reopenings=k)
+    guess, _ = start_from_result(runs, res, k)
+    x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=ng_20bar.cylinder.start_position_m).x
+    sol_n = nominal.solve(x0, guess)
+    g = stacked_guess([runs], sched, reopenings=k)
+    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[runs.plant], ipopt_options=IPOPT_OPTIONS)
+    sol_m = multi.solve(g.guess)
+    assert sol_n.stats.success and sol_m.stats.success
+    assert float(sol_m.durations[-1]) == pytest.approx(float(sol_n.durations[-1]), rel=1e-6)

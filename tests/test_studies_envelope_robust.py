@@ -130,11 +130,26 @@ def test_a_failing_robust_stage_returns_its_status(problem):
     skipped, _ = robust_point(prob, SimpleNamespace(status="infeasible", warm=None, profile_position=None),
                               RobustOptions(), {}, 2.5)
     assert skipped["robust_status"] == "skipped"
+
+
+def test_scenarios_that_reopen_the_valve_differently_skip_the_point_with_the_reason(problem, monkeypatch):
+    """A point whose start-up reopens the valve goes to the robust problem (it has the phases);
+    where the scenarios' start-ups reopen it different numbers of times the stage is skipped
+    with the robust problem's reason (the counts), not failed."""
+    import fcopt.design.robust as robust
+
+    def refuse(*args, **kwargs):
+        raise robust.ReopeningMismatchError("x: the scenarios' start-ups reopen the check valve different "
+                                            "numbers of times before their windows (per scenario: [2, 3])")
+
+    monkeypatch.setattr(robust, "choose_scenarios", lambda *a, **k: SimpleNamespace(scenarios=()))
+    monkeypatch.setattr(robust, "robust_optimum", refuse)
+    u = 1.936
     reopening = SimpleNamespace(status="ok", warm=WarmStart(170.0, (0.0, 10.0), (u, u), u, reopenings=2),
                                 profile_position=SimpleNamespace(knots=(0.45, 0.55)),
                                 best_constant=SimpleNamespace(voltage_v=u))
-    skipped, _ = robust_point(prob, reopening, RobustOptions(), {}, 2.5)
-    assert skipped["robust_status"] == "skipped" and "reopens the check valve 2" in skipped["robust_message"]
+    skipped, series = robust_point(problem, reopening, RobustOptions(), {}, 2.5)
+    assert skipped["robust_status"] == "skipped" and "[2, 3]" in skipped["robust_message"] and not series
 
 
 def test_the_robust_options_enter_the_case_key(problem):

@@ -16,8 +16,13 @@ Each scenario's check valve closes when its own dp reaches its own ``close_dp``:
 phase of the nominal problem becomes one phase per closing, in the order the valves close in
 the starting guess (from simulation); after the j-th phase the first j valves are closed.
 A phase may shrink to zero length; the order itself is kept. Valves that close within
-:data:`CLOSING_TIE_S` of each other in the guess close together. For K = 1 this is exactly the nominal problem (release, accelerate,
-measure).
+:data:`CLOSING_TIE_S` of each other in the guess close together. Where every scenario's
+start-up reopens its valve n times (natural gas at 20 bar), each valve's 2n + 1 events
+(closing, reopening, ..., closing) are phase ends, all scenarios' events in the order they happen
+in the guess; the valve of each scenario follows its own hysteresis between them, as in the
+nominal problem's ``closed j`` / ``reopened j`` phases. Scenarios whose start-ups reopen the
+valve different numbers of times are refused (:class:`ReopeningMismatchError`). For K = 1 this
+is exactly the nominal problem (release, [closed j, reopened j, ...,] accelerate, measure).
 
 The physics is the plant's (each scenario's :class:`~fcopt.design.collocation.MeasuringTimeOCP`
 supplies its dynamics and constraint Functions); nothing is restated here.
@@ -35,8 +40,9 @@ import numpy as np
 
 from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage
-from fcopt.design.collocation import IPOPT_OPTIONS, CollocationSettings, MeasuringTimeOCP, check_options
-from fcopt.design.session import augmented_guess, candidate_guesses
+from fcopt.design.collocation import (IPOPT_OPTIONS, REOPENING_INTERVALS, CollocationSettings, MeasuringTimeOCP,
+                                      check_options)
+from fcopt.design.session import augmented_guess, candidate_guesses, start_up_reopenings
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError, OptionError, SolverError
@@ -69,6 +75,11 @@ ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"acceptable_tol": 1e-4, "acceptable_iter
 
 from fcopt.design.scenarios import (Scenario, ScenarioSet, choose_scenarios, clipped_values,  # noqa: F401
                                      coarse_simulations, scaled_scenarios, scaled_set)
+
+class ReopeningMismatchError(InfeasibleError):
+    """The scenarios' start-ups reopen the check valve different numbers of times: the
+    multi-scenario problem has one sequence of valve phases and no start for them (exit code 3)."""
+
 
 # ---- the multi-scenario problem ---------------------------------------------------------------------
 
@@ -114,9 +125,11 @@ class MultiScenarioOCP:
     ----------
     problems : the scenarios' problems (nominal first).
     settings : collocation settings (shared).
-    order : the groups of scenarios whose valves close together, in closing order (indices
-        into ``problems``; a bare index is a group of one).
-    meshes : interval fractions per phase (K release phases, accelerate, measure).
+    order : the valve events before the window in the order they happen: groups of scenarios
+        whose valves switch together (indices into ``problems``; a bare index is a group of
+        one). Every index appears 2n + 1 times, n the reopenings of every scenario's start-up:
+        its first appearance is its valve's closing, then reopening and closing alternate.
+    meshes : interval fractions per phase (one per group of ``order``, accelerate, measure).
     labels : names of the scenarios for constraint labels.
     plants : built plants of the optimisation grid's structure, one per scenario, to reuse.
     ipopt_options : IPOPT settings (default :data:`ROBUST_IPOPT_OPTIONS`).
@@ -131,13 +144,18 @@ class MultiScenarioOCP:
         self.problems = list(problems)
         K = self.K = len(self.problems)
         groups = [tuple(int(k) for k in g) if isinstance(g, (tuple, list)) else (int(g),) for g in order]
-        if sorted(k for g in groups for k in g) != list(range(K)) or not all(groups):
-            raise OptionError(f"valve closing order {order!r}: expected groups covering 0..{K - 1} once each")
-        self.order = groups
+        counts = [sum(g.count(k) for g in groups) for k in range(K)]
+        if (not all(groups) or any(len(set(g)) != len(g) for g in groups) or sum(counts) != sum(len(g) for g in groups)
+                or len(set(counts)) != 1 or counts[0] % 2 != 1):
+            raise OptionError(f"valve event order {order!r}: expected groups of distinct indices 0..{K - 1}, every "
+                              "index the same odd number of times (its closings and reopenings)")
+        self.order = tuple(groups)
+        self.reopenings = n_re = (counts[0] - 1) // 2
         self.settings = settings
         self.labels = list(labels or [f"scenario {k}" for k in range(K)])
         plants = list(plants) if plants is not None else [None] * K
-        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k], build=False) for k, pk in enumerate(self.problems)]
+        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k], build=False, reopenings=n_re)
+                        for k, pk in enumerate(self.problems)]
         m0 = self.members[0]
         nxa = self.nxa = m0.sym.nx
         if any(m.sym.nx != nxa for m in self.members):
@@ -178,28 +196,47 @@ class MultiScenarioOCP:
         controls = list(m0.ocp.controls)
         plant_states = [st.name for st in m0.plant.states]
         n_rel = len(groups)
-        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, n_rel)
-        followers = {k for g in groups for k in g[1:]}
+        n_events = 2 * n_re + 1
+        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, n_rel, n_re)
+        # seen[j][k]: how many of scenario k's valve events (closing, reopening, closing, ...)
+        # come before phase j; its valve is open in phase j while that count is even
+        seen = [[sum(g.count(k) for g in groups[:j]) for k in range(K)] for j in range(n_rel + 1)]
 
-        def valve_open(k):
-            pc = wrap(member_paths(k, "release")[0], k)
-            # a follower closes with its group's first valve (CLOSING_TIE_S)
-            return replace(pc, lower=-TIE_BAND_PA / DP_SCALE_PA) if k in followers else pc
+        def follows(k, j):
+            # the group that ends scenario k's current phase has another scenario first: k
+            # switches with it (CLOSING_TIE_S), within TIE_BAND_PA of its own threshold
+            nxt = next(i for i in range(j, n_rel) if k in groups[i])
+            return groups[nxt][0] != k
 
-        # ---- phases ------------------------------------------------------------------------------
+        def valve_path(k, j):
+            e = seen[j][k]
+            if e == n_events:                                       # closed for good
+                return wrap(member_paths(k, "accelerate")[0], k)
+            if e % 2 == 0:                                          # open until it closes
+                pc = wrap(member_paths(k, "release")[0], k)
+                return replace(pc, lower=-TIE_BAND_PA / DP_SCALE_PA) if follows(k, j) else pc
+            pc = wrap(member_paths(k, "closed 1")[0], k)           # closed until it reopens
+            return replace(pc, upper=TIE_BAND_PA / DP_SCALE_PA) if follows(k, j) else pc
+
+        # ---- phases: one per valve event (or group of events) before the window ------------------
         phases = []
         for j in range(n_rel):
-            closed = {k for g in groups[:j] for k in g}
+            closed = {k for k in range(K) if seen[j][k] % 2 == 1}
             path = []
             for k in range(K):
-                rel = member_paths(k, "release")      # [valve open, motor range]
-                acc = member_paths(k, "accelerate")   # [valve closed, motor range]
-                path += [wrap(acc[0], k) if k in closed else valve_open(k), wrap(rel[1], k)]
+                path += [valve_path(k, j), wrap(member_paths(k, "release")[1], k)]   # [valve, motor range]
             name = "release" if j == 0 else f"release {j}"
             first = j == 0
+            if first:
+                duration = ocp.Duration(0.02, 5.0, 0.6)
+            elif set(groups[j - 1]) & set(groups[j]):
+                # between two events of one valve: that valve's closed or reopened phase of the
+                # nominal problem
+                duration = ocp.Duration(1e-3, 5.0, 0.05)
+            else:
+                duration = ocp.Duration(0.0, 5.0, 0.01, ref=0.1)
             phases.append(ocp.Phase(
-                name, ocp.Duration(0.02, 5.0, 0.6) if first else ocp.Duration(0.0, 5.0, 0.01, ref=0.1),
-                self.meshes[j], dynamics=dynamics(closed), path=path,
+                name, duration, self.meshes[j], dynamics=dynamics(closed), path=path,
                 runtime_initial=[_suffix(n, k) for k in range(K) for n in plant_states] if first else False,
                 initial={_suffix(n, k): 0.0 for k in range(K) for n in ("meter_volume", "leak_volume")}
                 if first else {}))
@@ -223,23 +260,19 @@ class MultiScenarioOCP:
                                 dynamics=dynamics(everyone), path_at_ends=True, path=mea_path, bounds=bounds,
                                 lagrange=lagrange))
 
-        # ---- boundary: each valve closes at its close_dp; each scenario's window rows ---------------
+        # ---- boundary: each valve switches at its close_dp or open_dp; each scenario's window rows --
         boundary = []
         for j, group in enumerate(groups):
             k = group[0]
             m = self.members[k]
-            phase = phases[j].name
-
-            def closes(s, m=m, k=k, phase=phase):
-                view = _ScenarioView(s, k, nxa, self.param_names[k])
-                xf = view.final(phase)
-                pk = view.p
-                return (m.plant.dp(xf[:m.plant.nx], pk[:m.p.size]) - pk[m._i_close]) / DP_SCALE_PA
-
-            boundary.append(ocp.BoundaryConstraint(f"valve closes at close_dp [{self.labels[k]}]", closes))
+            reopens = seen[j][k] % 2 == 1
+            event = m._valve_event(phases[j].name, m._i_open if reopens else m._i_close, m._n_p)
+            boundary.append(ocp.BoundaryConstraint(
+                f"valve {'reopens at open_dp' if reopens else 'closes at close_dp'} [{self.labels[k]}]",
+                lambda s, event=event, k=k: event(_ScenarioView(s, k, nxa, self.param_names[k]))))
         for k, m in enumerate(self.members):
             for bc in m.ocp.boundary:
-                if bc.name == "valve closes at close_dp":
+                if bc.name.startswith(("valve closes at close_dp", "valve reopens at open_dp")):
                     continue
                 boundary.append(replace(bc, name=f"{bc.name} [{self.labels[k]}]",
                                         fn=lambda s, bc=bc, k=k: bc.fn(_ScenarioView(s, k, nxa, self.param_names[k]))))
@@ -255,11 +288,13 @@ class MultiScenarioOCP:
                                   for m, pk in zip(self.members, self.problems, strict=True)])
 
     @staticmethod
-    def default_meshes(problem: Problem, settings: CollocationSettings, n_release: int) -> list:
+    def default_meshes(problem: Problem, settings: CollocationSettings, n_release: int, reopenings: int = 0) -> list:
         """The nominal meshes, with the release split into ``n_release`` phases: the first gets
-        the nominal release's intervals, each later one (between two closings) 2."""
+        the nominal release's intervals, each later one (between two valve events) 2, or the
+        nominal problem's :data:`REOPENING_INTERVALS` where the valves reopen."""
         nominal = MeasuringTimeOCP.default_meshes(problem, settings)
-        return [nominal[0]] + [2] * (n_release - 1) + [nominal[1], nominal[2]]
+        later = REOPENING_INTERVALS if reopenings else 2
+        return [nominal[0]] + [later] * (n_release - 1) + [nominal[1], nominal[2]]
 
     def solve(self, guess, callback=None):
         """Solve from ``guess`` (a :class:`ocp.Guess` or a previous solution)."""
@@ -294,31 +329,55 @@ class StackedGuess:
     schedule: Any
 
 
-def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = False) -> StackedGuess | None:
+def scenario_runs(runs: Sequence[RigSimulations], schedule) -> list[SimulationResult] | None:
+    """``schedule`` simulated on every scenario's coarse rig (None if one run fails)."""
+    try:
+        return [r.run(schedule) for r in runs]
+    except SolverError:
+        return None
+
+
+def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = False, reopenings: int = 0,
+                  sims: Sequence[SimulationResult] | None = None) -> StackedGuess | None:
     """Simulate ``schedule`` on each scenario's coarse rig; None unless every scenario has a
     valid window that opens after its valve closed and the windows overlap.
 
     ``relaxed``: take the nominal scenario's (the first) window for all, valid elsewhere or not:
     an infeasible start near the optimum (the nominal optimum, which loses its window on the
     other rigs by a few Pa) converges faster than a feasible one far from it.
+    ``reopenings``: the phases of start-ups on which every scenario's valve reopens that often
+    before its window (None unless each run does exactly that); its events (closing, reopening,
+    ..., closing) of all scenarios in the order they happen. With 0 the first closing is the one
+    event, whatever the valve does later (as in :func:`~fcopt.design.session.start_from_result`).
+    ``sims``: the runs of ``schedule`` already simulated (:func:`scenario_runs`).
     """
-    sims, closes = [], []
-    for i, r in enumerate(runs):
-        try:
-            res = r.run(schedule)
-        except SolverError:
+    if reopenings and relaxed:
+        raise OptionError("stacked guess: the relaxed start is for start-ups without reopenings")
+    if sims is None:
+        sims = scenario_runs(runs, schedule)
+        if sims is None:
             return None
+    sims = list(sims)
+    n_events = 2 * int(reopenings) + 1
+    events, closes = [], []
+    for i, res in enumerate(sims):
         tr = res.trajectory
-        switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
+        switches = tr.t_s[np.nonzero(np.diff(tr["valve_target"]) != 0)[0]]
         w = res.window
         if switches.size == 0:
             return None
         if (not relaxed or i == 0) and w.duration_s <= 0:
             return None
-        t_close = float(tr.t_s[switches[0]])
+        t_close = float(switches[0])
         if (not relaxed or i == 0) and w.start_s <= t_close:
             return None
-        sims.append(res)
+        if reopenings:
+            before = switches[switches < w.start_s]
+            if before.size != n_events:
+                return None
+            events += [(float(t), i) for t in before]
+        else:
+            events.append((t_close, i))
         closes.append(t_close)
     if relaxed:
         start, end = sims[0].window.start_s, sims[0].window.end_s
@@ -330,14 +389,18 @@ def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = F
     if end - start <= 0.05:
         return None
     groups: list[list[int]] = []
-    for i in (int(i) for i in np.argsort(closes, kind="stable")):
-        if groups and closes[i] - closes[groups[-1][0]] <= CLOSING_TIE_S:
+    t_groups: list[float] = []
+    for t, i in sorted(events, key=lambda e: e[0]):    # stable: ties in scenario order
+        if groups and t - t_groups[-1] <= CLOSING_TIE_S and i not in groups[-1]:
             groups[-1].append(i)
         else:
             groups.append([i])
+            t_groups.append(t)
     order = tuple(tuple(g) for g in groups)
-    t_sorted = [closes[g[0]] for g in groups]
-    durations = [t_sorted[0]] + [max(b - a, 1e-4) for a, b in zip(t_sorted[:-1], t_sorted[1:], strict=True)]
+    # between two events of one valve the phase is that valve's closed or reopened phase (at
+    # least 1 ms): its guess as in the nominal problem's start
+    durations = [t_groups[0]] + [max(b - a, 2e-3 if set(g0) & set(g1) else 1e-4) for a, b, g0, g1 in
+                                 zip(t_groups[:-1], t_groups[1:], groups[:-1], groups[1:], strict=True)]
     durations += [start - sum(durations), end - start]
     if durations[-2] <= 0:
         return None
@@ -487,23 +550,46 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     best = None
     tried = []
     if warm is not None:
-        if sum(len(g) for g in warm.order) != len(problems):
-            raise OptionError(f"warm start: {sum(len(g) for g in warm.order)} scenarios, this problem has "
-                              f"{len(problems)}")
+        n_warm = len({k for g in warm.order for k in g})
+        if n_warm != len(problems):
+            raise OptionError(f"warm start: {n_warm} scenarios, this problem has {len(problems)}")
         best = StackedGuess(warm.solution, warm.order, warm.predicted_measuring_time_s,
                             _Described(f"the robust optimum at spread {warm.scenarios.spread:g} u"))
     else:
         say("robust", {"message": f"starting guesses on {len(problems)} scenarios"})
     ipopt = ROBUST_IPOPT_OPTIONS | dict(ipopt_options or {})
+    plain, reopening, three_phase = None, None, False
     for sched in (() if warm is not None else _candidates(runs, runs[0], reference_profiles, blend_shares)):
-        g = stacked_guess(runs, sched)
-        tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0})
-        if g is not None and (best is None or g.common_measuring_time_s > best.common_measuring_time_s):
-            best = g
-    if best is None:
-        raise InfeasibleError(f"{problem.name}: no starting schedule keeps a common valid window on all "
-                              f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}); lower "
-                              f"the scenario spread or the number of scenarios")
+        sims = scenario_runs(runs, sched)
+        counts = [start_up_reopenings(res) for res in sims] if sims is not None else []
+        g = stacked_guess(runs, sched, sims=sims) if sims is not None else None
+        n = counts[0] if counts and counts[0] and len(set(counts)) == 1 else 0
+        g_n = stacked_guess(runs, sched, sims=sims, reopenings=n) if n else None
+        tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0,
+                      "valve_reopenings": counts,
+                      "common_measuring_time_with_reopenings_s": g_n.common_measuring_time_s if g_n else 0.0})
+        if g is not None:
+            three_phase = three_phase or not any(counts)
+            if plain is None or g.common_measuring_time_s > plain.common_measuring_time_s:
+                plain = g
+        if g_n is not None and (reopening is None or g_n.common_measuring_time_s > reopening.common_measuring_time_s):
+            reopening = g_n
+    if warm is None:
+        # as in the nominal problem (session.choose_start): a start-up that keeps every valve
+        # closed after its first closing admits the plain phases, and then any start does; only
+        # where every start-up reopens the valves do the phases follow their reopenings
+        best = plain if three_phase else reopening
+        if best is None and any(len(set(t["valve_reopenings"])) > 1 for t in tried):
+            counted = "; ".join(f"{t['guess']}: {t['valve_reopenings']}" for t in tried if t["valve_reopenings"])
+            raise ReopeningMismatchError(
+                f"{problem.name}: the scenarios' start-ups reopen the check valve different numbers of times "
+                f"before their windows (per scenario, {', '.join(labels)}: {counted}); the multi-scenario "
+                "problem needs the same number on every scenario: lower the scenario spread or the number of "
+                "scenarios")
+        if best is None:
+            raise InfeasibleError(f"{problem.name}: no starting schedule keeps a common valid window on all "
+                                  f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}); lower "
+                                  f"the scenario spread or the number of scenarios")
     say("robust", {"message": f"building the {len(problems)}-scenario NLP"})
     mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs],
                           meshes=list(warm.meshes) if warm is not None and warm.meshes else None,
@@ -555,7 +641,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     solver = {"method": "multi-scenario collocation", "n_scenarios": len(problems), "status": sol.stats.status,
               "iterations": iterations, "solve_time_s": solve_time, "build_time_s": mt.build_time_s,
               "n_variables": mt.nlp.n_variables, "n_constraints": mt.nlp.n_constraints, "refinements": refinements,
-              "valve_closing_order": [[labels[k] for k in g] for g in best.order], "guess": best.schedule.describe(),
+              "valve_closing_order": [[labels[k] for k in g] for g in best.order], "valve_reopenings": mt.reopenings,
+              "guess": best.schedule.describe(),
               "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
               "durations_s": [float(d) for d in sol.durations], "history": history,
               "settings": mt.settings.to_dict() | {"ipopt": ipopt},
@@ -603,6 +690,6 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
     return tuple(checks), report, sim, prof_pos, "; ".join(problems_found)
 
 
-__all__ = ["BLEND_SHARES", "MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
+__all__ = ["BLEND_SHARES", "MultiScenarioOCP", "ReopeningMismatchError", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
            "blended_profile", "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "scaled_set",
-           "stacked_guess"]
+           "scenario_runs", "stacked_guess"]
