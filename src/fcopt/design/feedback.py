@@ -7,7 +7,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from fcopt.errors import SolverError
+from fcopt.errors import InfeasibleError, SolverError
 from fcopt.problem import Problem
 from fcopt.simulate.feedback import FeedbackGains, simulate_feedback
 
@@ -44,7 +44,8 @@ def tune_gains(problems: Sequence[Problem], schedule, *, start_position_m: float
                progress: Callable[[str, dict], None] | None = None) -> GainTuning:
     """The PI gains from a grid (:data:`KP_GRID` x :data:`TI_GRID_S`) that keep the longest
     window on the worst of ``problems`` (the scenarios), each simulated with its sensor noise
-    on the coarse grid of the optimisation."""
+    on the coarse grid of the optimisation; a run that fails, or a rig without a steady start,
+    keeps no window (0 s)."""
     say = progress or (lambda stage, info: None)
     pairs = [(0.0, 0.0)] + [(kp, kp / ti) for kp in KP_GRID if kp > 0 for ti in TI_GRID_S]
     rows = []
@@ -56,7 +57,7 @@ def tune_gains(problems: Sequence[Problem], schedule, *, start_position_m: float
                 times.append(simulate_feedback(pk, schedule, FeedbackGains(kp, ki), start_position_m=start_position_m,
                                                seed=seed, cells_per_volume=cells_per_volume,
                                                cells_pipe=cells_pipe).measuring_time_s)
-            except SolverError:
+            except (SolverError, InfeasibleError):   # InfeasibleError: the rig has no steady start
                 times.append(0.0)
         rows.append({"kp_v_per_pa": kp, "ki_v_per_pa_s": ki, "min_s": float(min(times)),
                      "mean_s": float(np.mean(times)), "scenario_measuring_time_s": times})
