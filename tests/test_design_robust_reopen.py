@@ -55,33 +55,34 @@ def test_a_scenario_without_a_steady_start_is_named_by_the_screening(ng_20bar):
 
 
 def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20bar, runs):
-    """A rig whose valve reseats 3 Pa higher closes first: with k reopenings each, the guess
-    has 2 (2k + 1) valve events; the phases follow them, each valve's thresholds alternate
-    (close_dp, open_dp, close_dp, ...), and a count that is not the same on every scenario is
-    refused."""
+    """A rig whose valve reseats 3 Pa higher: each scenario's start-up reopens its valve k_i
+    times, the guess has sum(2 k_i + 1) valve events and the phases follow them in time; each
+    valve's thresholds alternate (close_dp, open_dp, close_dp, ...), a count the run does not
+    show gives no guess, and an order in which a valve does not end closed is refused."""
     sched = ConstantVoltage(U_START_V)
-    k = start_up_reopenings(runs.run(sched))
-    assert k is not None and k >= 1
     rig = ng_20bar.replace(**{"check_valve.close_dp_pa": 63.0})
     s = CollocationSettings()
     both = [runs, RigSimulations(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
-    k1 = start_up_reopenings(both[1].run(sched))
-    if k1 != k:
-        pytest.skip(f"the +3 Pa rig reopens {k1} times, the nominal {k}")
-    assert stacked_guess(both, sched, reopenings=k + 1) is None
-    g = stacked_guess(both, sched, reopenings=k)
+    counts = [start_up_reopenings(r.run(sched)) for r in both]
+    assert all(k is not None and k >= 1 for k in counts)
+    assert stacked_guess(both, sched, reopenings=[counts[0] + 1, counts[1]]) is None
+    g = stacked_guess(both, sched, reopenings=counts)
     assert g is not None
     flat = [i for grp in g.order for i in grp]
-    assert sorted(flat) == [0] * (2 * k + 1) + [1] * (2 * k + 1)
+    assert sorted(flat) == [0] * (2 * counts[0] + 1) + [1] * (2 * counts[1] + 1)
     multi = MultiScenarioOCP([ng_20bar, rig], s, g.order, plants=[r.plant for r in both])
-    assert multi.reopenings == k
+    assert multi.reopenings == tuple(counts)
     assert len(multi.ocp.phases) == len(g.order) + 2
+    assert all(d >= 0 for d in g.guess.durations)
     for i in (0, 1):
-        events = [b.name for b in multi.ocp.boundary if b.name.startswith("valve") and b.name.endswith(f"{i}]")]
-        # ties close together: a follower has no row of its own
-        leaders = sum(grp[0] == i for grp in g.order)
-        assert len(events) == leaders
-    with pytest.raises(OptionError, match="same odd number"):
+        names = [b.name for b in multi.ocp.boundary if b.name.startswith("valve") and b.name.endswith(f"{i}]")]
+        # a valve that switches with another one (within CLOSING_TIE_S) has no row of its own
+        mine = [j for j, grp in enumerate(g.order) if i in grp]
+        led = [n for n, j in enumerate(mine) if g.order[j][0] == i]
+        assert len(names) == len(led)
+        assert all(name.startswith("valve reopens" if n % 2 else "valve closes") for name, n in
+                   zip(names, led, strict=True))
+    with pytest.raises(OptionError, match="odd number"):
         MultiScenarioOCP([ng_20bar, rig], s, [(0,), (1,), (0,)], plants=[r.plant for r in both])
 
 

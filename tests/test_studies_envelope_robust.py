@@ -17,6 +17,7 @@ import cloudpickle
 import numpy as np
 import pytest
 
+from fcopt.errors import InfeasibleError
 from fcopt.design.continuation import WarmStart
 from fcopt.problem import load_problem, with_values
 from fcopt.studies.cases import case_key
@@ -132,15 +133,14 @@ def test_a_failing_robust_stage_returns_its_status(problem):
     assert skipped["robust_status"] == "skipped"
 
 
-def test_scenarios_that_reopen_the_valve_differently_skip_the_point_with_the_reason(problem, monkeypatch):
-    """A point whose start-up reopens the valve goes to the robust problem (it has the phases);
-    where the scenarios' start-ups reopen it different numbers of times the stage is skipped
-    with the robust problem's reason (the counts), not failed."""
+def test_a_point_whose_start_up_reopens_the_valve_goes_to_the_robust_problem(problem, monkeypatch):
+    """The multi-scenario problem has the reopening phases: a point whose optimum's start-up
+    reopens the valve is no longer skipped; the robust problem's own outcome is the stage's
+    (here a stand-in that refuses, so the test needs no solve)."""
     import fcopt.design.robust as robust
 
     def refuse(*args, **kwargs):
-        raise robust.ReopeningMismatchError("x: the scenarios' start-ups reopen the check valve different "
-                                            "numbers of times before their windows (per scenario: [2, 3])")
+        raise InfeasibleError("x: no starting schedule keeps a common valid window (valve reopenings [2, 3])")
 
     monkeypatch.setattr(robust, "choose_scenarios", lambda *a, **k: SimpleNamespace(scenarios=()))
     monkeypatch.setattr(robust, "robust_optimum", refuse)
@@ -148,8 +148,8 @@ def test_scenarios_that_reopen_the_valve_differently_skip_the_point_with_the_rea
     reopening = SimpleNamespace(status="ok", warm=WarmStart(170.0, (0.0, 10.0), (u, u), u, reopenings=2),
                                 profile_position=SimpleNamespace(knots=(0.45, 0.55)),
                                 best_constant=SimpleNamespace(voltage_v=u))
-    skipped, series = robust_point(problem, reopening, RobustOptions(), {}, 2.5)
-    assert skipped["robust_status"] == "skipped" and "[2, 3]" in skipped["robust_message"] and not series
+    out, series = robust_point(problem, reopening, RobustOptions(), {}, 2.5)
+    assert out["robust_status"] == "failed" and "[2, 3]" in out["robust_message"] and not series
 
 
 def test_the_robust_options_enter_the_case_key(problem):

@@ -16,13 +16,13 @@ Each scenario's check valve closes when its own dp reaches its own ``close_dp``:
 phase of the nominal problem becomes one phase per closing, in the order the valves close in
 the starting guess (from simulation); after the j-th phase the first j valves are closed.
 A phase may shrink to zero length; the order itself is kept. Valves that close within
-:data:`CLOSING_TIE_S` of each other in the guess close together. Where every scenario's
-start-up reopens its valve n times (natural gas at 20 bar), each valve's 2n + 1 events
+:data:`CLOSING_TIE_S` of each other in the guess close together. Where the start-ups
+reopen the valves (natural gas at 20 bar), scenario k's n_k times, each valve's 2 n_k + 1 events
 (closing, reopening, ..., closing) are phase ends, all scenarios' events in the order they happen
-in the guess; the valve of each scenario follows its own hysteresis between them, as in the
-nominal problem's ``closed j`` / ``reopened j`` phases. Scenarios whose start-ups reopen the
-valve different numbers of times are refused (:class:`ReopeningMismatchError`). For K = 1 this
-is exactly the nominal problem (release, [closed j, reopened j, ...,] accelerate, measure).
+in the guess, each scenario with its own count; the valve of each scenario follows its own
+hysteresis between them, as in the nominal problem's ``closed j`` / ``reopened j`` phases. For
+K = 1 this is exactly the nominal problem (release, [closed j, reopened j, ...,] accelerate,
+measure).
 
 The physics is the plant's (each scenario's :class:`~fcopt.design.collocation.MeasuringTimeOCP`
 supplies its dynamics and constraint Functions); nothing is restated here.
@@ -76,11 +76,6 @@ ROBUST_IPOPT_OPTIONS = IPOPT_OPTIONS | {"acceptable_tol": 1e-4, "acceptable_iter
 from fcopt.design.scenarios import (Scenario, ScenarioSet, choose_scenarios, clipped_values,  # noqa: F401
                                      coarse_simulations, scaled_scenarios, scaled_set)
 
-class ReopeningMismatchError(InfeasibleError):
-    """The scenarios' start-ups reopen the check valve different numbers of times: the
-    multi-scenario problem has one sequence of valve phases and no start for them (exit code 3)."""
-
-
 # ---- the multi-scenario problem ---------------------------------------------------------------------
 
 class _ScenarioView:
@@ -127,7 +122,7 @@ class MultiScenarioOCP:
     settings : collocation settings (shared).
     order : the valve events before the window in the order they happen: groups of scenarios
         whose valves switch together (indices into ``problems``; a bare index is a group of
-        one). Every index appears 2n + 1 times, n the reopenings of every scenario's start-up:
+        one). Index k appears 2 n_k + 1 times, n_k the reopenings of scenario k's start-up:
         its first appearance is its valve's closing, then reopening and closing alternate.
     meshes : interval fractions per phase (one per group of ``order``, accelerate, measure).
     labels : names of the scenarios for constraint labels.
@@ -146,15 +141,16 @@ class MultiScenarioOCP:
         groups = [tuple(int(k) for k in g) if isinstance(g, (tuple, list)) else (int(g),) for g in order]
         counts = [sum(g.count(k) for g in groups) for k in range(K)]
         if (not all(groups) or any(len(set(g)) != len(g) for g in groups) or sum(counts) != sum(len(g) for g in groups)
-                or len(set(counts)) != 1 or counts[0] % 2 != 1):
+                or any(c % 2 != 1 for c in counts)):
             raise OptionError(f"valve event order {order!r}: expected groups of distinct indices 0..{K - 1}, every "
-                              "index the same odd number of times (its closings and reopenings)")
+                              "index an odd number of times (its closings and reopenings)")
         self.order = tuple(groups)
-        self.reopenings = n_re = (counts[0] - 1) // 2
+        #: per scenario, how often its valve reopens before the window
+        self.reopenings = tuple((c - 1) // 2 for c in counts)
         self.settings = settings
         self.labels = list(labels or [f"scenario {k}" for k in range(K)])
         plants = list(plants) if plants is not None else [None] * K
-        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k], build=False, reopenings=n_re)
+        self.members = [MeasuringTimeOCP(pk, settings, plant=plants[k], build=False, reopenings=self.reopenings[k])
                         for k, pk in enumerate(self.problems)]
         m0 = self.members[0]
         nxa = self.nxa = m0.sym.nx
@@ -196,8 +192,8 @@ class MultiScenarioOCP:
         controls = list(m0.ocp.controls)
         plant_states = [st.name for st in m0.plant.states]
         n_rel = len(groups)
-        n_events = 2 * n_re + 1
-        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, n_rel, n_re)
+        self.meshes = meshes if meshes is not None else self.default_meshes(self.problems[0], settings, n_rel,
+                                                                            max(self.reopenings))
         # seen[j][k]: how many of scenario k's valve events (closing, reopening, closing, ...)
         # come before phase j; its valve is open in phase j while that count is even
         seen = [[sum(g.count(k) for g in groups[:j]) for k in range(K)] for j in range(n_rel + 1)]
@@ -210,7 +206,7 @@ class MultiScenarioOCP:
 
         def valve_path(k, j):
             e = seen[j][k]
-            if e == n_events:                                       # closed for good
+            if e == counts[k]:                                      # closed for good
                 return wrap(member_paths(k, "accelerate")[0], k)
             if e % 2 == 0:                                          # open until it closes
                 pc = wrap(member_paths(k, "release")[0], k)
@@ -337,7 +333,8 @@ def scenario_runs(runs: Sequence[RigSimulations], schedule) -> list[SimulationRe
         return None
 
 
-def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = False, reopenings: int = 0,
+def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = False,
+                  reopenings: int | Sequence[int] = 0,
                   sims: Sequence[SimulationResult] | None = None) -> StackedGuess | None:
     """Simulate ``schedule`` on each scenario's coarse rig; None unless every scenario has a
     valid window that opens after its valve closed and the windows overlap.
@@ -345,20 +342,23 @@ def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = F
     ``relaxed``: take the nominal scenario's (the first) window for all, valid elsewhere or not:
     an infeasible start near the optimum (the nominal optimum, which loses its window on the
     other rigs by a few Pa) converges faster than a feasible one far from it.
-    ``reopenings``: the phases of start-ups on which every scenario's valve reopens that often
-    before its window (None unless each run does exactly that); its events (closing, reopening,
-    ..., closing) of all scenarios in the order they happen. With 0 the first closing is the one
-    event, whatever the valve does later (as in :func:`~fcopt.design.session.start_from_result`).
+    ``reopenings``: the phases of start-ups on which each scenario's valve reopens that often
+    before its window (one count for all, or one per scenario; None unless each run does exactly
+    that): the events (closing, reopening, ..., closing) of all scenarios in the order they
+    happen. With 0 the first closing is the one event, whatever the valve does later (as in
+    :func:`~fcopt.design.session.start_from_result`).
     ``sims``: the runs of ``schedule`` already simulated (:func:`scenario_runs`).
     """
-    if reopenings and relaxed:
+    counts = [int(reopenings)] * len(runs) if np.isscalar(reopenings) else [int(n) for n in reopenings]
+    if len(counts) != len(runs):
+        raise OptionError(f"stacked guess: {len(counts)} reopening counts for {len(runs)} scenarios")
+    if any(counts) and relaxed:
         raise OptionError("stacked guess: the relaxed start is for start-ups without reopenings")
     if sims is None:
         sims = scenario_runs(runs, schedule)
         if sims is None:
             return None
     sims = list(sims)
-    n_events = 2 * int(reopenings) + 1
     events, closes = [], []
     for i, res in enumerate(sims):
         tr = res.trajectory
@@ -371,9 +371,9 @@ def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = F
         t_close = float(switches[0])
         if (not relaxed or i == 0) and w.start_s <= t_close:
             return None
-        if reopenings:
+        if any(counts):
             before = switches[switches < w.start_s]
-            if before.size != n_events:
+            if before.size != 2 * counts[i] + 1:
                 return None
             events += [(float(t), i) for t in before]
         else:
@@ -563,8 +563,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
         sims = scenario_runs(runs, sched)
         counts = [start_up_reopenings(res) for res in sims] if sims is not None else []
         g = stacked_guess(runs, sched, sims=sims) if sims is not None else None
-        n = counts[0] if counts and counts[0] and len(set(counts)) == 1 else 0
-        g_n = stacked_guess(runs, sched, sims=sims, reopenings=n) if n else None
+        g_n = (stacked_guess(runs, sched, sims=sims, reopenings=counts)
+               if counts and any(counts) and None not in counts else None)
         tried.append({"guess": sched.describe(), "common_measuring_time_s": g.common_measuring_time_s if g else 0.0,
                       "valve_reopenings": counts,
                       "common_measuring_time_with_reopenings_s": g_n.common_measuring_time_s if g_n else 0.0})
@@ -577,19 +577,16 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     if warm is None:
         # as in the nominal problem (session.choose_start): a start-up that keeps every valve
         # closed after its first closing admits the plain phases, and then any start does; only
-        # where every start-up reopens the valves do the phases follow their reopenings
+        # where every start-up reopens a valve do the phases follow the reopenings, each
+        # scenario's own
         best = plain if three_phase else reopening
-        if best is None and any(len(set(t["valve_reopenings"])) > 1 for t in tried):
-            counted = "; ".join(f"{t['guess']}: {t['valve_reopenings']}" for t in tried if t["valve_reopenings"])
-            raise ReopeningMismatchError(
-                f"{problem.name}: the scenarios' start-ups reopen the check valve different numbers of times "
-                f"before their windows (per scenario, {', '.join(labels)}: {counted}); the multi-scenario "
-                "problem needs the same number on every scenario: lower the scenario spread or the number of "
-                "scenarios")
         if best is None:
+            counted = "; ".join(f"{t['guess']}: {t['valve_reopenings']}" for t in tried if any(t["valve_reopenings"]))
             raise InfeasibleError(f"{problem.name}: no starting schedule keeps a common valid window on all "
-                                  f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}); lower "
-                                  f"the scenario spread or the number of scenarios")
+                                  f"{len(problems)} scenarios (tried: {', '.join(t['guess'] for t in tried)}"
+                                  + (f"; valve reopenings per scenario ({', '.join(labels)}): {counted}"
+                                     if counted else "")
+                                  + "); lower the scenario spread or the number of scenarios")
     say("robust", {"message": f"building the {len(problems)}-scenario NLP"})
     mt = MultiScenarioOCP(problems, settings, best.order, labels=labels, plants=[r.plant for r in runs],
                           meshes=list(warm.meshes) if warm is not None and warm.meshes else None,
@@ -641,7 +638,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     solver = {"method": "multi-scenario collocation", "n_scenarios": len(problems), "status": sol.stats.status,
               "iterations": iterations, "solve_time_s": solve_time, "build_time_s": mt.build_time_s,
               "n_variables": mt.nlp.n_variables, "n_constraints": mt.nlp.n_constraints, "refinements": refinements,
-              "valve_closing_order": [[labels[k] for k in g] for g in best.order], "valve_reopenings": mt.reopenings,
+              "valve_closing_order": [[labels[k] for k in g] for g in best.order], "valve_reopenings": list(mt.reopenings),
               "guess": best.schedule.describe(),
               "guess_common_measuring_time_s": best.common_measuring_time_s, "guesses_tried": tried,
               "durations_s": [float(d) for d in sol.durations], "history": history,
@@ -690,6 +687,6 @@ def _check(problem, problems, labels, profile, predicted, between, tolerance):
     return tuple(checks), report, sim, prof_pos, "; ".join(problems_found)
 
 
-__all__ = ["BLEND_SHARES", "MultiScenarioOCP", "ReopeningMismatchError", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
+__all__ = ["BLEND_SHARES", "MultiScenarioOCP", "RobustResult", "Scenario", "ScenarioCheck", "ScenarioSet", "StackedGuess",
            "blended_profile", "choose_scenarios", "clipped_values", "robust_optimum", "scaled_scenarios", "scaled_set",
            "scenario_runs", "stacked_guess"]

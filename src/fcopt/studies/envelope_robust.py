@@ -133,10 +133,9 @@ def robust_point(problem: Problem, point, options: RobustOptions, collocation: M
 
     ``robust_status`` is ``ok`` (verified), ``unverified`` (solved, the verification failed: its
     figures are kept and do not count for the headline), ``failed`` (no robust optimum: the
-    message says why) or ``skipped`` (no verified nominal optimum to start from, or scenarios
-    whose start-ups reopen the check valve different numbers of times).
+    message says why) or ``skipped`` (no verified nominal optimum to start from).
     """
-    from fcopt.design.robust import ReopeningMismatchError, choose_scenarios, robust_optimum
+    from fcopt.design.robust import choose_scenarios, robust_optimum
     from fcopt.design.collocation import check_options
     from fcopt.simulate import ConstantVoltage, VoltageProfile
 
@@ -149,11 +148,6 @@ def robust_point(problem: Problem, point, options: RobustOptions, collocation: M
         scenarios = choose_scenarios(problem, options.n_scenarios, nominal_time, spread=options.spread,
                                      settings=settings)
         r = robust_optimum(problem, scenarios, reference_profiles=[nominal_time], options=dict(collocation))
-    except ReopeningMismatchError as exc:
-        # the multi-scenario problem has one sequence of valve phases: no robust problem here
-        out = _empty("skipped", str(exc))
-        out["robust_wall_time_s"] = time.perf_counter() - t0
-        return out, {}
     except (FcoptError, RuntimeError) as exc:   # CasADi raises RuntimeError
         out = _empty("failed", f"{type(exc).__name__}: {exc}")
         out["robust_wall_time_s"] = time.perf_counter() - t0
