@@ -129,3 +129,24 @@ def test_one_scenario_with_reopenings_reaches_the_nominal_optimum(ng_20bar, runs
     sol_m = multi.solve(g.guess)
     assert sol_n.stats.success and sol_m.stats.success
     assert float(sol_m.durations[-1]) == pytest.approx(float(sol_n.durations[-1]), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_robust_profile_is_verified_where_the_valves_reopen(ng_20bar):
+    """K = 2 at 0.4 u of the rolling coefficient (the top key of the screening here), from the
+    nominal optimum, whose start-up reopens the nominal rig's valve 3 times and the other's 4:
+    the multi-scenario problem follows each valve's own count, and the profile is verified by
+    simulation on both rigs (1 %: the verification's tolerance) at a common window within 5 %
+    of the nominal optimum's (robustness at 0.4 u costs about 1 % here: docs/robust.md)."""
+    from fcopt.design.optimize import optimize_problem
+    from fcopt.design.robust import robust_optimum
+
+    nominal = optimize_problem(ng_20bar)
+    assert nominal.verification.verified
+    sset = choose_scenarios(ng_20bar, 2, nominal.profile_time, spread=0.4, keys=["piston.rolling_coefficient"])
+    r = robust_optimum(ng_20bar, sset, reference_profiles=[nominal.profile_time])
+    assert r.verified, r.message
+    assert min(r.solver["valve_reopenings"]) >= 1
+    assert sum(len(g) for g in r.order) == sum(2 * n + 1 for n in r.solver["valve_reopenings"])
+    assert r.min_scenario_measuring_time_s >= 0.99 * r.predicted_measuring_time_s
+    assert r.predicted_measuring_time_s >= 0.95 * nominal.measuring_time_s

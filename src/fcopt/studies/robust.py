@@ -67,7 +67,10 @@ class Targets:
 
     @property
     def met(self) -> bool:
-        return self.p5_gain >= self.target_p5_gain and self.nominal_share >= self.target_nominal_share
+        # a p5 of 0 meets no gain target, whatever the best constant's: where both are 0 (e.g.
+        # 30 % of the drawn rigs cannot start) their ratio says nothing
+        return (self.p5_s > 0 and self.p5_gain >= self.target_p5_gain
+                and self.nominal_share >= self.target_nominal_share)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"met": self.met}
@@ -80,7 +83,8 @@ def targets(problem: Problem, nominal: DesignResult, robust: RobustResult, mc: M
     for replay, t_nom in (("position", robust.checks[0].measuring_time_by_position_s),
                           ("time", robust.checks[0].measuring_time_by_time_s)):
         p5 = mc.get(f"robust_{replay}").p5
-        out.append(Targets(replay, p5, best_p5, p5 / best_p5 if best_p5 > 0 else float("inf"), t_nom,
+        gain = p5 / best_p5 if best_p5 > 0 else (float("inf") if p5 > 0 else float("nan"))
+        out.append(Targets(replay, p5, best_p5, gain, t_nom,
                            nominal.measuring_time_s, t_nom / nominal.measuring_time_s,
                            problem.robust.target_p5_gain, problem.robust.target_nominal_share))
     return tuple(out)
