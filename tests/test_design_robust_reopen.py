@@ -114,14 +114,16 @@ def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_
 
 @pytest.mark.slow
 def test_one_scenario_with_reopenings_reaches_the_nominal_optimum(ng_20bar, runs):
-    """The full solve of both (about a minute each): the same measuring time to 1e-6 relative,
-    as for the three-phase problem (tests/test_design_robust.py)."""
+    """The full solve of both (about a minute each) from the start the nominal problem chooses
+    (the best candidate shape; from the constant voltage IPOPT needs more than its 400
+    iterations): the same measuring time to 1e-6 relative, as for the three-phase problem
+    (tests/test_design_robust.py)."""
+    from fcopt.design.session import candidate_guesses, choose_start
+
     settings = CollocationSettings()
-    sched = ConstantVoltage(U_START_V)
-    res = runs.run(sched)
-    k = start_up_reopenings(res)
+    guess, _, sched, k = choose_start(runs, candidate_guesses(runs, U_START_V))
+    assert k >= 1
     nominal = MeasuringTimeOCP(ng_20bar, settings, plant=runs.plant, reopenings=k)
-    guess, _ = start_from_result(runs, res, k)
     x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=ng_20bar.cylinder.start_position_m).x
     sol_n = nominal.solve(x0, guess)
     g = stacked_guess([runs], sched, reopenings=k)
