@@ -117,9 +117,9 @@ def test_one_scenario_with_reopenings_ends_where_the_nominal_problem_ends(ng_20b
     """The full solve of both (about a minute each) from the start the nominal problem chooses
     (the best candidate shape): the same end, status and iterations, and the same measuring
     time to 1e-6 relative, as for the three-phase problem (tests/test_design_robust.py). From
-    this start the bare NLP (without the session's relaxed start and refinements) ends in
-    Restoration_Failed near T = 7.05 s; measured, not asserted, since the point is that both
-    NLPs end at the same iterate."""
+    the shapes around 1.537 V the NLP ends in Restoration_Failed near T = 7.05 s (from those
+    around the session's 1.53724 V it converges: docs/robust.md, Limits); measured, not
+    asserted, since the point is that both NLPs end at the same iterate."""
     from fcopt.design.session import candidate_guesses, choose_start
 
     settings = CollocationSettings()
