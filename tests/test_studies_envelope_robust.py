@@ -17,6 +17,7 @@ import cloudpickle
 import numpy as np
 import pytest
 
+from fcopt.errors import InfeasibleError
 from fcopt.design.continuation import WarmStart
 from fcopt.problem import load_problem, with_values
 from fcopt.studies.cases import case_key
@@ -130,11 +131,25 @@ def test_a_failing_robust_stage_returns_its_status(problem):
     skipped, _ = robust_point(prob, SimpleNamespace(status="infeasible", warm=None, profile_position=None),
                               RobustOptions(), {}, 2.5)
     assert skipped["robust_status"] == "skipped"
+
+
+def test_a_point_whose_start_up_reopens_the_valve_goes_to_the_robust_problem(problem, monkeypatch):
+    """The multi-scenario problem has the reopening phases: a point whose optimum's start-up
+    reopens the valve is no longer skipped; the robust problem's own outcome is the stage's
+    (here a stand-in that refuses, so the test needs no solve)."""
+    import fcopt.design.robust as robust
+
+    def refuse(*args, **kwargs):
+        raise InfeasibleError("x: no starting schedule keeps a common valid window (valve reopenings [2, 3])")
+
+    monkeypatch.setattr(robust, "choose_scenarios", lambda *a, **k: SimpleNamespace(scenarios=()))
+    monkeypatch.setattr(robust, "robust_optimum", refuse)
+    u = 1.936
     reopening = SimpleNamespace(status="ok", warm=WarmStart(170.0, (0.0, 10.0), (u, u), u, reopenings=2),
                                 profile_position=SimpleNamespace(knots=(0.45, 0.55)),
                                 best_constant=SimpleNamespace(voltage_v=u))
-    skipped, _ = robust_point(prob, reopening, RobustOptions(), {}, 2.5)
-    assert skipped["robust_status"] == "skipped" and "reopens the check valve 2" in skipped["robust_message"]
+    out, series = robust_point(problem, reopening, RobustOptions(), {}, 2.5)
+    assert out["robust_status"] == "failed" and "[2, 3]" in out["robust_message"] and not series
 
 
 def test_the_robust_options_enter_the_case_key(problem):
