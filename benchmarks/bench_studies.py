@@ -88,6 +88,38 @@ class _Engine:
         self.engine.close()
 
 
+def _plain_process_cases(problem_path: str, n: int, offset: float, start_at: float) -> float:
+    """In a plain process (no Dask): build the plant, wait for ``start_at``, time n cases."""
+    problem = load_problem(problem_path)
+    task = SimulateTask()
+    execute_case(task, problem)
+    cases = [c.resolve(problem) for c in _cases(n, offset)]
+    while time.time() < start_at:
+        time.sleep(0.005)
+    t0 = time.perf_counter()
+    for case in cases:
+        execute_case(task, case)
+    return time.perf_counter() - t0
+
+
+def _machine_ceiling(problem_path: str, n: int, repeat: int) -> list[float]:
+    """The machine's own scaling, without Dask: n cases in one plain process against n/2 in each
+    of two plain processes started at the same instant (best of ``repeat`` each way)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ratios = []
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
+        for r in range(repeat):
+            start = time.time() + 3.0                    # after both processes have built their plants
+            one = pool.submit(_plain_process_cases, problem_path, n, 0.7 + 0.025 * r, start).result()
+            start = time.time() + 3.0
+            halves = [pool.submit(_plain_process_cases, problem_path, n // 2, 0.8 + 0.025 * r + 0.0125 * h, start)
+                      for h in range(2)]
+            ratios.append(one / max(f.result() for f in halves))
+    return ratios
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=48)
@@ -124,6 +156,7 @@ def main() -> None:
         finally:
             for e in engines.values():
                 e.close()
+    ceiling = _machine_ceiling(args.problem, n, 3)
     load_after = os.getloadavg()
     speedup = float(np.median(pairs))
     overhead = (one["wall"] - wall_direct) / n
@@ -143,6 +176,8 @@ def main() -> None:
           f"({', '.join(f'{p:.2f}' for p in pairs)}; best against best {one['wall'] / two['wall']:.2f}x)  "
           f"(target >= {TARGET_SPEEDUP}); the 2 workers obtained {cores:.2f}x the CPU of 1: speedup per CPU obtained "
           f"{one['wall'] / two['wall'] / cores:.2f}")
+    print(f"  the machine without Dask: {float(np.median(ceiling)):.2f}x from one plain process to two (median of "
+          f"{', '.join(f'{c:.2f}' for c in ceiling)}): the reference for the engine's scaling")
     print(f"  engine overhead:        {overhead * 1e3:.1f} ms/case against the direct calls, "
           f"{(one['wall'] - one['task_s']) / n * 1e3:.1f} ms/case against the task's time on the worker "
           f"(target <= {TARGET_OVERHEAD_S * 1e3:.0f} ms)")

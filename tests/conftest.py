@@ -49,7 +49,7 @@ def cluster():
     studies engine starts it."""
     from distributed import LocalCluster
 
-    from fcopt.studies.engine import local_cluster_options
+    from fcopt.studies.engine import local_cluster_config, local_cluster_options
 
-    with LocalCluster(**local_cluster_options(2)) as c:
+    with local_cluster_config(), LocalCluster(**local_cluster_options(2)) as c:
         yield c

@@ -23,7 +23,7 @@ from fcopt.plant import PARAMETER_KEYS, build_plant, steady_initial_state
 from fcopt.problem import load_problem, with_values
 from fcopt.simulate import ConstantVoltage, simulate_problem
 from fcopt.studies.cases import Case, case_key
-from fcopt.studies.engine import StudyEngine, execute_case
+from fcopt.studies.engine import LOCAL_CLUSTER_CONFIG, StudyEngine, execute_case
 from fcopt.studies.store import StudyStore
 from fcopt.studies.tasks import (_NOT_BUILT, BUILD_REFERENCE_KEYS, RigCache, SimulateTask, TaskOutput,
                                  plant_signature)
@@ -237,12 +237,30 @@ def test_a_study_runs_once_at_a_time(tmp_path, small):
         pass
 
 
+def _worker_settings(dask_worker):
+    import dask
+
+    return ({key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
+            | {"profiling": "profile" in dask_worker.periodic_callbacks})
+
+
 def test_the_engine_starts_its_own_local_cluster(tmp_path, small):
+    """On loopback, with the engine's Dask settings on the workers and the scheduler, and they
+    stay local to the cluster (the caller's configuration is left as it was)."""
+    import dask
+    import distributed  # noqa: F401 - loads Dask's distributed configuration
+
+    before = {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
     with StudyEngine(tmp_path / "s.sqlite", workers=2) as engine:
         res = engine.run(small, _masses([29, 31]), SimulateTask(series_step_s=0))
         assert engine.n_threads() == 2
         assert engine._cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        settings = engine.client().run(_worker_settings)
+        assert all(s == {**LOCAL_CLUSTER_CONFIG, "profiling": False} for s in settings.values()), settings
+        tick_ms = engine._cluster.scheduler.periodic_callbacks["tick"].callback_time
+        assert tick_ms == 1000.0
     assert res.statuses() == {"ok": 2}
+    assert {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG} == before
 
 
 def _log_lines(path: Path) -> list[str]:

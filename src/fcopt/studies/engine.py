@@ -265,25 +265,47 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: Dask settings of the engine's local cluster, for its scheduler and nannies (in the command's
+#: process) and its workers. Without a dashboard, nobody reads the workers' statistical profiler
+#: (it takes the worker's event loop 100 times a second) or the system monitor's samples, and
+#: the loops' tick (a watchdog for blocked event loops) need not wake them 50 times a second.
+#: Together they took 40-70 ms of CPU per second in the command's process of an idle 2-worker
+#: cluster, against 9 ms/s with these settings, on the cores the cases need. The memory monitor
+#: (pause, spill, restart of a worker near its limit) checks every second: a case builds a few
+#: hundred MB at most.
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.admin.tick.interval": "1s",
+                        "distributed.admin.system-monitor.interval": "5s",
+                        "distributed.worker.memory.monitor-interval": "1s"}
+
+
 def local_cluster_options(n_workers: int) -> dict:
     """Options of the engine's ``LocalCluster``: single-threaded worker processes on loopback.
 
     No dashboard; the scheduler's small HTTP server (health and metrics routes) takes a free
     port, so that several studies (or another cluster on port 8787) can run side by side. The
     workers ignore Ctrl-C (:mod:`fcopt.studies.worker_setup`): the command stops and closes them.
-    The workers' statistical profiler is off: without a dashboard nobody reads its samples, and
-    it would take the worker's event loop 100 times a second on cores the cases need.
+    The workers get :data:`LOCAL_CLUSTER_CONFIG`; the scheduler and the nannies get it from the
+    configuration in force when the cluster starts (:func:`local_cluster_config`).
     """
     import dask
+    import distributed  # noqa: F401 - loads Dask's distributed configuration
 
     # the nannies merge this over the configuration key by key at the top level only: give them
-    # the whole ``distributed`` tree with the one setting changed
-    no_profiler = {"distributed": dask.config.merge(dask.config.get("distributed"),
-                                                    {"worker": {"profile": {"enabled": False}}})}
+    # the whole ``distributed`` tree with the settings changed
+    with local_cluster_config():
+        tree = {"distributed": dask.config.get("distributed")}
     return {"n_workers": n_workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
             "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"},
-            "config": no_profiler,  # to the nannies, which pass it to their worker processes
+            "config": tree,  # to the nannies, which pass it to their worker processes
             "silence_logs": logging.ERROR, "preload": ["fcopt.studies.worker_setup"]}
+
+
+def local_cluster_config():
+    """:data:`LOCAL_CLUSTER_CONFIG` in force (a context manager): start the cluster inside it."""
+    import dask
+
+    return dask.config.set(LOCAL_CLUSTER_CONFIG)
 
 
 class StudyEngine:
@@ -327,7 +349,8 @@ class StudyEngine:
                     raise OptionError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
             else:
                 n = self.workers or default_workers()
-                self._cluster = LocalCluster(**local_cluster_options(n))
+                with local_cluster_config():
+                    self._cluster = LocalCluster(**local_cluster_options(n))
                 self._client = Client(self._cluster)
             self._check_workers()
         return self._client
@@ -517,4 +540,5 @@ def _dask_version() -> str:
 
 
 __all__ = ["CaseOutcome", "CaseResult", "FAILED", "STATUSES", "StudyEngine", "StudyProgress", "StudyResult",
-           "default_workers", "execute_batch", "execute_case", "local_cluster_options"]
+           "LOCAL_CLUSTER_CONFIG", "default_workers", "execute_batch", "execute_case", "local_cluster_config",
+           "local_cluster_options"]
