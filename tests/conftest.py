@@ -53,3 +53,26 @@ def cluster():
 
     with local_cluster_config(), LocalCluster(**local_cluster_options(2)) as c:
         yield c
+
+
+@pytest.fixture(scope="module")
+def ng_20bar():
+    """The natural-gas rig at 20 bar and 80 m3/h: its rest dp (65 Pa) is 5 Pa above close_dp,
+    and every start-up reopens the check valve."""
+    from fcopt.problem import load_problem, with_values
+
+    prob = load_problem(PROBLEMS / "natural-gas-50bar.toml")
+    return with_values(prob, {"gas.inlet_pressure_pa": 2.0e6, "flow.flow_m3_per_h": 80.0,
+                              "simulation.duration_s": 11.0}, origin="test")
+
+
+@pytest.fixture(scope="module")
+def ng_20bar_runs(ng_20bar):
+    """Simulations of :func:`ng_20bar` on the optimisation's grid."""
+    from fcopt.design.collocation import CollocationSettings
+    from fcopt.design.runs import RigSimulations
+    from fcopt.simulate import SimulationOptions
+
+    settings = CollocationSettings()
+    return RigSimulations(ng_20bar, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
+                          options=SimulationOptions.from_problem(ng_20bar))

@@ -15,28 +15,12 @@ from fcopt.design.runs import RigSimulations
 from fcopt.design.session import start_from_result, start_up_reopenings
 from fcopt.errors import InfeasibleError, OptionError
 from fcopt.plant import steady_initial_state
-from fcopt.problem import load_problem, with_values
-from fcopt.simulate import ConstantVoltage, SimulationOptions
+from fcopt.simulate import ConstantVoltage
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 #: The best constant voltage of this point on the optimisation grid: every start-up reopens the
 #: valve (tests/test_design_session.py).
 U_START_V = 1.537
-
-
-@pytest.fixture(scope="module")
-def ng_20bar():
-    """The natural-gas rig at 20 bar and 80 m3/h: its rest dp (65 Pa) is 5 Pa above close_dp."""
-    prob = load_problem(PROBLEMS / "natural-gas-50bar.toml")
-    return with_values(prob, {"gas.inlet_pressure_pa": 2.0e6, "flow.flow_m3_per_h": 80.0,
-                              "simulation.duration_s": 11.0}, origin="test")
-
-
-@pytest.fixture(scope="module")
-def runs(ng_20bar):
-    s = CollocationSettings()
-    return RigSimulations(ng_20bar, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe,
-                          options=SimulationOptions.from_problem(ng_20bar))
 
 
 def test_a_scenario_without_a_steady_start_is_named_by_the_screening(ng_20bar):
@@ -54,7 +38,7 @@ def test_a_scenario_without_a_steady_start_is_named_by_the_screening(ng_20bar):
     assert [r["key"] for r in ok.screening] == [key]
 
 
-def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20bar, runs):
+def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20bar, ng_20bar_runs):
     """A rig whose valve reseats 3 Pa higher: each scenario's start-up reopens its valve k_i
     times, the guess has sum(2 k_i + 1) valve events and the phases follow them in time; each
     valve's thresholds alternate (close_dp, open_dp, close_dp, ...), a count the run does not
@@ -62,7 +46,7 @@ def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20b
     sched = ConstantVoltage(U_START_V)
     rig = ng_20bar.replace(**{"check_valve.close_dp_pa": 63.0})
     s = CollocationSettings()
-    both = [runs, RigSimulations(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
+    both = [ng_20bar_runs, RigSimulations(rig, cells_per_volume=s.cells_per_volume, cells_pipe=s.cells_pipe)]
     counts = [start_up_reopenings(r.run(sched)) for r in both]
     assert all(k is not None and k >= 1 for k in counts)
     assert stacked_guess(both, sched, reopenings=[counts[0] + 1, counts[1]]) is None
@@ -86,7 +70,7 @@ def test_the_events_of_every_valve_become_phases_in_the_order_they_happen(ng_20b
         MultiScenarioOCP([ng_20bar, rig], s, [(0,), (1,), (0,)], plants=[r.plant for r in both])
 
 
-def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_20bar, runs):
+def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_20bar, ng_20bar_runs):
     """K = 1 on a start-up with k reopenings: the same NLP as MeasuringTimeOCP(reopenings=k)
     (same size), and from the same guess IPOPT takes the same steps. Compared after 15
     iterations (the full solve takes a minute on this point; the slow test below solves it):
@@ -94,15 +78,15 @@ def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_
     scaling would move it by far more."""
     settings = CollocationSettings()
     sched = ConstantVoltage(U_START_V)
-    res = runs.run(sched)
+    res = ng_20bar_runs.run(sched)
     k = start_up_reopenings(res)
     opts = IPOPT_OPTIONS | {"max_iter": 15}
-    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=runs.plant, reopenings=k, ipopt_options=opts)
-    guess, _ = start_from_result(runs, res, k)
+    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=ng_20bar_runs.plant, reopenings=k, ipopt_options=opts)
+    guess, _ = start_from_result(ng_20bar_runs, res, k)
     x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=ng_20bar.cylinder.start_position_m).x
-    g = stacked_guess([runs], sched, reopenings=k)
+    g = stacked_guess([ng_20bar_runs], sched, reopenings=k)
     assert g is not None and g.order == ((0,),) * (2 * k + 1)
-    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[runs.plant], ipopt_options=opts)
+    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[ng_20bar_runs.plant], ipopt_options=opts)
     assert [ph.n_intervals for ph in multi.ocp.phases] == [ph.n_intervals for ph in nominal.ocp.phases]
     assert (multi.nlp.n_variables, multi.nlp.n_constraints) == (nominal.nlp.n_variables, nominal.nlp.n_constraints)
     sol_n, sol_m = nominal.solve(x0, guess), multi.solve(g.guess)
@@ -113,7 +97,7 @@ def test_one_scenario_with_reopenings_is_the_nominal_problem_with_reopenings(ng_
 
 
 @pytest.mark.slow
-def test_one_scenario_with_reopenings_ends_where_the_nominal_problem_ends(ng_20bar, runs):
+def test_one_scenario_with_reopenings_ends_where_the_nominal_problem_ends(ng_20bar, ng_20bar_runs):
     """The full solve of both (about a minute each) from the start the nominal problem chooses
     (the best candidate shape): the same end, status and iterations, and the same measuring
     time to 1e-6 relative, as for the three-phase problem (tests/test_design_robust.py). From
@@ -123,13 +107,13 @@ def test_one_scenario_with_reopenings_ends_where_the_nominal_problem_ends(ng_20b
     from fcopt.design.session import candidate_guesses, choose_start
 
     settings = CollocationSettings()
-    guess, _, sched, k = choose_start(runs, candidate_guesses(runs, U_START_V))
+    guess, _, sched, k = choose_start(ng_20bar_runs, candidate_guesses(ng_20bar_runs, U_START_V))
     assert k >= 1
-    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=runs.plant, reopenings=k)
+    nominal = MeasuringTimeOCP(ng_20bar, settings, plant=ng_20bar_runs.plant, reopenings=k)
     x0 = steady_initial_state(nominal.plant, nominal.p, s0_m=ng_20bar.cylinder.start_position_m).x
     sol_n = nominal.solve(x0, guess)
-    g = stacked_guess([runs], sched, reopenings=k)
-    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[runs.plant], ipopt_options=IPOPT_OPTIONS)
+    g = stacked_guess([ng_20bar_runs], sched, reopenings=k)
+    multi = MultiScenarioOCP([ng_20bar], settings, g.order, plants=[ng_20bar_runs.plant], ipopt_options=IPOPT_OPTIONS)
     sol_m = multi.solve(g.guess)
     assert (sol_m.stats.status, sol_m.stats.iterations) == (sol_n.stats.status, sol_n.stats.iterations)
     assert float(sol_m.durations[-1]) == pytest.approx(float(sol_n.durations[-1]), rel=1e-6)

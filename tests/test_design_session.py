@@ -11,26 +11,10 @@ import pytest
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
 from fcopt.design.runs import RigSimulations
 from fcopt.design.session import choose_start, start_from_result, start_up_reopenings
-from fcopt.problem import load_problem, with_values
-from fcopt.simulate import ConstantVoltage, SimulationOptions
+from fcopt.simulate import ConstantVoltage
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
-
-
-@pytest.fixture(scope="module")
-def ng_20bar():
-    """The natural-gas rig at 20 bar and 80 m3/h: its rest dp (65 Pa) is 5 Pa above close_dp."""
-    prob = load_problem(PROBLEMS / "natural-gas-50bar.toml")
-    return with_values(prob, {"gas.inlet_pressure_pa": 2.0e6, "flow.flow_m3_per_h": 80.0,
-                              "simulation.duration_s": 11.0}, origin="test")
-
-
-@pytest.fixture(scope="module")
-def ng_20bar_runs(ng_20bar):
-    settings = CollocationSettings()
-    return RigSimulations(ng_20bar, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe,
-                          options=SimulationOptions.from_problem(ng_20bar))
 
 
 def _switches(result):
