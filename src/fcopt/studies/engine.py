@@ -16,7 +16,8 @@
   task), and only two batches per worker are in flight at a time. A worker killed mid-case is replaced by its nanny and its case
   rescheduled; a case that keeps killing its workers (more often than Dask's
   ``distributed.scheduler.allowed-failures``, 3) is stored as "crashed" (a batch that does is
-  split, and its cases run one by one).
+  split, and its cases run one by one; a case that failed so beside other tasks runs again
+  by itself before it is stored as crashed).
 * A task's failure is a result: integrator failures ("failed"), infeasible problems
   ("infeasible"), failed verifications ("unverified"), invalid values ("invalid") and any other
   exception ("error", with its type) are stored with their message and the study goes on.
@@ -451,12 +452,19 @@ class StudyEngine:
             batcher = _Batcher(threads)
             queue = list(todo)
             futures: dict = {}
+            # cases whose worker died under them while other tasks ran beside them: one of those
+            # may have been the culprit, so each runs again alone before it is stored as crashed
+            suspects: list[str] = []
+            alone: set = set()
             running = as_completed()
 
-            def submit(batch: list[str]) -> None:
+            def submit(batch: list[str], *, by_itself: bool = False) -> None:
                 fut = client.submit(execute_batch, task, [resolved[k][1] for k in batch],
-                                    key=f"fcopt-cases-{batch[0]}-{len(batch)}-{run_id}", pure=False)
+                                    key=f"fcopt-cases-{batch[0]}-{len(batch)}-{'alone-' * by_itself}{run_id}",
+                                    pure=False)
                 futures[fut] = batch
+                if by_itself:
+                    alone.add(fut)
                 running.add(fut)
 
             def refill() -> None:
@@ -464,17 +472,25 @@ class StudyEngine:
                     size = batcher.size()
                     submit(queue[:size])
                     del queue[:size]
+                if not queue and not futures and suspects:
+                    submit([suspects.pop(0)], by_itself=True)
 
             refill()
             computed = 0
             for fut in running:
                 batch = futures.pop(fut)
-                if fut.status == "error" and len(batch) > 1:
-                    # a case of the batch took its worker down (or the batch failed as a whole):
-                    # run its cases one by one, so that only the culprit is stored as crashed
+                ran_alone = fut in alone
+                alone.discard(fut)
+                if fut.status == "error" and (len(batch) > 1 or not ran_alone):
+                    # a case of the batch took its worker down, or a case ran beside the one that
+                    # did: run the batch's cases one by one, and a lone case again by itself
                     fut.release()
-                    for k in batch:
-                        submit([k])
+                    if len(batch) > 1:
+                        for k in batch:
+                            submit([k])
+                    else:
+                        suspects.append(batch[0])
+                    refill()
                     continue
                 if fut.status == "error":
                     exc = fut.exception()
