@@ -34,7 +34,7 @@ import numpy as np
 
 from fcopt.problem import load_problem
 from fcopt.studies.cases import Case
-from fcopt.studies.engine import StudyEngine, execute_case
+from fcopt.studies.engine import StudyEngine, execute_case, local_cluster_config, local_cluster_options
 from fcopt.studies.tasks import SimulateTask
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,6 +120,25 @@ def _machine_ceiling(problem_path: str, n: int, repeat: int) -> list[float]:
     return ratios
 
 
+def _idle_cluster_cpu_ms_per_s(engine_settings: bool, seconds: float = 4.0) -> float:
+    """CPU per second of this process (scheduler, nannies, client) beside an idle 2-worker
+    cluster: with the engine's settings (:data:`LOCAL_CLUSTER_CONFIG`) or with Dask's defaults."""
+    import contextlib
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    options = local_cluster_options(2)
+    if not engine_settings:
+        options["config"] = {"distributed": dask.config.get("distributed")}
+    with (local_cluster_config() if engine_settings else contextlib.nullcontext()):
+        with LocalCluster(**options) as cluster, Client(cluster):
+            time.sleep(2.0)                                  # past the start-up
+            cpu0 = time.process_time()
+            time.sleep(seconds)
+            return (time.process_time() - cpu0) / seconds * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=48)
@@ -157,6 +176,7 @@ def main() -> None:
             for e in engines.values():
                 e.close()
     ceiling = _machine_ceiling(args.problem, n, 3)
+    idle = {name: _idle_cluster_cpu_ms_per_s(flag) for name, flag in (("defaults", False), ("engine", True))}
     load_after = os.getloadavg()
     speedup = float(np.median(pairs))
     overhead = (one["wall"] - wall_direct) / n
@@ -178,6 +198,8 @@ def main() -> None:
           f"{one['wall'] / two['wall'] / cores:.2f}")
     print(f"  the machine without Dask: {float(np.median(ceiling)):.2f}x from one plain process to two (median of "
           f"{', '.join(f'{c:.2f}' for c in ceiling)}): the reference for the engine's scaling")
+    print(f"  idle 2-worker cluster, CPU of this process: {idle['defaults']:.1f} ms/s with Dask's defaults, "
+          f"{idle['engine']:.1f} ms/s with the engine's settings")
     print(f"  engine overhead:        {overhead * 1e3:.1f} ms/case against the direct calls, "
           f"{(one['wall'] - one['task_s']) / n * 1e3:.1f} ms/case against the task's time on the worker "
           f"(target <= {TARGET_OVERHEAD_S * 1e3:.0f} ms)")

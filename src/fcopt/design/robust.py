@@ -42,7 +42,7 @@ from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage
 from fcopt.design.collocation import (IPOPT_OPTIONS, REOPENING_INTERVALS, CollocationSettings, MeasuringTimeOCP,
                                       check_options)
-from fcopt.design.session import augmented_guess, candidate_guesses, start_up_reopenings
+from fcopt.design.session import augmented_guess, candidate_guesses, start_up_reopenings, valve_switch_times
 from fcopt.design.runs import RigSimulations
 from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.errors import InfeasibleError, OptionError, SolverError
@@ -361,8 +361,7 @@ def stacked_guess(runs: Sequence[RigSimulations], schedule, *, relaxed: bool = F
     sims = list(sims)
     events, closes = [], []
     for i, res in enumerate(sims):
-        tr = res.trajectory
-        switches = tr.t_s[np.nonzero(np.diff(tr["valve_target"]) != 0)[0]]
+        switches = valve_switch_times(res)
         w = res.window
         if switches.size == 0:
             return None

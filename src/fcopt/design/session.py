@@ -43,7 +43,8 @@ def augmented_guess(runs: RigSimulations, result, durations) -> ocp.Guess:
     return ocp.Guess(trajectory=trajectory, durations=list(durations), parameters=params or None)
 
 
-def _valve_switch_times(result) -> np.ndarray:
+def valve_switch_times(result) -> np.ndarray:
+    """Times (s) at which a simulated run's check valve switches (closes or reopens)."""
     tr = result.trajectory
     return tr.t_s[np.nonzero(np.diff(tr["valve_target"]) != 0)[0]]
 
@@ -52,7 +53,7 @@ def start_up_reopenings(result) -> int | None:
     """How often the check valve reopens before a simulated run's valid window (None: no window
     after a closing of the valve)."""
     w = result.window
-    before = _valve_switch_times(result)
+    before = valve_switch_times(result)
     before = before[before < w.start_s] if w.duration_s > 0 else before[:0]
     if before.size % 2 == 0:      # no closing, or the valve open at the window's start
         return None
@@ -66,7 +67,7 @@ def start_from_result(runs: RigSimulations, result, reopenings: int = 0) -> tupl
     With 0 the accelerate phase runs from the valve's first closing to the window, whatever the
     valve does between; with ``reopenings`` > 0 the run must reopen it exactly that often."""
     w = result.window
-    times = _valve_switch_times(result)
+    times = valve_switch_times(result)
     if times.size == 0 or w.duration_s <= 0:
         return None
     if reopenings == 0:
@@ -414,8 +415,8 @@ class CollocationSession:
             mt = self._build(self.settings, relaxed_duration_s=duration)
             res = self.opt_runs.run(ConstantVoltage(best_u))
             tr = res.trajectory
-            switches = np.nonzero(np.diff(tr["valve_target"]) != 0)[0]
-            t_close = float(tr.t_s[switches[0]]) if switches.size else 0.3
+            switches = valve_switch_times(res)
+            t_close = float(switches[0]) if switches.size else 0.3
             guess = augmented_guess(self.opt_runs, res, [t_close, 0.5, duration])
             guess = ocp.Guess(trajectory=guess.trajectory, durations=guess.durations,
                               parameters={"band_pa": float(np.max(np.abs(tr["dp_pa"])))})

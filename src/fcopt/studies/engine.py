@@ -270,8 +270,9 @@ def default_workers() -> int:
 #: process) and its workers. Without a dashboard, nobody reads the workers' statistical profiler
 #: (it takes the worker's event loop 100 times a second) or the system monitor's samples, and
 #: the loops' tick (a watchdog for blocked event loops) need not wake them 50 times a second.
-#: Together they took 40-70 ms of CPU per second in the command's process of an idle 2-worker
-#: cluster, against 9 ms/s with these settings, on the cores the cases need. The memory monitor
+#: Together they took 29-67 ms of CPU per second in the command's process of an idle 2-worker
+#: cluster, against 9-11 ms/s with these settings (benchmarks/bench_studies.py), on the cores
+#: the cases need. The memory monitor
 #: (pause, spill, restart of a worker near its limit) checks every second: a case builds a few
 #: hundred MB at most.
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
