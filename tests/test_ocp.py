@@ -86,12 +86,19 @@ def lq(mesh=8, *, scheme="radau", form="constant") -> OCP:
     )
 
 
-def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval", scheme="radau") -> OCP:
-    """Two phases: accelerate from rest (x >= 0, |u| <= 1), then keep v >= 1 and x <= L.
+#: Weight of the first duration in :func:`measuring_run`'s objective: a tie-break (any wait at
+#: rest before the thrust keeps T2) that makes T1 = 1 the unique optimum.
+T1_WEIGHT = 0.01
 
-    Maximising the second duration: full thrust until v = 1 (T1 = 1, x = 0.5), then coast
-    at v = 1, so T2 = L - 0.5. The speed bound is a boundary arc, as |dp| <= 50 Pa is in
-    the Flow Comparator's measuring phase.
+
+def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval", scheme="radau") -> OCP:
+    """Two phases: accelerate from rest (x >= 0, 0 <= u <= 1), then keep v >= 1 and x <= L.
+
+    Maximising the second duration (less ``T1_WEIGHT`` x the first): full thrust until v = 1
+    (T1 = 1, x = 0.5), then coast at v = 1, so T2 = L - 0.5. The speed bound is a boundary arc,
+    as |dp| <= 50 Pa is in the Flow Comparator's measuring phase. (With u < 0 allowed while
+    accelerating, the discrete optimum backs off between the nodes, where x >= 0 is not
+    checked, and starts the second phase below x = 0.5: a local optimum per transcription.)
     """
     speed = PathConstraint("speed", lambda x, u, p: x[1], lower=1.0, unit="m/s")
     stroke = PathConstraint("stroke", lambda x, u, p: x[0] - p[0], upper=0.0, unit="m")
@@ -100,12 +107,13 @@ def measuring_run(n1=10, n2=20, *, form="linear", mode="per_interval", scheme="r
         controls=[Control("u", lower=-1.0, upper=1.0)],
         dynamics=lambda x, u, p: ca.vertcat(x[1], u),
         phases=[
-            Phase("accel", Duration(lower=0.01, upper=5.0, guess=0.5), n1, initial={"x": 0.0, "v": 0.0}),
+            Phase("accel", Duration(lower=0.01, upper=5.0, guess=0.5), n1, initial={"x": 0.0, "v": 0.0},
+                  bounds={"u": (0.0, 1.0)}),
             Phase("measure", Duration(lower=0.01, upper=20.0, guess=1.0), n2,
                   path=[speed, stroke], path_at_ends=True),
         ],
         parameters=[RuntimeParameter("L", unit="m", value=3.0)],
-        objective=lambda s: -s.duration("measure"),
+        objective=lambda s: -s.duration("measure") + T1_WEIGHT * s.duration("accel"),
         control_form=form, duration_mode=mode, scheme=scheme,
     )
 
@@ -223,7 +231,7 @@ def test_two_phase_maximise_second_duration(form: str, scheme: str) -> None:
 
 def test_two_phase_refinement_converges_to_the_kinematic_bound() -> None:
     res = refine(measuring_run(form="constant"), tol=1e-6, path_tol=1e-6, control_tol=1e-3, max_iter=8)
-    gaps = [2.5 + h.objective for h in res.history]  # L - 0.5 - T2 >= 0
+    gaps = [2.5 + h.objective - T1_WEIGHT for h in res.history]  # L - 0.5 - T2 + w (T1 - 1) >= 0
     assert all(h.success for h in res.history)
     assert all(g > -1e-7 for g in gaps)
     assert all(a > b for a, b in itertools.pairwise(gaps)), gaps
@@ -442,11 +450,12 @@ def test_phase_dynamics_override_and_partial_link() -> None:
 
 
 def test_maximize_reports_the_objective_with_its_sign() -> None:
-    minimised = measuring_run()  # objective -T2
-    maximised = replace(minimised, objective=lambda s: s.duration("measure"), maximize=True)
+    minimised = measuring_run()  # objective -T2 + w T1
+    maximised = replace(minimised, objective=lambda s: s.duration("measure") - T1_WEIGHT * s.duration("accel"),
+                        maximize=True)
     a, b = minimised.build().solve(), maximised.build().solve()
     assert a.success and b.success
-    assert b.objective == pytest.approx(b.durations[1], rel=1e-12)  # J itself, not -J
+    assert b.objective == pytest.approx(b.durations[1] - T1_WEIGHT * b.durations[0], rel=1e-12)  # J, not -J
     # The same NLP up to the sign of its objective: the same iterates.
     assert b.objective == pytest.approx(-a.objective, rel=1e-9)
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)

@@ -316,8 +316,10 @@ class Phase:
     dynamics
         Overrides the OCP's dynamics for this phase.
     path
-        Path constraints, enforced at collocation points (and interval starts and the phase
-        end when ``path_at_ends``).
+        Path constraints, enforced at collocation points; with ``path_at_ends`` also at the
+        interval starts and the phase's end. (A Radau interval's start is the previous
+        interval's end, a collocation point: with a linear control only the phase's start is
+        added, so that no row is there twice.)
     lagrange
         Integrand L(x, u, p[, t]) added to the objective, integrated with the collocation
         quadrature.

@@ -350,10 +350,11 @@ def path_function(
 
 def path_rows(
     rows: ConstraintRows, phase: Phase, grid: PhaseGrid, nodes: Sequence[int], path: PathFunction,
-    values: ca.MX, *, end: bool = False,
+    values: ca.MX, *, single_interval: int | None = None,
 ) -> None:
     """Rows of the (scaled) path values at ``nodes`` of every interval, interval-major; with
-    ``end``, the single column at the phase end (labelled with the last interval)."""
+    ``single_interval``, one column (the phase's first or last node) labelled with that interval."""
+    end = single_interval is not None
     n_int = 1 if end else grid.n_intervals
     ng, nn = path.size, len(nodes)
     lb, ub = path.lower / path.ref, path.upper / path.ref
@@ -364,7 +365,7 @@ def path_rows(
     rows.add(
         values, lower=np.tile(lb, nn * n_int), upper=np.tile(ub, nn * n_int),
         phase=phase.name, name=names[r % ng],
-        interval=grid.n_intervals - 1 if end else col // nn,
+        interval=single_interval if end else col // nn,
         node=np.array(nodes)[col % nn], component=comps[r % ng],
         scale=np.tile(path.ref, nn * n_int), source=None if end else (grid.index, 2),
     )

@@ -321,8 +321,18 @@ class Transcription:
 
     def _path_nodes(self, li: int) -> list[int]:
         d = self.collocation.degree
-        at_ends = self.ocp.phases[li].path_at_ends
-        return ([0] if at_ends else []) + list(range(1, d + 1))
+        at_starts = self.ocp.phases[li].path_at_ends and not self._path_start_once
+        return ([0] if at_starts else []) + list(range(1, d + 1))
+
+    @property
+    def _path_start_once(self) -> bool:
+        # Radau with a continuous (linear) control: an interval's start is the previous interval's
+        # last collocation point, state and control alike, so checking it in every interval would
+        # duplicate those rows (identical active rows make the KKT system degenerate: IPOPT took
+        # 90 instead of 25 iterations on the Flow Comparator's measuring phase). Then only the
+        # phase's first node is added, once, in _make_nlp. Gauss's interval starts are no
+        # collocation points, and a piecewise-constant control changes at them: each is checked.
+        return self.collocation.end_is_node and self.ocp.control_form == "linear"
 
     def _make_nlp(self) -> None:
         o = self.ocp
@@ -366,13 +376,19 @@ class Transcription:
                 )
             path = self._path[li]
             if path is not None:
+                if ph.path_at_ends and self._path_start_once:
+                    # the phase's first node is no collocation point: checked once
+                    x0 = ca.DM(self.state_ref0) + ca.DM(self.state_scale) * S.X[:, 0]
+                    u0 = ca.DM(self.control_ref0) + ca.DM(self.control_scale) * S.U[:, 0]
+                    g0 = path.fn(x0, u0, self._p_full, S.start_time) / ca.DM(path.ref)
+                    path_rows(rows, ph, g, [0], path, g0, single_interval=0)
                 path_rows(rows, ph, g, self._path_nodes(li), path, path_values)
                 if ph.path_at_ends and not c.end_is_node:
                     # Gauss: the phase end is no collocation point; check it too.
                     xN = ca.DM(self.state_ref0) + ca.DM(self.state_scale) * S.X[:, -1]
                     uN = ca.DM(self.control_ref0) + ca.DM(self.control_scale) * S.U[:, -1]
                     gN = path.fn(xN, uN, self._p_full, S.start_time + S.duration) / ca.DM(path.ref)
-                    path_rows(rows, ph, g, [d + 1], path, gN, end=True)
+                    path_rows(rows, ph, g, [d + 1], path, gN, single_interval=N - 1)
             if quad is not None:
                 # A separate function, so evaluating the objective (and its gradient) does not
                 # run the defects of every interval when the graph is not expanded.
