@@ -206,3 +206,22 @@ def test_outputs_doc_lists_every_csv_column():
     doc = (ROOT / "docs" / "outputs.md").read_text()
     missing = [c for c in CSV_COLUMNS if f"| `{c}` | {units[c]} |" not in doc]
     assert not missing, f"docs/outputs.md: describe the columns {missing}"
+
+
+def _threads_seen(env_extra: dict[str, str]) -> dict:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    env.update(env_extra)
+    code = "import json, fcopt.results as r; print(json.dumps(r.provenance()['solver_threads']))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def test_solver_threads_default_to_one_and_are_recorded():
+    # unset: fcopt keeps the solver's OpenMP/OpenBLAS to one thread each, and says so
+    assert _threads_seen({}) == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    # a user's choice made before Python starts is kept
+    assert _threads_seen({"OMP_NUM_THREADS": "2"}) == {"OMP_NUM_THREADS": "2", "OPENBLAS_NUM_THREADS": "1"}

@@ -52,6 +52,8 @@ def provenance(problem=None, *, solver: Mapping[str, Any] | None = None,
         "numpy_version": np.__version__,
         "scipy_version": scipy.__version__,
         "python_version": platform.python_version(),
+        # the linear solver's threads (see fcopt/__init__.py): they can move the last digits
+        "solver_threads": {v: os.environ.get(v, "") for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     if problem is not None:
