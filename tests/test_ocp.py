@@ -229,6 +229,26 @@ def test_two_phase_maximise_second_duration(form: str, scheme: str) -> None:
     assert pb.solver is solver
 
 
+@pytest.mark.parametrize("form, scheme", [("linear", "radau"), ("constant", "radau"), ("linear", "legendre")])
+def test_path_at_ends_checks_each_point_once(form: str, scheme: str) -> None:
+    # Where a path row is evaluated, as (interval + tau) in the phase: a Radau interval's start
+    # is the previous interval's last collocation point; with a linear control that is one
+    # point (same state, same control) and a second row there would duplicate the first.
+    n2 = 6
+    pb = measuring_run(n2=n2, form=form, scheme=scheme).build()
+    c = pb.collocation
+    tau = np.append(c.nodes, 1.0)          # node d + 1: Gauss's phase end
+    rows = pb.constraints.rows("speed", phase="measure")
+    at = pb.constraints.interval[rows] + tau[pb.constraints.node[rows]]
+    assert at.min() == 0.0 and at.max() == pytest.approx(n2)     # the phase's start and end
+    d = c.degree
+    if form == "linear" and scheme == "radau":
+        assert np.unique(at).size == at.size == n2 * d + 1
+    else:
+        # Gauss: the starts are no collocation points; piecewise constant: the control jumps there
+        assert at.size == n2 * (d + 1) + (0 if c.end_is_node else 1)
+
+
 def test_two_phase_refinement_converges_to_the_kinematic_bound() -> None:
     res = refine(measuring_run(form="constant"), tol=1e-6, path_tol=1e-6, control_tol=1e-3, max_iter=8)
     gaps = [2.5 + h.objective - T1_WEIGHT for h in res.history]  # L - 0.5 - T2 + w (T1 - 1) >= 0
