@@ -21,7 +21,7 @@ import cloudpickle
 import numpy as np
 import pytest
 
-from fcopt.errors import InfeasibleError, OptionError
+from fcopt.errors import InfeasibleError, OptionError, SolverError
 from fcopt.problem import load_problem
 from fcopt.studies.engine import StudyEngine
 from fcopt.studies.envelope import (EnvelopePointTask, make_plan, point_id, problem_point_id, run_envelope,
@@ -46,16 +46,20 @@ class LinearStandIn:
     constant_only: bool = False
     warm: Mapping[str, Any] = field(default_factory=dict, compare=False)
     infeasible_above: float = float("inf")
+    fails_at: float | None = None
     name: str = "linear-stand-in"
 
     def spec(self):
-        return {"task": self.name, "constant_only": self.constant_only, "infeasible_above": self.infeasible_above}
+        return {"task": self.name, "constant_only": self.constant_only, "infeasible_above": self.infeasible_above,
+                "fails_at": self.fails_at}
 
     def __call__(self, problem):
         q = problem.flow.flow_m3_per_h
         bar = problem.gas.inlet_pressure_pa / 1e5
         if q > self.infeasible_above and bar < 2:
             raise InfeasibleError(f"stand-in: infeasible at {q:g} m3/h, {bar:g} bar")
+        if q == self.fails_at and not self.constant_only:
+            raise SolverError(f"stand-in: the optimiser failed at {q:g} m3/h")
         warm = self.warm.get(problem_point_id(problem))
         figures = {"best_constant_measuring_time_s": 5.0 - 0.02 * q + 0.1 * bar,
                    "kinematic_bound_s": 9.0 - 0.02 * q,
@@ -142,6 +146,24 @@ def test_an_infeasible_corner_is_stored_and_the_envelope_goes_on(tmp_path, probl
     h = next(e for e in summary["headline"] if e["pressure_pa"] == 101325.0)
     assert h["max_flow_optimal_m3_per_h"] == lo and h["max_flow_constant_m3_per_h"] is not None
     assert summary["provenance"]["fcopt_version"]
+
+
+def test_a_failed_point_below_the_headline_is_a_hole_in_it(tmp_path, problem, cluster):
+    # every flow would give >= 3 s optimised, but the optimisation fails at 100 m3/h: the headline
+    # (the highest flow that gives T_req) stays 250 and must name the hole below it
+    plan = make_plan(problem, "50:250:5", required_time_s=3.0, bisection_steps=0)
+    with _engine(tmp_path / "study.sqlite", cluster) as engine:
+        res = run_envelope(problem, plan, engine, task=LinearStandIn(fails_at=100.0), parallel=1)
+    opt = next(h for h in res.headlines if h.kind == "optimal")
+    assert opt.max_flow_m3_per_h == 250.0 and opt.gaps_m3_per_h == (100.0,)
+    assert opt.limit.startswith("not reached") and "below it 100 m3/h (failed) did not give >= 3 s" in opt.limit
+    const = next(h for h in res.headlines if h.kind == "constant")
+    # the stand-in's failed case carries no figures at all: for the constant voltage that is the
+    # point just above the usable range, not a hole below it
+    assert const.bracket_m3_per_h == (50.0, 100.0) and const.gaps_m3_per_h == ()
+    write_envelope(res, tmp_path)
+    entry = json.loads((tmp_path / "envelope.json").read_text())["headline"][0]
+    assert entry["optimal_gaps_m3_per_h"] == [100.0] and entry["constant_gaps_m3_per_h"] == []
 
 
 def test_bad_axes_are_one_line_errors(problem):

@@ -82,7 +82,9 @@ def _flow(h: dict, kind: str) -> str:
     br = h.get(f"{kind}_bracket_m3_per_h") or [None, None]
     if v is None:
         return f"< {br[1]:g}" if br[1] is not None else "–"
-    return f"{v:.4g}" + (f" (< {br[1]:.4g})" if br[1] is not None else " (top of grid)")
+    gaps = h.get(f"{kind}_gaps_m3_per_h") or []
+    holes = f", not at {', '.join(f'{q:.4g}' for q in gaps)}" if gaps else ""
+    return f"{v:.4g}" + (f" (< {br[1]:.4g}{holes})" if br[1] is not None else f" (top of grid{holes})")
 
 
 def block(folders: dict[str, Path], figures: bool) -> str:

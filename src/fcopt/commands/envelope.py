@@ -92,6 +92,8 @@ def envelope(
         for h in result.headlines:
             where = f"{h.medium}, {h.pressure_pa / 1e5:.4g} bar"
             value = "below the lowest flow" if h.max_flow_m3_per_h is None else f"{h.max_flow_m3_per_h:.4g} m3/h"
+            if h.gaps_m3_per_h:     # holes below the max flow, before the limit's text is cut
+                value += f" (not at {', '.join(f'{q:.4g}' for q in h.gaps_m3_per_h)} m3/h)"
             rows.append((f"max flow ({h.kind}), {where}", f"{value}; {h.limit[:160]}"))
         console.print(figures_table(f"fcopt envelope {prob.name} (T_req {plan.required_time_s:g} s)", rows))
     heads = " ".join(f"max_flow_{h.kind}={h.max_flow_m3_per_h}" for h in result.headlines)

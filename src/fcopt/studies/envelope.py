@@ -306,6 +306,8 @@ class Headline:
     bracket_m3_per_h : (max flow, the lowest flow found not to) after the bisection; the second
         is None when the whole grid meets T_req (the limit lies above it).
     limit : what ends the range, from the point just above it.
+    gaps_m3_per_h : flows below the max flow that did not give T_req (an optimisation that
+        failed, a point short of T_req): the range up to the max flow has holes there.
     """
 
     medium: str
@@ -314,12 +316,14 @@ class Headline:
     max_flow_m3_per_h: float | None
     bracket_m3_per_h: tuple[float | None, float | None]
     limit: str
+    gaps_m3_per_h: tuple[float, ...] = ()
 
     def to_dict(self) -> dict:
         """JSON-safe."""
         return {"medium": self.medium, "pressure_pa": self.pressure_pa, "pressure_bar": self.pressure_pa / 1e5,
                 "kind": self.kind, "max_flow_m3_per_h": self.max_flow_m3_per_h,
-                "bracket_m3_per_h": list(self.bracket_m3_per_h), "limit": self.limit}
+                "bracket_m3_per_h": list(self.bracket_m3_per_h), "limit": self.limit,
+                "gaps_m3_per_h": list(self.gaps_m3_per_h)}
 
 
 @dataclass(frozen=True)
@@ -408,6 +412,7 @@ class EnvelopeResult:
             entry[f"max_flow_{h.kind}_m3_per_h"] = h.max_flow_m3_per_h
             entry[f"{h.kind}_bracket_m3_per_h"] = list(h.bracket_m3_per_h)
             entry[f"{h.kind}_limit"] = h.limit
+            entry[f"{h.kind}_gaps_m3_per_h"] = list(h.gaps_m3_per_h)
         return {
             "command": "envelope",
             "problem": self.problem.name,
@@ -653,9 +658,14 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
             brackets[(m, p, kind)] = (pt, hi) if good else (lo, pt)
     headlines = []
     for (m, p, kind), (lo, hi) in brackets.items():
+        gaps = _gaps(kind, lo, points, plan.required_time_s)
+        limit = _limit(kind, lo, hi, plan, points)
+        if gaps:
+            limit += "; below it " + ", ".join(
+                f"{pt.flow_m3_per_h:.4g} m3/h ({pt.case.status})" for pt in gaps) + f" did not give >= {plan.required_time_s:g} s"
         headlines.append(Headline(m, p, kind, None if lo is None else lo.flow_m3_per_h,
                                   (None if lo is None else lo.flow_m3_per_h, None if hi is None else hi.flow_m3_per_h),
-                                  _limit(kind, lo, hi, plan, points)))
+                                  limit, tuple(pt.flow_m3_per_h for pt in gaps)))
     robust = getattr(task, "robust", None)
     return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
                           rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}),
@@ -704,6 +714,21 @@ def _bracket(chain_pts: Sequence[EnvelopePoint], kind: str, t_req: float):
         return None, chain_pts[0]
     k = max(i for i, g in enumerate(good) if g)
     return chain_pts[k], (chain_pts[k + 1] if k + 1 < len(chain_pts) else None)
+
+
+def _gaps(kind: str, lo: EnvelopePoint | None, points: Sequence[EnvelopePoint], t_req: float) -> list[EnvelopePoint]:
+    """The chain's points below the headline's max flow that do not give ``t_req``, by flow.
+
+    The headline is the highest flow that gives T_req; an optimisation that failed (or a point
+    short of T_req) below it is a hole in that range, and a metrologist must not read over it.
+    """
+    if lo is None:
+        return []
+    value = _VALUE[kind]
+    own = ("grid", f"bisection-{kind}")
+    return sorted((pt for pt in points if pt.medium == lo.medium and pt.pressure_pa == lo.pressure_pa
+                   and pt.kind in own and pt.flow_m3_per_h < lo.flow_m3_per_h and not value(pt) >= t_req),
+                  key=lambda pt: pt.flow_m3_per_h)
 
 
 def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: EnvelopePlan,
