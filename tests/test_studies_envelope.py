@@ -156,7 +156,8 @@ def test_a_failed_point_below_the_headline_is_a_hole_in_it(tmp_path, problem, cl
         res = run_envelope(problem, plan, engine, task=LinearStandIn(fails_at=100.0), parallel=1)
     opt = next(h for h in res.headlines if h.kind == "optimal")
     assert opt.max_flow_m3_per_h == 250.0 and opt.gaps_m3_per_h == (100.0,)
-    assert opt.limit.startswith("not reached") and "below it 100 m3/h (failed) did not give >= 3 s" in opt.limit
+    assert opt.limit == ("not reached: the top of the grid, 250 m3/h, gives >= 3 s; "
+                         "below it 100 m3/h (failed) did not give >= 3 s")
     const = next(h for h in res.headlines if h.kind == "constant")
     # the stand-in's failed case carries no figures at all: for the constant voltage that is the
     # point just above the usable range, not a hole below it

@@ -661,6 +661,9 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
         gaps = _gaps(kind, lo, points, plan.required_time_s)
         limit = _limit(kind, lo, hi, plan, points)
         if gaps:
+            if hi is None:      # "every flow up to the top gives T_req" would read over the holes
+                limit = (f"not reached: the top of the grid, {plan.flows_m3_per_h[-1]:g} m3/h, gives "
+                         f">= {plan.required_time_s:g} s")
             limit += "; below it " + ", ".join(
                 f"{pt.flow_m3_per_h:.4g} m3/h ({pt.case.status})" for pt in gaps) + f" did not give >= {plan.required_time_s:g} s"
         headlines.append(Headline(m, p, kind, None if lo is None else lo.flow_m3_per_h,
