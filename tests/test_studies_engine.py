@@ -96,6 +96,30 @@ class WorkerKillingTask:
         return TaskOutput({"mass_kg": problem.piston.mass_kg})
 
 
+@dataclass(frozen=True)
+class LateKillingTask:
+    """At a piston mass of 31 kg (first time only, marked by a file): returns its result, then
+    takes its worker down 0.5 s later, while the client has not fetched the result yet. Every
+    execution is logged (mass and process id)."""
+
+    log: str
+    name: str = "late-killing"
+
+    def spec(self):
+        return {"task": self.name}
+
+    def __call__(self, problem):
+        m = problem.piston.mass_kg
+        with open(self.log, "a", encoding="utf-8") as fh:
+            fh.write(f"{m!r} {os.getpid()}\n")
+        marker = Path(self.log + ".killed")
+        if m == 31.0 and not marker.exists():
+            marker.touch()
+            threading.Thread(target=lambda: (time.sleep(0.5), os._exit(1)), daemon=True).start()
+        time.sleep(0.3 if m == 31.0 else 0.1)
+        return TaskOutput({"mass_kg": m})
+
+
 def _masses(values):
     return [Case.of({"piston.mass_kg": float(m)}) for m in values]
 
@@ -446,3 +470,26 @@ def test_a_case_that_kills_its_worker_is_stored_as_crashed_and_its_batch_goes_on
     assert set(status.values()) == {"ok"} and len(status) == 29
     crashed = next(c for c in res.cases if c.status == "crashed")
     assert "KilledWorker" in crashed.message
+
+
+def test_a_finished_result_lost_with_its_worker_before_it_is_fetched_is_recomputed(tmp_path, small):
+    """Dask keeps a finished result on the worker that computed it until the client fetches it.
+    The progress callback holds the client up (3 s for each of the first three cases) while the
+    31 kg case finishes and its worker dies 0.5 s later: that result is lost before the client
+    asks for it. The scheduler must compute it again and the study finish with every case ok
+    (a hang here would stall an overnight envelope)."""
+    log = tmp_path / "executions.log"
+    calls = []
+
+    def slow_client(snapshot):
+        calls.append(snapshot)
+        if 1 < len(calls) <= 4:              # the first call comes before any case is done
+            time.sleep(3.0)
+
+    cases = _masses([30.0, 30.5, 31.0, 31.5, 32.0, 32.5])
+    with StudyEngine(tmp_path / "study.sqlite", workers=2, progress=slow_client) as engine:
+        res = engine.run(small, cases, LateKillingTask(str(log)))
+    runs = [float(line.split()[0]) for line in log.read_text(encoding="utf-8").splitlines()]
+    assert runs.count(31.0) >= 2, f"the 31 kg result was fetched before its worker died: {runs}"
+    assert [c.status for c in res.cases] == ["ok"] * len(cases)
+    assert [c.figures["mass_kg"] for c in res.cases] == [30.0, 30.5, 31.0, 31.5, 32.0, 32.5]

@@ -38,8 +38,9 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])
 class LinearStandIn:
     """Measuring times falling linearly with the flow: T_opt = 8 - 0.02 q, T_const = 5 - 0.02 q
     (s, q in m3/h), shifted by +0.1 s per bar of inlet pressure. Infeasible above ``infeasible_above``
-    m3/h at the lowest pressure (a corner). Its series carry the flow as a warm start, its figures
-    the flow it was warm-started from."""
+    m3/h at the lowest pressure (a corner); its optimisation fails at ``fails_at`` and, at the
+    flows of ``fails_from_below``, unless it starts from a neighbour at a higher flow. Its
+    series carry the flow as a warm start, its figures the flow it was warm-started from."""
 
     reference_flow_m3_per_h: float = 0.0
     required_time_s: float = 3.0
@@ -47,11 +48,14 @@ class LinearStandIn:
     warm: Mapping[str, Any] = field(default_factory=dict, compare=False)
     infeasible_above: float = float("inf")
     fails_at: float | None = None
+    fails_from_below: tuple[float, ...] = ()
+    second_start: bool = False
     name: str = "linear-stand-in"
 
     def spec(self):
         return {"task": self.name, "constant_only": self.constant_only, "infeasible_above": self.infeasible_above,
-                "fails_at": self.fails_at}
+                "fails_at": self.fails_at, "fails_from_below": list(self.fails_from_below),
+                "second_start": self.second_start}
 
     def __call__(self, problem):
         q = problem.flow.flow_m3_per_h
@@ -61,6 +65,8 @@ class LinearStandIn:
         if q == self.fails_at and not self.constant_only:
             raise SolverError(f"stand-in: the optimiser failed at {q:g} m3/h")
         warm = self.warm.get(problem_point_id(problem))
+        if q in self.fails_from_below and not self.constant_only and not (warm and warm["warm_scalars"][0] > q):
+            raise SolverError(f"stand-in: the optimiser failed at {q:g} m3/h from below")
         figures = {"best_constant_measuring_time_s": 5.0 - 0.02 * q + 0.1 * bar,
                    "kinematic_bound_s": 9.0 - 0.02 * q,
                    "measuring_time_s": float("nan") if self.constant_only else 8.0 - 0.02 * q + 0.1 * bar,
@@ -162,9 +168,34 @@ def test_a_failed_point_below_the_headline_is_a_hole_in_it(tmp_path, problem, cl
     # the stand-in's failed case carries no figures at all: for the constant voltage that is the
     # point just above the usable range, not a hole below it
     assert const.bracket_m3_per_h == (50.0, 100.0) and const.gaps_m3_per_h == ()
+    # it was tried once more from its neighbour above, and failed there too
+    assert [(s.flow_m3_per_h, s.first_status, s.from_flow_m3_per_h, s.status) for s in res.second_starts] == [
+        (100.0, "failed", 150.0, "failed")]
     write_envelope(res, tmp_path)
     entry = json.loads((tmp_path / "envelope.json").read_text())["headline"][0]
     assert entry["optimal_gaps_m3_per_h"] == [100.0] and entry["constant_gaps_m3_per_h"] == []
+
+
+def test_a_point_that_fails_from_below_is_solved_from_above_and_the_chain_refills(tmp_path, problem, cluster):
+    # the optimisation fails at 100 and 150 m3/h unless started from a higher flow: 100 fails from
+    # 50, 150 (whose neighbour below failed) fails cold. The second starts: 150 from 200, then 100
+    # from the now solved 150; both hold their values and the headline has no hole
+    plan = make_plan(problem, "50:250:5", required_time_s=3.0, bisection_steps=0)
+    with _engine(tmp_path / "study.sqlite", cluster) as engine:
+        res = run_envelope(problem, plan, engine, task=LinearStandIn(fails_from_below=(100.0, 150.0)), parallel=1)
+    assert [(s.flow_m3_per_h, s.first_status, s.from_flow_m3_per_h, s.status) for s in res.second_starts] == [
+        (150.0, "failed", 200.0, "ok"), (100.0, "failed", 150.0, "ok")]
+    grid = {pt.flow_m3_per_h: pt for pt in res.points if pt.kind == "grid"}
+    assert len(grid) == 5 and all(pt.case.status == "ok" for pt in grid.values())
+    assert grid[100.0].case.figure("warm_from") == 150.0 and grid[150.0].case.figure("warm_from") == 200.0
+    assert grid[100.0].measuring_time_s == pytest.approx(8.0 - 2.0 + 0.101325, rel=1e-12)
+    opt = next(h for h in res.headlines if h.kind == "optimal")
+    assert opt.gaps_m3_per_h == () and opt.limit.startswith("not reached: every flow")
+    write_envelope(res, tmp_path)
+    summary = json.loads((tmp_path / "envelope.json").read_text())
+    assert [s["status"] for s in summary["second_starts"]] == ["ok", "ok"] and summary["failures"] == []
+    rows = [r for r in _rows(tmp_path / "envelope.csv") if r["kind"] == "grid"]
+    assert len(rows) == 5 and {r["status"] for r in rows} == {"ok"}
 
 
 def test_bad_axes_are_one_line_errors(problem):

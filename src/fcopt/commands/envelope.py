@@ -89,6 +89,10 @@ def envelope(
         rows = [("points", f"{len(result.points)} ({result.n_computed} computed, {result.n_reused} from the store)"),
                 ("statuses", ", ".join(f"{k} {v}" for k, v in result.statuses().items())),
                 ("wall time", f"{result.wall_time_s:.1f} s")]
+        if result.second_starts:
+            rows.append(("second starts", "; ".join(
+                f"{s.flow_m3_per_h:.4g} m3/h, {s.pressure_pa / 1e5:.4g} bar{'' if len(plan.media) == 1 else ', ' + s.medium}: "
+                f"{s.first_status}, from {s.from_flow_m3_per_h:.4g} m3/h {s.status}" for s in result.second_starts)))
         for h in result.headlines:
             where = f"{h.medium}, {h.pressure_pa / 1e5:.4g} bar"
             value = "below the lowest flow" if h.max_flow_m3_per_h is None else f"{h.max_flow_m3_per_h:.4g} m3/h"

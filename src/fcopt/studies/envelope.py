@@ -8,7 +8,9 @@ chain and worker, each point warm-started from its solved neighbour.
 On the studies engine every point is a case of its own (keyed by its values and the task, not
 by the warm start): the driver runs the chains in rounds, one point of every chain segment per
 round, and hands each point its neighbour's stored profile. A killed envelope resumes from the
-store: finished points are read back, their profiles seed the next round.
+store: finished points are read back, their profiles seed the next round. A grid point whose
+optimisation failed (or did not verify) is solved once more from its other solved neighbour
+(:class:`SecondStart`); where that succeeds it is the point's result.
 
 Headline per pressure and medium: the highest flow at which the best constant voltage still
 gives a measuring time >= ``required_time_s``, and the highest at which the optimised profile
@@ -24,6 +26,7 @@ third headline is bisected the same way on p5 >= ``required_time_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -127,6 +130,9 @@ class EnvelopePointTask:
     warm : warm starts by :func:`point_id` (arrays of
         :meth:`fcopt.design.continuation.WarmStart.to_series`); not part of the case key: a
         warm start changes the path to the optimum, not the point.
+    second_start : the point is solved again from its other neighbour after its first
+        optimisation failed (:class:`SecondStart`); part of the case key, so the second attempt
+        is a case of its own and the first stays stored.
     """
 
     reference_flow_m3_per_h: float
@@ -136,6 +142,7 @@ class EnvelopePointTask:
     robust: RobustOptions | None = None
     robust_stage: bool = True
     warm: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict, compare=False)
+    second_start: bool = False
     name: str = "envelope-point"
 
     def spec(self) -> dict:
@@ -147,6 +154,8 @@ class EnvelopePointTask:
             # only then: the keys of a nominal envelope stay what they were
             spec["robust"] = self.robust.to_dict()
             spec["robust_stage"] = bool(self.robust_stage and not self.constant_only)
+        if self.second_start:       # only then: the keys of first attempts stay what they were
+            spec["second_start"] = True
         return spec
 
     def __call__(self, problem: Problem) -> TaskOutput:
@@ -163,6 +172,7 @@ class EnvelopePointTask:
             series["profile_s_m"] = np.asarray(result.profile_position.knots)
             series["profile_u_v"] = np.asarray(result.profile_position.voltages_v)
         figures = point_figures(result, self.required_time_s)
+        figures["warm_start_flow_m3_per_h"] = warm.flow_m3_per_h if warm is not None else float("nan")
         if self.robust is not None and self.robust_stage and not self.constant_only:
             rob_figures, rob_series = robust_point(problem, result, self.robust, self.options, self.required_time_s)
             figures.update(rob_figures)
@@ -294,6 +304,37 @@ class EnvelopePoint:
         return float(self.case.figure("best_constant_measuring_time_s"))
 
 
+#: Statuses of a grid point whose optimisation is tried once more from its other neighbour.
+SECOND_START_STATUSES = ("failed", "unverified")
+
+
+@dataclass(frozen=True)
+class SecondStart:
+    """A grid point solved again from its other neighbour after its first optimisation failed.
+
+    Attributes
+    ----------
+    medium, pressure_pa, flow_m3_per_h : the point.
+    first_status, first_message : the first attempt (started from the neighbour below, or
+        cold at the start of a chain segment).
+    from_flow_m3_per_h : the neighbour the second start came from.
+    status, message : the second attempt; when "ok" it is the point's result.
+    """
+
+    medium: str
+    pressure_pa: float
+    flow_m3_per_h: float
+    first_status: str
+    first_message: str
+    from_flow_m3_per_h: float
+    status: str
+    message: str
+
+    def to_dict(self) -> dict:
+        """JSON-safe."""
+        return dataclasses.asdict(self)
+
+
 @dataclass(frozen=True)
 class Headline:
     """The highest usable flow of one chain, with the constant voltage and the optimised profile.
@@ -341,6 +382,8 @@ class EnvelopeResult:
     n_computed, n_reused : points computed now and read from the store.
     options : the collocation options.
     robust : the robust stage's settings (:meth:`RobustOptions.to_dict`), None without one.
+    second_starts : grid points whose optimisation failed and that were solved again from
+        their other neighbour (a successful one is the point's result in ``points``).
     """
 
     problem: Problem
@@ -353,6 +396,7 @@ class EnvelopeResult:
     n_reused: int
     options: Mapping[str, Any] = field(default_factory=dict)
     robust: Mapping[str, Any] | None = None
+    second_starts: tuple[SecondStart, ...] = ()
 
     def grid(self, medium: str, name: str = "measuring_time_s") -> np.ndarray:
         """A figure on the grid of ``medium``: (pressures, flows)."""
@@ -428,6 +472,7 @@ class EnvelopeResult:
             "failures": [{"medium": p.medium, "pressure_pa": p.pressure_pa, "flow_m3_per_h": p.flow_m3_per_h,
                           "status": p.case.status, "message": p.case.message}
                          for p in self.points if p.case.status not in ("ok",)],
+            "second_starts": [s.to_dict() for s in self.second_starts],
             "provenance": prov,
         }
 
@@ -588,7 +633,7 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
     plan : the grid.
     engine : the studies engine (its store makes the envelope resumable).
     task : the point task (:class:`EnvelopePointTask`, or a stand-in with the same fields
-        ``constant_only`` and ``warm`` and the figures ``measuring_time_s``,
+        ``constant_only``, ``warm`` and ``second_start`` and the figures ``measuring_time_s``,
         ``best_constant_measuring_time_s``, ``kinematic_bound_s``).
     parallel : worker threads to keep busy: each chain is split into this many segments over
         the chains (each segment starts cold).
@@ -602,6 +647,7 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
                      len(chains) * len(plan.flows_m3_per_h), progress)
     points: list[EnvelopePoint] = []
     series: dict[str, dict] = {}   # point id -> stored arrays (the warm start of its neighbour)
+    started_from: dict[str, float] = {}   # point id -> the flow of the neighbour it started from
     depth = max(len(seg) for _, _, seg in segments)
     for r in range(depth):
         cases, warm = [], {}
@@ -612,11 +658,13 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
                     prev = series.get(point_id(m, p, seg[r - 1]))
                     if prev:
                         warm[point_id(m, p, seg[r])] = prev
+                        started_from[point_id(m, p, seg[r])] = seg[r - 1]
         for c in rounds.run(cases, _for_kind(task, "grid", warm)):
             over = dict(c.case.overrides)
             m, p, q = over[MEDIUM_KEY], over[PRESSURE_KEY], over[FLOW_KEY]
             series[point_id(m, p, q)] = c.series()
             points.append(EnvelopePoint(m, p, q, "grid", c))
+    second = _second_starts(plan, chains, points, series, started_from, rounds, task)
     # ---- headlines: bracket on the grid, then bisection -----------------------------------------
     kinds = headline_kinds(task)
     brackets = {}
@@ -672,7 +720,55 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
     robust = getattr(task, "robust", None)
     return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
                           rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}),
-                          robust.to_dict() if robust is not None else None)
+                          robust.to_dict() if robust is not None else None, tuple(second))
+
+
+def _second_starts(plan: EnvelopePlan, chains, points: list[EnvelopePoint], series: dict[str, dict],
+                   started_from: dict[str, float], rounds: "_Rounds", task) -> list[SecondStart]:
+    """Solve each grid point whose optimisation failed again from its other solved neighbour.
+
+    A continued solve converges from some starts and not from others (start-ups with valve
+    reopenings most of all); the neighbour on the other side of the flow axis is a second,
+    equally informed start. A point that then succeeds replaces its first attempt in
+    ``points`` (in place) and its series joins ``series``, so the next failed point down (or
+    up) the chain may start from it. Each point gets one second start; every one is returned.
+    """
+    out: list[SecondStart] = []
+    tried: set[str] = set()
+    flows = plan.flows_m3_per_h
+    while True:
+        at = {(pt.medium, pt.pressure_pa, pt.flow_m3_per_h): i for i, pt in enumerate(points) if pt.kind == "grid"}
+        cases, warm, what = [], {}, []
+        for m, p in chains:
+            for j, q in enumerate(flows):
+                pid = point_id(m, p, q)
+                i = at.get((m, p, q))
+                if i is None or pid in tried or points[i].case.status not in SECOND_START_STATUSES:
+                    continue
+                for nb in (j + 1, j - 1):       # the neighbour above first: the one below started it
+                    if not 0 <= nb < len(flows) or flows[nb] == started_from.get(pid):
+                        continue
+                    k = at.get((m, p, flows[nb]))
+                    stored = series.get(point_id(m, p, flows[nb]))
+                    if k is not None and points[k].case.status == "ok" and stored:
+                        tried.add(pid)
+                        cases.append(point_case(plan, m, p, q, kind="second-start"))
+                        warm[pid] = stored
+                        what.append((i, flows[nb]))
+                        break
+        if not cases:
+            return out
+        rounds.add(len(cases))
+        for (i, q_from), c in zip(what, rounds.run(cases, _for_kind(task, "second-start", warm)), strict=True):
+            first = points[i]
+            out.append(SecondStart(first.medium, first.pressure_pa, first.flow_m3_per_h, first.case.status,
+                                   first.case.message.splitlines()[0] if first.case.message else "", q_from,
+                                   c.status, c.message.splitlines()[0] if c.message else ""))
+            if c.status == "ok":
+                pid = point_id(first.medium, first.pressure_pa, first.flow_m3_per_h)
+                points[i] = EnvelopePoint(first.medium, first.pressure_pa, first.flow_m3_per_h, "grid", c)
+                series[pid] = c.series()
+                started_from[pid] = q_from
 
 
 def headline_kinds(task) -> tuple[str, ...]:
@@ -684,7 +780,9 @@ def _for_kind(task, kind: str, warm):
     """The task of a round: the grid (everything), or the bisection of one headline (only what it needs)."""
     changes: dict[str, Any] = {"warm": warm, "constant_only": kind == "constant"}
     if getattr(task, "robust", None) is not None:
-        changes["robust_stage"] = kind in ("grid", "robust")
+        changes["robust_stage"] = kind in ("grid", "second-start", "robust")
+    if kind == "second-start":
+        changes["second_start"] = True
     return replace(task, **changes)
 
 
@@ -806,4 +904,5 @@ def _robust_limit(hi: EnvelopePoint, where: str) -> str:
 
 
 __all__ = ["BISECTION_STEPS", "EnvelopePlan", "EnvelopePoint", "EnvelopePointTask", "EnvelopeResult", "Headline",
+           "SECOND_START_STATUSES", "SecondStart",
            "make_plan", "point_case", "point_id", "read_envelope", "run_envelope", "write_envelope"]
