@@ -493,3 +493,30 @@ def test_a_finished_result_lost_with_its_worker_before_it_is_fetched_is_recomput
     assert runs.count(31.0) >= 2, f"the 31 kg result was fetched before its worker died: {runs}"
     assert [c.status for c in res.cases] == ["ok"] * len(cases)
     assert [c.figures["mass_kg"] for c in res.cases] == [30.0, 30.5, 31.0, 31.5, 32.0, 32.5]
+
+
+def test_workers_that_their_nannies_do_not_restart_are_replaced(tmp_path, small):
+    """Dask's nanny does not restart a worker that dies while the nanny is still starting it (a
+    case that kills its worker, rescheduled onto the fresh one): with both workers gone the study
+    waited for ever. Here the nannies of the cluster restart nothing at all; the engine must
+    replace the lost workers itself and finish, the killing case stored as crashed."""
+    cases = _masses([29.0, 30.0, 31.0, 32.0, 33.0, 34.0])
+    out = {}
+
+    async def no_restart(exitcode):
+        return None
+
+    def study():      # in a thread of its own (the store's connection too), so that a hang can fail the test
+        with StudyEngine(tmp_path / "study.sqlite", workers=2, worker_grace_s=5.0) as engine:
+            engine.client()
+            for nanny in list(engine._cluster.workers.values()):
+                nanny._on_worker_exit = no_restart
+            out["res"] = engine.run(small, cases, WorkerKillingTask())
+
+    runner = threading.Thread(target=study, daemon=True)
+    runner.start()
+    runner.join(timeout=240.0)
+    assert not runner.is_alive(), "the study hung with its workers gone"
+    status = {c.case.overrides[0][1]: c.status for c in out["res"].cases}
+    assert status.pop(31.0) == "crashed"
+    assert set(status.values()) == {"ok"} and len(status) == 5

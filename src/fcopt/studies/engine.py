@@ -17,7 +17,10 @@
   rescheduled; a case that keeps killing its workers (more often than Dask's
   ``distributed.scheduler.allowed-failures``, 3) is stored as "crashed" (a batch that does is
   split, and its cases run one by one; a case that failed so beside other tasks runs again
-  by itself before it is stored as crashed).
+  by itself before it is stored as crashed). A nanny whose worker dies while the nanny is
+  still starting it does not restart it (Dask's own race): the engine watches its local
+  cluster and replaces workers missing for :data:`WORKER_GRACE_S` (without that, a case that
+  kills its workers took both down and the study waited for ever).
 * A task's failure is a result: integrator failures ("failed"), infeasible problems
   ("infeasible"), failed verifications ("unverified"), invalid values ("invalid") and any other
   exception ("error", with its type) are stored with their message and the study goes on.
@@ -98,6 +101,17 @@ def execute_batch(task, problems: Sequence[Problem]) -> list[CaseOutcome]:
 BATCH_TARGET_S = 0.3
 #: Most cases in one batch: a kill loses at most the batches in flight.
 MAX_BATCH = 16
+#: A worker of the engine's own cluster missing this long is replaced. A nanny restarts a dead
+#: worker in a few seconds (~3 s here under load) but not when the worker dies while the nanny
+#: is still starting it (a case that kills its worker, rescheduled onto the fresh one): seen as
+#: a study waiting for ever on a cluster without workers.
+WORKER_GRACE_S = 30.0
+#: The engine's own cluster without any worker this long after replacing them: the study stops
+#: with an error (its finished cases are stored). An external cluster may scale to zero and is
+#: waited for.
+NO_WORKERS_TIMEOUT_S = 300.0
+#: How often the engine asks the scheduler for its workers while it waits for results.
+WATCH_INTERVAL_S = 2.0
 
 
 class _Batcher:
@@ -321,10 +335,13 @@ class StudyEngine:
         cluster; its workers must run the same fcopt (checked by a source fingerprint).
     progress : called with a :class:`StudyProgress` as cases finish.
     retry_failed : compute stored cases without figures again.
+    worker_grace_s : a worker of the local cluster missing this long is replaced
+        (:data:`WORKER_GRACE_S`).
     """
 
     def __init__(self, store: StudyStore | str | Path, *, workers: int | None = None, scheduler: str | None = None,
-                 progress: Progress | None = None, retry_failed: bool = False):
+                 progress: Progress | None = None, retry_failed: bool = False,
+                 worker_grace_s: float = WORKER_GRACE_S):
         if workers is not None and scheduler is not None:
             raise OptionError("--workers and --scheduler: give one of them (the cluster's workers are its own)")
         if workers is not None and workers < 1:
@@ -335,6 +352,7 @@ class StudyEngine:
         self.scheduler = scheduler
         self.progress = progress
         self.retry_failed = retry_failed
+        self.worker_grace_s = worker_grace_s
         self._cluster = None
         self._client = None
 
@@ -370,6 +388,40 @@ class StudyEngine:
         if wrong:
             raise OptionError(f"worker {wrong[0]} of the local cluster runs a different fcopt source than this "
                               f"process: the source changed while the study started; run it again")
+
+    def _watch(self) -> Callable[[], None]:
+        """A check to call while waiting for results: replaces lost workers of the local cluster."""
+        state = {"checked": -math.inf, "short_since": None, "none_since": None}
+
+        def check() -> None:
+            now = time.monotonic()
+            if self._cluster is None or now - state["checked"] < WATCH_INTERVAL_S:
+                return
+            state["checked"] = now
+            expected = len(self._cluster.worker_spec) or (self.workers or default_workers())
+            live = {str(w["name"]) for w in self._client.scheduler_info(n_workers=-1)["workers"].values()}
+            state["none_since"] = (state["none_since"] or now) if not live else None
+            if len(live) >= expected:
+                state["short_since"] = None
+                return
+            if state["short_since"] is None:
+                state["short_since"] = now
+            elif now - state["short_since"] >= self.worker_grace_s:
+                self._replace_lost_workers(live, expected)
+                state["short_since"] = None
+            if state["none_since"] is not None and now - state["none_since"] >= NO_WORKERS_TIMEOUT_S:
+                raise SolverError(f"dask: the local cluster has had no worker for {NO_WORKERS_TIMEOUT_S:g} s although "
+                                  f"lost workers were replaced; the finished cases are stored: run the command again "
+                                  f"to resume")
+
+        return check
+
+    def _replace_lost_workers(self, live: set[str], expected: int) -> None:
+        """Start new workers in place of those of the local cluster that are gone."""
+        cluster = self._cluster
+        for name in [n for n in cluster.worker_spec if str(n) not in live]:
+            del cluster.worker_spec[name]      # its nanny is closed by the cluster's next correction
+        cluster.scale(expected)
 
     def n_threads(self) -> int:
         """Worker threads of the cluster (0 before it starts)."""
@@ -478,10 +530,12 @@ class StudyEngine:
 
             refill()
             computed = 0
-            for fut in running:
+            watch = self._watch()
+            for fut in _as_they_finish(running, watch):
                 batch = futures.pop(fut)
                 ran_alone = fut in alone
                 alone.discard(fut)
+                outcomes = _fetch(fut, watch)
                 if fut.status == "error" and (len(batch) > 1 or not ran_alone):
                     # a case of the batch took its worker down, or a case ran beside the one that
                     # did: run the batch's cases one by one, and a lone case again by itself
@@ -499,8 +553,6 @@ class StudyEngine:
                 elif fut.status == "cancelled":  # pragma: no cover - only if the cluster goes away
                     raise SolverError(f"dask: case {resolved[batch[0]][0].label()} was cancelled (did the scheduler "
                                       f"stop?)")
-                else:
-                    outcomes = fut.result()
                 fut.release()
                 for k, outcome in zip(batch, outcomes, strict=True):
                     case = resolved[k][0]
@@ -530,6 +582,36 @@ class StudyEngine:
                            store=self.store.path)
 
 
+def _fetch(fut, idle: Callable[[], None], poll_s: float = 1.0):
+    """The result of a finished batch, None if it erred or was cancelled.
+
+    A finished result stays on its worker until the client fetches it; if that worker died
+    meanwhile (a later case of the same worker killed it), Dask computes the batch again, and
+    this waits for that while ``idle()`` watches the workers (a plain ``result()`` waited for
+    ever on a cluster whose workers were all gone).
+    """
+    while fut.status not in ("error", "cancelled"):
+        try:
+            return fut.result(timeout=poll_s)
+        except TimeoutError:
+            idle()
+        except Exception:
+            if fut.status not in ("error", "cancelled"):
+                raise
+    return None
+
+
+def _as_they_finish(running, idle: Callable[[], None], poll_s: float = 0.1):
+    """The futures of ``running`` (a Dask ``as_completed``, which may grow meanwhile) as they
+    finish; ``idle()`` is called every ``poll_s`` while none is ready."""
+    while not running.is_empty():
+        if running.has_ready():
+            yield next(running)
+        else:
+            idle()
+            time.sleep(poll_s)
+
+
 @contextlib.contextmanager
 def _quiet_teardown():
     """Silence Dask's log while the cluster closes.
@@ -557,5 +639,5 @@ def _dask_version() -> str:
 
 
 __all__ = ["CaseOutcome", "CaseResult", "FAILED", "STATUSES", "StudyEngine", "StudyProgress", "StudyResult",
-           "LOCAL_CLUSTER_CONFIG", "default_workers", "execute_batch", "execute_case", "local_cluster_config",
+           "LOCAL_CLUSTER_CONFIG", "NO_WORKERS_TIMEOUT_S", "WORKER_GRACE_S", "default_workers", "execute_batch", "execute_case", "local_cluster_config",
            "local_cluster_options"]
