@@ -6,18 +6,18 @@ Measured in one run on prototype-116 (optimisation grid, the same collocation se
   iterations, solve time;
 * the K-scenario problem (``robust_optimum``: scenarios from the screening at ``--spread``,
   one cold start from the best guess, with its verification on every scenario) for each K;
-  The default starting guesses include the profiles part of the way from the best constant
-  voltage to the nominal optimum (``BLEND_SHARES``);
-* with ``--plain``, the same K-scenario problems without those (``blend_shares=()``: the
-  nominal optimum, the best constant voltage and the peak-return-ramp shapes only), in the
+  from the default starting guesses (the nominal optimum, the best constant voltage and the
+  peak-return-ramp shapes);
+* with ``--blend``, the same K-scenario problems with the starting guesses between the best
+  constant voltage and the nominal optimum added (``blend_shares=BLEND_SHARES``), in the
   same run.
 
 ``ratio_vs_nominal`` = robust wall time / nominal solve wall time (same machine, same run);
-``ratio_vs_default`` = the plain start's wall time / the default's.
+``ratio_vs_default`` = the blended start's wall time / the default's.
 The issue's target is K >= 8 in <= 120 s on 2 cores. The machine these figures come from is
 shared, so only ratios within one run mean much.
 
-Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--plain]``.
+Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--blend]``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from fcopt.design.session import CollocationSession
-from fcopt.design.robust import choose_scenarios, robust_optimum
+from fcopt.design.robust import BLEND_SHARES, choose_scenarios, robust_optimum
 from fcopt.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,8 +57,7 @@ def main() -> None:
     ap.add_argument("--problem", type=Path, default=ROOT / "problems" / "prototype-116.toml")
     ap.add_argument("--k", default="1,2,4,8", help="scenario counts, comma-separated")
     ap.add_argument("--spread", type=float, default=1.0)
-    ap.add_argument("--plain", action="store_true",
-                    help="also solve without the blended starting guesses (blend_shares=())")
+    ap.add_argument("--blend", action="store_true", help="also solve from the blended starting guesses")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     print("shared machine: 2 cores shared with other jobs; only ratios within one run mean much")
@@ -73,9 +72,9 @@ def main() -> None:
         target = (f"; target {TARGET_WALL_S:g} s {'met' if wall <= TARGET_WALL_S else 'missed'}"
                   if k >= TARGET_K else "")
         print(line("default", k, wall, t_screen, r) + f"; ratio_vs_nominal {wall / t_nom:.1f}" + target, flush=True)
-        if args.plain:
-            bw, bs, br = run(problem, k, args.spread, nominal, blend_shares=())
-            print(line("plain start", k, bw, bs, br) + f"; ratio_vs_nominal {bw / t_nom:.1f}; ratio_vs_default "
+        if args.blend:
+            bw, bs, br = run(problem, k, args.spread, nominal, blend_shares=BLEND_SHARES)
+            print(line("blended start", k, bw, bs, br) + f"; ratio_vs_nominal {bw / t_nom:.1f}; ratio_vs_default "
                   f"{bw / wall:.2f}", flush=True)
 
 

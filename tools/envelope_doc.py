@@ -110,7 +110,7 @@ def block(folders: dict[str, Path], figures: bool) -> str:
                      "last run.")
         for sec in summary.get("second_starts", []):
             notes.append(f"Second start at {sec['flow_m3_per_h']:g} m³/h, {sec['pressure_pa'] / 1e5:.4g} bar: the first "
-                         f"optimisation {sec['first_status']} ({sec['first_message'][:160]}); from the solved "
+                         f"optimisation {sec['first_status']} ({sec['first_message'].split('; ')[0][:160]}); from the solved "
                          f"{sec['from_flow_m3_per_h']:g} m³/h point: {sec['status']}"
                          + (f" ({sec['message'][:160]})" if sec["message"] else "") + ".")
         notes.append("")

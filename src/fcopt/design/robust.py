@@ -490,14 +490,18 @@ class RobustResult:
 
 
 #: Shares of the way from the best constant voltage to a reference profile by time (the nominal
-#: optimum) tried as starting guesses (``robust_optimum(blend_shares=...)``, the default). The
+#: optimum) for ``robust_optimum(blend_shares=...)``, added to the starting guesses. The
 #: nominal optimum itself rides on the band's edge and loses its window on the off-nominal rigs,
 #: the constant voltage keeps a short window everywhere; half-way keeps most of the optimum's
 #: shape and a common window on all rigs (prototype-116, 8 scenarios at 1 u: common windows 2.5,
 #: 3.2, 3.6, 3.3, 2.1 s at 0.2, 0.4, 0.5, 0.6, 0.8; constant 2.0 s). Measured from the start
 #: half-way (``benchmarks/bench_robust.py --k 8 --plain``): 101 IPOPT iterations instead of 217
 #: from the constant voltage, to the same common window (4.601619 s vs 4.601602 s); with the
-#: notebook's 2 rigs on the small grid 137 instead of 284 (4.630900 s vs 4.630836 s).
+#: notebook's 2 rigs on the small grid 137 instead of 284 (4.630900 s vs 4.630836 s). Not the
+#: default: the same common window is won by another profile, and over the Monte Carlo draws
+#: (``fcopt optimize --robust``, 200 draws, seed 0) its p5 by position was 0.855 s against the
+#: constant start's 1.559 s: the scenario problem does not see the draws, and its starts pick
+#: between optima it cannot tell apart.
 BLEND_SHARES = (0.25, 0.5, 0.75)
 
 
@@ -524,7 +528,7 @@ def _candidates(runs: Sequence[RigSimulations], nominal_runs: RigSimulations, ex
 def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profiles: Sequence = (),
                    progress: Progress | None = None, options: dict | None = None,
                    tolerance: float = 0.01, warm: RobustResult | None = None, ipopt_options: dict | None = None,
-                   blend_shares: Sequence[float] = BLEND_SHARES) -> RobustResult:
+                   blend_shares: Sequence[float] = ()) -> RobustResult:
     """Solve the multi-scenario problem for ``scenarios`` and check the profile on every one.
 
     Parameters
@@ -539,7 +543,8 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
         closing order, mesh and solution start this solve (a continuation in the spread).
     ipopt_options : IPOPT settings over :data:`ROBUST_IPOPT_OPTIONS`.
     blend_shares : starting guesses between the best constant voltage and each reference
-        profile by time at these shares (default :data:`BLEND_SHARES`); empty: none.
+        profile by time at these shares (e.g. :data:`BLEND_SHARES`: half the iterations, see
+        there); empty (the default): none.
     """
     t0 = time.perf_counter()
     settings = check_options(dict(options or {}))
