@@ -495,7 +495,7 @@ class RobustResult:
 #: the constant voltage keeps a short window everywhere; half-way keeps most of the optimum's
 #: shape and a common window on all rigs (prototype-116, 8 scenarios at 1 u: common windows 2.5,
 #: 3.2, 3.6, 3.3, 2.1 s at 0.2, 0.4, 0.5, 0.6, 0.8; constant 2.0 s). Measured from the start
-#: half-way (``benchmarks/bench_robust.py --k 8 --plain``): 101 IPOPT iterations instead of 217
+#: half-way (``benchmarks/bench_robust.py --k 8 --blend``): 101 IPOPT iterations instead of 217
 #: from the constant voltage, to the same common window (4.601619 s vs 4.601602 s); with the
 #: notebook's 2 rigs on the small grid 137 instead of 284 (4.630900 s vs 4.630836 s). Not the
 #: default: the same common window is won by another profile, and over the Monte Carlo draws

@@ -424,9 +424,12 @@ class CollocationSession:
         except Exception as exc:  # the diagnosis must not hide the original reason
             return None, f"{prob.name}: infeasible: {why}; the relaxed problem could not be solved either ({exc})"
         if not sol.stats.success:
+            # IPOPT's infeasibility is local (one start): another start may solve the point (seen at
+            # natural gas, 20 bar, 120 m3/h, solved from its neighbour), so this is no proof
             return None, (f"{prob.name}: infeasible: {why}. Even the relaxed problem ({duration:g} s of measurement with "
-                          f"the band half-width free and the valve closed) has no solution ({sol.stats.status}): no "
-                          "profile keeps dp below open_dp, the check valve would keep reopening")
+                          f"the band half-width free and the valve closed) was not solved from the best constant "
+                          f"voltage's start-up ({sol.stats.status}, a local verdict): IPOPT found no profile that "
+                          "keeps dp below open_dp, the check valve kept reopening")
         band = sol.parameters["band_pa"]
         if band <= self.mt.dp_solve_pa:
             return sol, ""
