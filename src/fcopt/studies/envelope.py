@@ -707,16 +707,9 @@ def run_envelope(problem: Problem, plan: EnvelopePlan, engine, *, task: Any, com
     headlines = []
     for (m, p, kind), (lo, hi) in brackets.items():
         gaps = _gaps(kind, lo, points, plan.required_time_s)
-        limit = _limit(kind, lo, hi, plan, points)
-        if gaps:
-            if hi is None:      # "every flow up to the top gives T_req" would read over the holes
-                limit = (f"not reached: the top of the grid, {plan.flows_m3_per_h[-1]:g} m3/h, gives "
-                         f">= {plan.required_time_s:g} s")
-            limit += "; below it " + ", ".join(
-                f"{pt.flow_m3_per_h:.4g} m3/h ({pt.case.status})" for pt in gaps) + f" did not give >= {plan.required_time_s:g} s"
         headlines.append(Headline(m, p, kind, None if lo is None else lo.flow_m3_per_h,
                                   (None if lo is None else lo.flow_m3_per_h, None if hi is None else hi.flow_m3_per_h),
-                                  limit, tuple(pt.flow_m3_per_h for pt in gaps)))
+                                  _limit(kind, hi, plan, points, gaps), tuple(pt.flow_m3_per_h for pt in gaps)))
     robust = getattr(task, "robust", None)
     return EnvelopeResult(problem, plan, tuple(points), tuple(headlines), time.perf_counter() - t0,
                           rounds.workers, rounds.computed, rounds.reused, dict(getattr(task, "options", {}) or {}),
@@ -832,17 +825,24 @@ def _gaps(kind: str, lo: EnvelopePoint | None, points: Sequence[EnvelopePoint], 
                   key=lambda pt: pt.flow_m3_per_h)
 
 
-def _limit(kind: str, lo: EnvelopePoint | None, hi: EnvelopePoint | None, plan: EnvelopePlan,
-           points: Sequence[EnvelopePoint]) -> str:
+def _limit(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: Sequence[EnvelopePoint],
+           gaps: Sequence[EnvelopePoint] = ()) -> str:
     """What ends the usable range, read at the point just above it (and, if that is not a
-    physical limit, the first physical one further up)."""
-    text = _limit_at(kind, hi, plan, points)
+    physical limit, the first physical one further up), and the holes below it (``gaps``)."""
+    t_req = plan.required_time_s
+    if hi is None and gaps:     # "every flow up to the top gives T_req" would read over the holes
+        text = f"not reached: the top of the grid, {plan.flows_m3_per_h[-1]:g} m3/h, gives >= {t_req:g} s"
+    else:
+        text = _limit_at(kind, hi, plan, points)
     if hi is not None and not text.startswith("physical"):
         above = sorted((pt for pt in points if pt.medium == hi.medium and pt.pressure_pa == hi.pressure_pa
                         and pt.flow_m3_per_h > hi.flow_m3_per_h and pt.case.status == "infeasible"
                         and "physical" in pt.case.message), key=lambda pt: pt.flow_m3_per_h)
         if above:
             text += f"; the motor cannot follow the gas from {above[0].flow_m3_per_h:.4g} m3/h on (physical)"
+    if gaps:
+        text += ("; below it " + ", ".join(f"{pt.flow_m3_per_h:.4g} m3/h ({pt.case.status})" for pt in gaps)
+                 + f" did not give >= {t_req:g} s")
     return text
 
 
