@@ -198,6 +198,31 @@ def test_a_point_that_fails_from_below_is_solved_from_above_and_the_chain_refill
     assert len(rows) == 5 and {r["status"] for r in rows} == {"ok"}
 
 
+def test_the_command_lists_second_starts_and_holes_on_the_terminal(tmp_path, problem, cluster, monkeypatch):
+    """`fcopt envelope` end to end on the stand-in (patched in for the real point task): the
+    terminal names each second start (flow, pressure, first status, the neighbour it started
+    from, the outcome) and a hole in the headline."""
+    from typer.testing import CliRunner
+
+    import fcopt.studies.envelope as envelope_module
+    from fcopt.cli import app
+
+    monkeypatch.setattr(envelope_module, "EnvelopePointTask",
+                        lambda **kw: LinearStandIn(fails_from_below=(150.0,), fails_at=100.0))
+    out = tmp_path / "env"
+    res = CliRunner().invoke(app, ["envelope", str(P116), "--flow", "50:250:5", "--required-time-s", "3",
+                                   "--bisection-steps", "0", "--scheduler", cluster.scheduler_address,
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    text = " ".join(res.stdout.replace("│", " ").split())      # rich wraps the cells
+    assert ("second starts 150 m3/h, 1.013 bar: failed, from 200 m3/h ok; "
+            "100 m3/h, 1.013 bar: failed, from 150 m3/h failed") in text, text
+    assert "250 m3/h (not at 100 m3/h)" in text
+    # the failed case stored no figures: its message, not "holds nan s"
+    assert "max flow (constant), air, 1.013 bar 50 m3/h; failed at 100 m3/h: stand-in: the optimiser failed" in text
+    assert json.loads(next(out.rglob("envelope.json")).read_text())["second_starts"][0]["flow_m3_per_h"] == 150.0
+
+
 def test_bad_axes_are_one_line_errors(problem):
     with pytest.raises(OptionError, match="--flow 1:2"):
         make_plan(problem, "1:2", required_time_s=3.0)

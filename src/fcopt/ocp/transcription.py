@@ -324,6 +324,11 @@ class Transcription:
         at_starts = self.ocp.phases[li].path_at_ends and not self._path_start_once
         return ([0] if at_starts else []) + list(range(1, d + 1))
 
+    def _unscaled_node(self, S, k: int) -> tuple[ca.MX, ca.MX]:
+        """State and control of a phase's mesh node ``k`` (its symbols ``S``) in the model's units."""
+        return (ca.DM(self.state_ref0) + ca.DM(self.state_scale) * S.X[:, k],
+                ca.DM(self.control_ref0) + ca.DM(self.control_scale) * S.U[:, k])
+
     @property
     def _path_start_once(self) -> bool:
         # Radau with a continuous (linear) control: an interval's start is the previous interval's
@@ -378,16 +383,12 @@ class Transcription:
             if path is not None:
                 if ph.path_at_ends and self._path_start_once:
                     # the phase's first node is no collocation point: checked once
-                    x0 = ca.DM(self.state_ref0) + ca.DM(self.state_scale) * S.X[:, 0]
-                    u0 = ca.DM(self.control_ref0) + ca.DM(self.control_scale) * S.U[:, 0]
-                    g0 = path.fn(x0, u0, self._p_full, S.start_time) / ca.DM(path.ref)
+                    g0 = path.fn(*self._unscaled_node(S, 0), self._p_full, S.start_time) / ca.DM(path.ref)
                     path_rows(rows, ph, g, [0], path, g0, single_interval=0)
                 path_rows(rows, ph, g, self._path_nodes(li), path, path_values)
                 if ph.path_at_ends and not c.end_is_node:
                     # Gauss: the phase end is no collocation point; check it too.
-                    xN = ca.DM(self.state_ref0) + ca.DM(self.state_scale) * S.X[:, -1]
-                    uN = ca.DM(self.control_ref0) + ca.DM(self.control_scale) * S.U[:, -1]
-                    gN = path.fn(xN, uN, self._p_full, S.start_time + S.duration) / ca.DM(path.ref)
+                    gN = path.fn(*self._unscaled_node(S, -1), self._p_full, S.start_time + S.duration) / ca.DM(path.ref)
                     path_rows(rows, ph, g, [d + 1], path, gN, single_interval=N - 1)
             if quad is not None:
                 # A separate function, so evaluating the objective (and its gradient) does not

@@ -879,6 +879,9 @@ def _limit_at(kind: str, hi: EnvelopePoint | None, plan: EnvelopePlan, points: S
                     f"stroke that full thrust alone would not (kinematic bound {bound:.3f} s)")
         return (f"dp band {where}: the optimum holds {hi.measuring_time_s:.3f} s (window ended by: {reason}) while "
                 f"the kinematic bound allows {bound:.3f} s: the gas dynamics, not thrust or stroke, limit")
+    if not math.isfinite(hi.constant_time_s):     # a case that failed before it had any figures
+        first = hi.case.message.splitlines()[0][:300] if hi.case.message else "no figures stored"
+        return f"{hi.case.status} {where}: {first}"
     t_opt = ref.measuring_time_s if ref.kind != "bisection-constant" else float("nan")
     extra = (f"; the optimised profile gives {t_opt:.3f} s at {ref.flow_m3_per_h:.4g} m3/h"
              if math.isfinite(t_opt) else "")
