@@ -19,3 +19,48 @@ def test_a_p5_of_zero_meets_no_gain_target():
     assert not _targets(0.0, 0.0).met
     assert _targets(1.0, 0.0).met
     assert _targets(2.0, 1.0).met and not _targets(1.5, 1.0).met
+
+
+class _Level:
+    """A stand-in for a solved level: its profile names the level it came from."""
+
+    def __init__(self, level):
+        self.profile_time = f"profile {level:g}"
+        self.level = level
+
+
+def _chain(fails, levels=(0.5, 1.0, 1.25, 1.5)):
+    """Run solve_levels with a solver that fails where ``fails(level, warm, references)`` is
+    true, recording every call as (level, warm level or None, references)."""
+    from fcopt.errors import InfeasibleError
+    from fcopt.studies.robust import solve_levels
+
+    calls = []
+
+    def solve(level, warm, references):
+        calls.append((level, None if warm is None else warm.level, tuple(references)))
+        if fails(level, warm, references):
+            raise InfeasibleError(f"level {level:g} failed")
+        return _Level(level)
+
+    solved, failed = solve_levels(levels, solve, "nominal")
+    return calls, sorted(solved), failed
+
+
+def test_a_warm_level_that_fails_is_solved_from_the_guesses_with_the_last_level_first():
+    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.25 and warm is not None)
+    assert solved == [0.5, 1.0, 1.25, 1.5] and failed == {}
+    assert calls == [(0.5, None, ("nominal",)), (1.0, 0.5, ("nominal",)), (1.25, 1.0, ("nominal",)),
+                     (1.25, None, ("profile 1", "nominal")), (1.5, 1.25, ("nominal",))]
+
+
+def test_a_level_above_one_that_fails_both_ways_ends_the_chain_and_one_below_is_skipped():
+    calls, solved, failed = _chain(lambda level, warm, refs: level in (0.5, 1.25))
+    assert solved == [1.0] and set(failed) == {0.5, 1.25}
+    assert failed[1.25] == "level 1.25 failed; from the guesses: level 1.25 failed"
+    assert [c[0] for c in calls] == [0.5, 1.0, 1.25, 1.25]       # nothing tried at 1.5
+
+
+def test_the_full_spread_failing_from_the_guesses_stops_the_chain():
+    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.0, levels=(1.0, 1.5))
+    assert solved == [] and list(failed) == [1.0] and len(calls) == 1

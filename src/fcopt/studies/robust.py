@@ -171,6 +171,42 @@ class RobustReport:
         write_json(out_dir / "robust.json", self.summary())
 
 
+def solve_levels(levels: Sequence[float], solve: Callable[[float, RobustResult | None, Sequence], RobustResult],
+                 nominal_profile) -> tuple[dict[float, RobustResult], dict[float, str]]:
+    """Solve the robustness levels in ascending order, each warm-started from the last solved.
+
+    ``solve(level, warm, references)`` solves one level: from ``warm`` (a result at another
+    level) or, with ``warm`` None, from the starting guesses with the schedules ``references``
+    among them. A warm solve that fails is tried once more from the guesses, with the last
+    solved level's profile first among the references: simulated on the new rigs it is a
+    consistent start, where the warm start's states are those of the other rigs (measured on
+    prototype-116, 8 rigs: 1.25 u warm from 1 u ended in ``Restoration_Failed`` at a largest
+    violation of 4e-8). A level below 1 that fails is skipped, a failure at or above 1 ends the
+    chain. Returns the solved levels and the failure message of each failed one.
+    """
+    solved: dict[float, RobustResult] = {}
+    failed: dict[float, str] = {}
+    warm = None
+    for level in sorted(levels):
+        try:
+            r = solve(level, warm, [nominal_profile])
+        except InfeasibleError as exc:
+            if warm is None:
+                failed[level] = str(exc)
+                if level >= 1.0:
+                    break
+                continue
+            try:
+                r = solve(level, None, [warm.profile_time, nominal_profile])
+            except InfeasibleError as exc2:
+                failed[level] = f"{exc}; from the guesses: {exc2}"
+                if level >= 1.0:
+                    break
+                continue
+        solved[level] = warm = r
+    return solved, failed
+
+
 def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8, n_draws: int = 200, seed: int = 0,
                   spread: float | None = None, options: dict | None = None, progress: Progress | None = None,
                   frontier_levels: Sequence[float] | None = FRONTIER_LEVELS, command: str = "",
@@ -179,9 +215,10 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
 
     The scenario directions are screened once at the full spread; the robust problem is then
     solved for the rigs moved :data:`CONTINUATION` and ``frontier_levels`` times as far, in
-    ascending order, each level warm-started from the previous one (a level below 1 that
-    fails is skipped; the full spread is retried from the starting guesses; a level above 1
-    that fails ends the chain and is reported as a point of the frontier).
+    ascending order, each level warm-started from the previous one (:func:`solve_levels`: a
+    warm solve that fails is retried from the starting guesses, a level below 1 that fails is
+    skipped, a level at or above 1 that fails ends the chain and is reported as a point of the
+    frontier).
     Every level in ``frontier_levels`` gets its own Monte Carlo (by position and by time).
     """
     t0 = time.perf_counter()
@@ -192,32 +229,14 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     frontier_levels = tuple(sorted(set(frontier_levels or ())))
     chain = CONTINUATION if len(base.scenarios) > 1 else (1.0,)
     levels = sorted(set(chain) | set(frontier_levels))
-    solved: dict[float, RobustResult] = {}
-    failed: dict[float, str] = {}
-    warm = None
-    for level in levels:
+
+    def solve(level: float, warm: RobustResult | None, references: Sequence) -> RobustResult:
         sset = base if level == 1.0 else scaled_set(problem, base, level)
-        say("robust", {"message": f"robustness level {level:g} (scenarios at {sset.spread:g} u)"})
-        try:
-            r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
-                               options=options, warm=warm)
-        except InfeasibleError as exc:
-            if warm is None or level > 1.0:
-                if level == 1.0:
-                    raise
-                failed[level] = str(exc)
-                if level > 1.0:
-                    break
-                continue
-            try:          # the warm start may be what fails: once more from the guesses
-                r = robust_optimum(problem, sset, reference_profiles=[nominal.profile_time], progress=say,
-                                   options=options)
-            except InfeasibleError as exc2:
-                failed[level] = f"{exc}; from the guesses: {exc2}"
-                if level >= 1.0:
-                    break
-                continue
-        solved[level] = warm = r
+        start = "from the starting guesses" if warm is None else f"warm from {warm.scenarios.spread:g} u"
+        say("robust", {"message": f"robustness level {level:g} (scenarios at {sset.spread:g} u), {start}"})
+        return robust_optimum(problem, sset, reference_profiles=references, progress=say, options=options, warm=warm)
+
+    solved, failed = solve_levels(levels, solve, nominal.profile_time)
     if 1.0 not in solved:
         raise InfeasibleError(f"{problem.name}: the robust problem at the full spread ({base.spread:g} u) could not be "
                               f"solved: {failed.get(1.0, 'the continuation stopped before it')}")
