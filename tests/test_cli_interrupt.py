@@ -55,6 +55,9 @@ def test_deferred_raises_after_the_block(monkeypatch):
     """Inside a deferred block SIGINT is only recorded; leaving the block raises."""
     from fcopt import interrupt
 
+    # the handler the block must restore: Python's default, or SIG_IGN where the test process
+    # was started in the background by a non-interactive shell
+    before = signal.getsignal(signal.SIGINT)
     reached = []
     with pytest.raises(KeyboardInterrupt):
         with interrupt.deferred():
@@ -63,6 +66,6 @@ def test_deferred_raises_after_the_block(monkeypatch):
             reached.append(interrupt.requested())
     assert reached == [True]
     assert not interrupt.requested()        # handled: a later call starts afresh
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
     with interrupt.deferred():
         pass                                # nothing recorded: no exception

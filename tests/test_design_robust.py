@@ -121,3 +121,23 @@ def test_blended_profile_runs_from_the_constant_to_the_reference():
     assert half.knots == ref.knots and half.by == "time"
     assert half.voltages_v == pytest.approx((1.5, 2.5, 2.25))
     assert "nominal optimum" in half.describe()
+
+
+def test_a_solve_that_stops_short_goes_on_with_its_best_feasible_iterate_and_simulation_decides(problem_116):
+    """IPOPT held short of convergence (tolerance 1e-14 and no 'acceptable' stop: it stops at
+    its 70 iterations) ends at a feasible iterate with a longer window than the start: that
+    iterate is kept, said to be one, and verified by simulation like an optimum (its simulated
+    window within the 1 % of the check). After 3 iterations no iterate is feasible yet: the
+    solve fails with IPOPT's status, as before."""
+    from fcopt.design.robust import robust_optimum
+    from fcopt.errors import InfeasibleError
+
+    scen = choose_scenarios(problem_116, 1, ConstantVoltage(U_START_V))
+    r = robust_optimum(problem_116, scen, ipopt_options={"max_iter": 70, "tol": 1e-14, "acceptable_iter": 0})
+    kept = r.solver["accepted_iterate"]
+    assert r.solver["status"] == "Maximum_Iterations_Exceeded" and kept is not None
+    assert kept["ipopt_status"] == "Maximum_Iterations_Exceeded" and kept["max_violation"] <= 1e-6
+    assert kept["predicted_measuring_time_s"] > r.solver["guess_common_measuring_time_s"]
+    assert r.verified and r.checks[0].measuring_time_by_time_s == pytest.approx(r.predicted_measuring_time_s, rel=0.01)
+    with pytest.raises(InfeasibleError, match="did not converge"):
+        robust_optimum(problem_116, scen, ipopt_options={"max_iter": 3})

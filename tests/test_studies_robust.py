@@ -29,7 +29,7 @@ class _Level:
         self.level = level
 
 
-def _chain(fails, levels=(0.5, 1.0, 1.25, 1.5)):
+def _chain(fails, levels):
     """Run solve_levels with a solver that fails where ``fails(level, warm, references)`` is
     true, recording every call as (level, warm level or None, references)."""
     from fcopt.errors import InfeasibleError
@@ -47,20 +47,24 @@ def _chain(fails, levels=(0.5, 1.0, 1.25, 1.5)):
     return calls, sorted(solved), failed
 
 
-def test_a_warm_level_that_fails_is_solved_from_the_guesses_with_the_last_level_first():
-    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.25 and warm is not None)
-    assert solved == [0.5, 1.0, 1.25, 1.5] and failed == {}
-    assert calls == [(0.5, None, ("nominal",)), (1.0, 0.5, ("nominal",)), (1.25, 1.0, ("nominal",)),
-                     (1.25, None, ("profile 1", "nominal")), (1.5, 1.25, ("nominal",))]
+def test_the_full_spread_comes_first_and_each_side_is_warm_from_its_neighbour_towards_it():
+    # the main result (level 1) does not depend on the frontier's levels: it is solved first,
+    # from the guesses; a warm solve that fails is solved once more from the guesses, the
+    # level it was warm from first among the references
+    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.25 and warm is not None,
+                                   levels=(0.25, 0.5, 1.0, 1.25, 1.5))
+    assert solved == [0.25, 0.5, 1.0, 1.25, 1.5] and failed == {}
+    assert calls == [(1.0, None, ("nominal",)), (1.25, 1.0, ("nominal",)), (1.25, None, ("profile 1", "nominal")),
+                     (1.5, 1.25, ("nominal",)), (0.5, 1.0, ("nominal",)), (0.25, 0.5, ("nominal",))]
 
 
-def test_a_level_above_one_that_fails_both_ways_ends_the_chain_and_one_below_is_skipped():
-    calls, solved, failed = _chain(lambda level, warm, refs: level in (0.5, 1.25))
+def test_a_level_that_fails_both_ways_ends_its_side_only():
+    calls, solved, failed = _chain(lambda level, warm, refs: level in (0.5, 1.25), levels=(0.25, 0.5, 1.0, 1.25, 1.5))
     assert solved == [1.0] and set(failed) == {0.5, 1.25}
     assert failed[1.25] == "level 1.25 failed; from the guesses: level 1.25 failed"
-    assert [c[0] for c in calls] == [0.5, 1.0, 1.25, 1.25]       # nothing tried at 1.5
+    assert [c[0] for c in calls] == [1.0, 1.25, 1.25, 0.5, 0.5]       # nothing tried at 1.5 or 0.25
 
 
-def test_the_full_spread_failing_from_the_guesses_stops_the_chain():
-    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.0, levels=(1.0, 1.5))
+def test_the_full_spread_failing_stops_the_chain():
+    calls, solved, failed = _chain(lambda level, warm, refs: level == 1.0, levels=(0.5, 1.0, 1.5))
     assert solved == [] and list(failed) == [1.0] and len(calls) == 1

@@ -1,7 +1,8 @@
 """Regenerate the measured section and the figures of docs/robust.md.
 
-Runs ``fcopt optimize --robust`` on prototype-116 (8 scenarios at 1 u, 200 draws, seed 0, the
-frontier at 2 u; about half an hour on 2 shared cores) into a result folder, or reads one that exists, and writes the
+Runs ``fcopt optimize --robust`` on prototype-116 with its defaults spelled out (8 scenarios at
+1 u, 200 draws, seed 0, the frontier at 0.25, 0.5 and 1.5 times the spread; about 40 min on 2
+shared cores) into a result folder, or reads one that exists, and writes the
 tables between the markers ``<!-- measured:begin -->`` and ``<!-- measured:end -->`` and the
 figures docs/figures/robust-*.png. Run from the repository root:
 
@@ -26,8 +27,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "robust.md"
 FIGURES = ROOT / "docs" / "figures"
 BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
+# the defaults (8 scenarios at 1 u, 200 draws, seed 0, the frontier at 0.25, 0.5, 1.5), spelled out
 COMMAND = ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--robust", "--scenarios", "8", "--draws", "200",
-           "--seed", "0", "--spread", "1", "--frontier", "2", "--workers", "2", "--quiet"]
+           "--seed", "0", "--spread", "1", "--frontier", "0.25,0.5,1.5", "--workers", "2", "--quiet"]
 PLOTS = {"montecarlo_ecdf.png": "robust-ecdf.png", "frontier.png": "robust-frontier.png",
          "robust_profile.png": "robust-profile.png"}
 
@@ -76,7 +78,7 @@ def section(folder: Path) -> str:
         return "–" if v is None else f"{v:.3f} s"
 
     for p in s["frontier"]:
-        note = f" ({p['message'][:160]})" if p["message"] and p["nominal_measuring_time_s"] is None else ""
+        note = f" ({p['message'][:160]})" if p["message"] else ""      # a failure, or an unconverged iterate
         lines.append(f"| {p['level']:g} | {p['spread']:g} u | {sec(p['nominal_measuring_time_s'])} | "
                      f"{sec(p['p5_position_s'])} | {sec(p['p5_time_s'])} | {str(p['verified']).lower()}{note} |")
     g = s["feedback"]["gains"]

@@ -40,7 +40,7 @@ import numpy as np
 
 from fcopt import ocp
 from fcopt.design.baselines import best_constant_voltage
-from fcopt.design.collocation import (IPOPT_OPTIONS, REOPENING_INTERVALS, CollocationSettings, MeasuringTimeOCP,
+from fcopt.design.collocation import (ACCEPT_VIOLATION, IPOPT_OPTIONS, REOPENING_INTERVALS, CollocationSettings, MeasuringTimeOCP,
                                       check_options)
 from fcopt.design.session import augmented_guess, candidate_guesses, start_up_reopenings, valve_switch_times
 from fcopt.design.runs import RigSimulations
@@ -598,10 +598,17 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                           ipopt_options=ipopt)
     history = []
     iterations, solve_time = 0, 0.0
+    feasible: dict = {}
 
     def hook(info):
         say("ipopt", {"iter": info.iteration, "objective": info.objective, "inf_pr": info.inf_pr,
                       "inf_du": info.inf_du, "mu": info.mu})
+        # the best feasible iterate, kept if IPOPT stops short (see below)
+        if info.g is not None and info.objective < feasible.get("objective", np.inf):
+            lower, upper = mt.nlp.constraints.lower, mt.nlp.constraints.upper      # mt: the current build
+            violation = float(np.max(np.maximum(np.maximum(lower - info.g, info.g - upper), 0.0), initial=0.0))
+            if violation <= ACCEPT_VIOLATION:
+                feasible.update(objective=info.objective, info=info, violation=violation)
 
     say("robust", {"message": f"solving ({mt.nlp.n_variables} variables; guess {best.schedule.describe()}, "
                               f"common window {best.common_measuring_time_s:.3f} s)"})
@@ -610,7 +617,23 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
     solve_time += sol.stats.solve_time
     if sol.stats.status == "User_Requested_Stop":
         raise KeyboardInterrupt
-    if not sol.stats.success:
+    accepted = None
+    if not sol.stats.success and feasible:
+        # IPOPT can crawl for hundreds of iterations near a feasible point of the scenario problem
+        # (8 rigs at 1.25 u from the 1 u profile: feasible at 4.568 s by iteration 320, not
+        # converged at 400). A feasible iterate with a longer common window than the start is a
+        # profile like any other: the simulations below decide, and the result says it is no
+        # converged optimum.
+        cand = mt.nlp.iterate_solution(feasible["info"], sol)
+        if float(cand.durations[-1]) > best.common_measuring_time_s:
+            accepted = {"ipopt_status": sol.stats.status, "iteration": feasible["info"].iteration,
+                        "max_violation": feasible["violation"],
+                        "predicted_measuring_time_s": float(cand.durations[-1])}
+            say("robust", {"message": f"IPOPT stopped ({sol.stats.status}); going on with its best feasible "
+                                      f"iterate (iteration {accepted['iteration']}, common window "
+                                      f"{accepted['predicted_measuring_time_s']:.3f} s)"})
+            sol = cand
+    if not sol.stats.success and accepted is None:
         raise InfeasibleError(f"{problem.name}: the {len(problems)}-scenario problem did not converge "
                               f"({sol.stats.status}); most violated: {'; '.join(str(r) for r in sol.violations(3))}")
     refinements = 0
@@ -631,6 +654,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
         meshes = ocp.split_worst_intervals(mt.nlp, sol)
         new_settings = replace(mt.settings, margin_pa=mt.settings.margin_pa + 1.0)
         previous = sol
+        feasible.clear()
         mt = MultiScenarioOCP(problems, new_settings, best.order, meshes=meshes, labels=labels,
                               plants=[r.plant for r in runs], ipopt_options=ipopt)
         sol = mt.solve(previous, callback=hook)
@@ -641,6 +665,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                                   f"({sol.stats.status})")
     wall = time.perf_counter() - t0
     solver = {"method": "multi-scenario collocation", "n_scenarios": len(problems), "status": sol.stats.status,
+              "accepted_iterate": accepted,
               "iterations": iterations, "solve_time_s": solve_time, "build_time_s": mt.build_time_s,
               "n_variables": mt.nlp.n_variables, "n_constraints": mt.nlp.n_constraints, "refinements": refinements,
               "valve_closing_order": [[labels[k] for k in g] for g in best.order], "valve_reopenings": list(mt.reopenings),

@@ -357,8 +357,9 @@ class RobustSection:
         "set it to what the calibration procedure needs", "s", default=2.0, minimum=0.0)
     scenario_spread: float = schema_key(
         "Distance of the off-nominal scenarios from the nominal rig, in standard uncertainties along each "
-        "screened direction. 2: a scenario pair at +-2 u brackets about 95 % of a coefficient's spread",
-        default=2.0, minimum=0.0, maximum=10.0, exclusive_minimum=True)
+        "screened direction. 1: the largest spread at which prototype-116's 8-scenario problem converges "
+        "(at 2 u it did not, from the starting guesses or from the 1 u optimum); --frontier goes further",
+        default=1.0, minimum=0.0, maximum=10.0, exclusive_minimum=True)
     target_p5_gain: float = schema_key(
         "Acceptance: the robust profile's 5th percentile of the measuring time over the Monte Carlo draws "
         "must reach this multiple of the best constant voltage's", default=1.6, minimum=0.0)

@@ -38,11 +38,6 @@ Progress = Callable[[str, dict], None]
 #: Default robustness levels of the frontier, as multiples of the scenario spread (the main
 #: result is level 1; the nominal optimum is level 0).
 FRONTIER_LEVELS = (0.25, 0.5, 1.5)
-#: Levels the robust problem is solved at on the way to the full spread, each warm-started from
-#: the one before. Only the full spread: measured on prototype-116 with 8 rigs, a cold start at
-#: 1 u converged in ~130 iterations, while a cold start at 0.5 u had not after 140 (a warm
-#: start does not pay for an extra level). The frontier's levels are warm-started in a chain.
-CONTINUATION = (1.0,)
 
 #: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
 TUNING_SPREAD_FACTOR = 2.0
@@ -171,39 +166,48 @@ class RobustReport:
         write_json(out_dir / "robust.json", self.summary())
 
 
+def _level_message(r: RobustResult) -> str:
+    """A level's note: where its profile is an unconverged iterate, that; then its verification's."""
+    kept = r.solver.get("accepted_iterate")
+    note = (f"IPOPT stopped ({kept['ipopt_status']}); its best feasible iterate (iteration {kept['iteration']}), "
+            f"checked by simulation like an optimum" if kept else "")
+    return "; ".join(t for t in (note, r.message) if t)
+
+
 def solve_levels(levels: Sequence[float], solve: Callable[[float, RobustResult | None, Sequence], RobustResult],
                  nominal_profile) -> tuple[dict[float, RobustResult], dict[float, str]]:
-    """Solve the robustness levels in ascending order, each warm-started from the last solved.
+    """Solve the full spread (level 1) from the starting guesses, then the other levels from it.
 
     ``solve(level, warm, references)`` solves one level: from ``warm`` (a result at another
     level) or, with ``warm`` None, from the starting guesses with the schedules ``references``
-    among them. A warm solve that fails is tried once more from the guesses, with the last
-    solved level's profile first among the references: simulated on the new rigs it is a
-    consistent start, where the warm start's states are those of the other rigs (measured on
-    prototype-116, 8 rigs: 1.25 u warm from 1 u ended in ``Restoration_Failed`` at a largest
-    violation of 4e-8). A level below 1 that fails is skipped, a failure at or above 1 ends the
-    chain. Returns the solved levels and the failure message of each failed one.
+    among them. Level 1 comes first, so the main result does not depend on the frontier's
+    levels; then the levels above 1 in ascending order and those below 1 in descending order,
+    each warm-started from the last one solved on its side. A warm solve that fails is tried
+    once more from the guesses, with that level's profile first among the references:
+    simulated on the new rigs it is a consistent start, where the warm start carries the states
+    of the other rigs (measured on prototype-116, 8 rigs: 1.25 u warm from 1 u ended in
+    ``Restoration_Failed`` at a largest violation of 4e-8). A level that fails both ways ends
+    its side of the chain; if level 1 fails, nothing else is solved. Returns the solved levels
+    and the failure message of each failed one.
     """
     solved: dict[float, RobustResult] = {}
     failed: dict[float, str] = {}
-    warm = None
-    for level in sorted(levels):
-        try:
-            r = solve(level, warm, [nominal_profile])
-        except InfeasibleError as exc:
-            if warm is None:
-                failed[level] = str(exc)
-                if level >= 1.0:
-                    break
-                continue
+    try:
+        solved[1.0] = solve(1.0, None, [nominal_profile])
+    except InfeasibleError as exc:
+        return solved, {1.0: str(exc)}
+    for side in (sorted(q for q in set(levels) if q > 1.0), sorted((q for q in set(levels) if q < 1.0), reverse=True)):
+        warm = solved[1.0]
+        for level in side:
             try:
-                r = solve(level, None, [warm.profile_time, nominal_profile])
-            except InfeasibleError as exc2:
-                failed[level] = f"{exc}; from the guesses: {exc2}"
-                if level >= 1.0:
+                r = solve(level, warm, [nominal_profile])
+            except InfeasibleError as exc:
+                try:
+                    r = solve(level, None, [warm.profile_time, nominal_profile])
+                except InfeasibleError as exc2:
+                    failed[level] = f"{exc}; from the guesses: {exc2}"
                     break
-                continue
-        solved[level] = warm = r
+            solved[level] = warm = r
     return solved, failed
 
 
@@ -214,11 +218,9 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
     The scenario directions are screened once at the full spread; the robust problem is then
-    solved for the rigs moved :data:`CONTINUATION` and ``frontier_levels`` times as far, in
-    ascending order, each level warm-started from the previous one (:func:`solve_levels`: a
-    warm solve that fails is retried from the starting guesses, a level below 1 that fails is
-    skipped, a level at or above 1 that fails ends the chain and is reported as a point of the
-    frontier).
+    solved at the full spread from the starting guesses and for the rigs moved
+    ``frontier_levels`` times as far, each level warm-started from its neighbour towards 1
+    (:func:`solve_levels`; a level that fails is reported as a point of the frontier).
     Every level in ``frontier_levels`` gets its own Monte Carlo (by position and by time).
     """
     t0 = time.perf_counter()
@@ -227,8 +229,7 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     nominal = nominal or optimize_problem(problem, progress=say, options=options)
     base = choose_scenarios(problem, n_scenarios, nominal.profile_time, spread=spread, settings=settings, progress=say)
     frontier_levels = tuple(sorted(set(frontier_levels or ())))
-    chain = CONTINUATION if len(base.scenarios) > 1 else (1.0,)
-    levels = sorted(set(chain) | set(frontier_levels))
+    levels = sorted({1.0} | set(frontier_levels))
 
     def solve(level: float, warm: RobustResult | None, references: Sequence) -> RobustResult:
         sset = base if level == 1.0 else scaled_set(problem, base, level)
@@ -268,20 +269,22 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     frontier = [FrontierPoint(0.0, 0.0, nominal.measuring_time_s, mc.get("nominal_position").p5,
                               mc.get("nominal_time").p5, nominal.verified),
                 FrontierPoint(1.0, scen.spread, robust.checks[0].measuring_time_by_position_s,
-                              mc.get("robust_position").p5, mc.get("robust_time").p5, robust.verified, robust.message)]
+                              mc.get("robust_position").p5, mc.get("robust_time").p5, robust.verified,
+                              _level_message(robust))]
     for level in frontier_levels:
         if level == 1.0:
             continue
         if level not in solved:
             frontier.append(FrontierPoint(level, level * base.spread, float("nan"), float("nan"), float("nan"), False,
-                                          failed.get(level, "not reached: the continuation stopped below it")))
+                                          failed.get(level, "not reached: the continuation stopped before it")))
             continue
         r = solved[level]
         say("frontier", {"message": f"Monte Carlo of robustness level {level:g}"})
         m = monte_carlo(problem, engine, {"robust_time": ("", r.profile_time),
                                           "robust_position": ("", r.profile_position)}, draws, command=command)
         frontier.append(FrontierPoint(level, r.scenarios.spread, r.checks[0].measuring_time_by_position_s,
-                                      m.get("robust_position").p5, m.get("robust_time").p5, r.verified, r.message))
+                                      m.get("robust_position").p5, m.get("robust_time").p5, r.verified,
+                                      _level_message(r)))
     frontier.sort(key=lambda p: p.level)
     return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0)
 
@@ -291,7 +294,7 @@ def distribution_rows(report: RobustReport) -> list[dict]:
     return [d.to_dict() for d in report.montecarlo.distributions]
 
 
-__all__ = ["CONTINUATION", "FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows",
+__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows", "solve_levels",
            "robust_report", "targets"]
 
 
