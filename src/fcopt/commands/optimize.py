@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
@@ -372,8 +373,11 @@ def _print_robust(report, verbose: bool) -> None:
             for d in mc.distributions]
     console.print(figures_table(f"Monte Carlo: {len(mc.draws.cases)} rigs, seed {mc.draws.seed}", rows))
     if len(report.frontier) > 2 or verbose:
-        rows = [(f"level {p.level:g} (spread {p.spread:g} u)", f"nominal T {p.nominal_measuring_time_s:.3f} s, p5 "
-                 f"{p.p5_position_s:.3f} s by position, {p.p5_time_s:.3f} s by time") for p in report.frontier]
+        rows = [(f"level {p.level:g} (spread {p.spread:g} u)",
+                 f"nominal T {p.nominal_measuring_time_s:.3f} s, p5 {p.p5_position_s:.3f} s by position, "
+                 f"{p.p5_time_s:.3f} s by time" + (f"; {p.message[:120]}" if p.message else "")
+                 if math.isfinite(p.nominal_measuring_time_s) else f"not solved: {p.message[:160]}")
+                for p in report.frontier]
         console.print(figures_table("frontier", rows))
     console.print(f"wall time {report.wall_time_s:.1f} s", highlight=False)
 
