@@ -148,8 +148,17 @@ def test_keyboard_interrupt_in_the_callback_is_not_swallowed() -> None:
     assert pb.solve(x0=[-1.0, 0.0]).success
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler for the test: a process started in the background by a
+    non-interactive shell inherits SIGINT ignored, and then Python installs none."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize("live", [True, False])
-def test_sigint_during_the_solve_raises_keyboard_interrupt(live: bool) -> None:
+def test_sigint_during_the_solve_raises_keyboard_interrupt(live: bool, python_sigint) -> None:
     # A real SIGINT while IPOPT runs (not inside the callback): CasADi catches the
     # KeyboardInterrupt in its C++ layer, the solve must still end in KeyboardInterrupt.
     pb = chain(10, 100).build(live=live)  # 38 iterations, ~2 s: the signal lands mid-solve
