@@ -605,8 +605,7 @@ def robust_optimum(problem: Problem, scenarios: ScenarioSet, *, reference_profil
                       "inf_du": info.inf_du, "mu": info.mu})
         # the best feasible iterate, kept if IPOPT stops short (see below)
         if info.g is not None and info.objective < feasible.get("objective", np.inf):
-            lower, upper = mt.nlp.constraints.lower, mt.nlp.constraints.upper      # mt: the current build
-            violation = float(np.max(np.maximum(np.maximum(lower - info.g, info.g - upper), 0.0), initial=0.0))
+            violation = mt.nlp.constraints.max_violation(info.g)      # mt: the current build
             if violation <= ACCEPT_VIOLATION:
                 feasible.update(objective=info.objective, info=info, violation=violation)
 

@@ -195,14 +195,13 @@ class CollocationSession:
         best: dict = {}
         hook = self._hook
         if mt.budget is not None:
-            lower, upper = mt.nlp.constraints.lower, mt.nlp.constraints.upper
+            rows = mt.nlp.constraints
 
             def hook(info):
                 # the u(f) problem: remember the best feasible iterate (see _pick)
                 self._hook(info)
                 if info.g is not None and info.objective < best.get("objective", np.inf):
-                    violation = float(np.max(np.maximum(np.maximum(lower - info.g, info.g - upper), 0.0),
-                                             initial=0.0))
+                    violation = rows.max_violation(info.g)
                     if violation <= ACCEPT_VIOLATION:
                         best.update(objective=info.objective, info=info, violation=violation)
 

@@ -66,6 +66,14 @@ class ConstraintTable:
             int(self.node[row]), str(self.component[row]),
         )
 
+    def violation(self, g: np.ndarray) -> np.ndarray:
+        """Scaled violation of each row at the row values ``g`` (0 where within its bounds)."""
+        return np.maximum(np.maximum(self.lower - g, g - self.upper), 0.0)
+
+    def max_violation(self, g: np.ndarray) -> float:
+        """Largest scaled violation at ``g`` (0 for no rows)."""
+        return float(np.max(self.violation(g), initial=0.0))
+
     def rows(self, name: str, phase: str | None = None) -> np.ndarray:
         """Row indices of constraint ``name`` (in ``phase`` if given)."""
         sel = self.name == name
@@ -314,8 +322,7 @@ class Solution:
         return xs, us
 
     def _violation(self) -> np.ndarray:
-        c = self.constraints
-        return np.maximum(np.maximum(c.lower - self.g, self.g - c.upper), 0.0)
+        return self.constraints.violation(self.g)
 
     def _row(self, i: int, viol: np.ndarray) -> ConstraintRow:
         c = self.constraints
