@@ -60,13 +60,29 @@ def test_engine_runs_every_schedule_on_every_draw(small, tmp_path):
         mc = monte_carlo(small, engine, tasks, draws)
     for k, case in enumerate(draws.cases):
         rig = case.resolve(small)
-        assert mc.get("constant").measuring_time_s[k] == RigSimulations(rig).run(u).measuring_time_s
+        direct = RigSimulations(rig).run(u)
+        assert mc.get("constant").measuring_time_s[k] == direct.measuring_time_s
+        assert mc.get("constant").limited_by[k] == direct.window.window_limited_by
         assert mc.get("loop").measuring_time_s[k] == simulate_feedback(rig, u, gains, start_position_m=0.3,
                                                                          seed=0).measuring_time_s
     d = mc.get("constant")
     t = d.measuring_time_s
     assert d.p5 == pytest.approx(np.percentile(t, 5)) and d.share_required == np.mean(t >= d.required_s)
-    assert set(mc.table()) >= {"draw", "T_constant_s", "T_loop_s", *draws.inputs.keys}
+    assert set(mc.table()) >= {"draw", "T_constant_s", "T_loop_s", "limited_by_constant", "limited_by_loop",
+                               *draws.inputs.keys}
+    assert sum(d.short_limited_by.values()) == int(np.sum(t < d.required_s))
+
+
+def test_short_windows_are_counted_by_what_limits_them():
+    """Only the draws below the required time count, the commonest condition first."""
+    from fcopt.studies.montecarlo import Distribution
+
+    d = Distribution("x", "x", np.array([0.1, 3.0, 0.5, 1.9, 0.0, 2.0]), 1, 2.0,
+                     ("leak budget", "leak budget", "dp above band", "leak budget", "run failed", "dp above band"))
+    assert d.short_limited_by == {"leak budget": 2, "dp above band": 1, "run failed": 1}
+    assert list(d.short_limited_by)[0] == "leak budget"
+    assert d.to_dict()["short_windows_limited_by"] == d.short_limited_by
+    assert Distribution("y", "y", np.array([0.0]), 0, 2.0).short_limited_by == {}
 
 
 def test_targets_decide_on_both_figures():
@@ -102,3 +118,6 @@ def test_robust_command_reports_a_missed_target(tmp_path):
     rows = [line for line in (out / "montecarlo.csv").read_text(encoding="utf-8").splitlines()
             if not line.startswith("#")]
     assert len(rows) == 1 + 3
+    assert "limited_by_robust_position" in rows[0].split(",")
+    for d in summary["montecarlo"]["distributions"]:
+        assert sum(d["short_windows_limited_by"].values()) == round(d["n"] * (1 - d["share_at_least_required"]))

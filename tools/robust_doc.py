@@ -56,12 +56,13 @@ def section(folder: Path) -> str:
     lines.append(f"| robust p5 / best constant p5 | {tp['p5_gain']:.2f} (target {tp['target_p5_gain']:g}) | "
                  f"{tt['p5_gain']:.2f} |")
     lines += ["", f"Monte Carlo over {s['montecarlo']['n_draws']} rigs (seed {s['montecarlo']['seed']}), problem grid:",
-              "", "| schedule | p5 | p50 | p95 | mean | share ≥ required | failed |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+              "", "| schedule | p5 | p50 | p95 | mean | share ≥ required | failed | windows < required limited by |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for d in s["montecarlo"]["distributions"]:
+        short = ", ".join(f"{why} {n}" for why, n in d.get("short_windows_limited_by", {}).items()) or "–"
         lines.append(f"| {d['label']}: {d['schedule']} | {d['p5_s']:.3f} s | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
                      f"{d['mean_s']:.3f} s | {100 * d['share_at_least_required']:.0f} % (≥ {d['required_s']:g} s) | "
-                     f"{d['n_failed']} |")
+                     f"{d['n_failed']} | {short} |")
     lines += ["", f"Scenarios ({sv['n_scenarios']}, spread {r['scenarios']['spread']:g} u; the robust profile "
               "simulated on each, problem grid):", "", "| scenario | why | T by time | T by position |",
               "| --- | --- | --- | --- |"]

@@ -101,7 +101,9 @@ def write_csv(path: Path, columns: Mapping[str, Sequence[float]], comments: Sequ
     ``comments`` are written first as ``# `` lines (every reader of fcopt's files skips them).
     """
     names = list(columns)
-    data = [np.asarray(columns[n], dtype=float) for n in names]
+    # text columns (an object array, e.g. a window's limiting condition) are written as they are
+    data = [np.asarray(columns[n], dtype=object) if np.asarray(columns[n]).dtype.kind in "OU"
+            else np.asarray(columns[n], dtype=float) for n in names]
     n = {d.size for d in data}
     if len(n) != 1:
         raise ValueError("write_csv: columns of different length")
@@ -111,7 +113,7 @@ def write_csv(path: Path, columns: Mapping[str, Sequence[float]], comments: Sequ
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(names)
         for row in zip(*data, strict=True):
-            w.writerow([repr(float(v)) for v in row])
+            w.writerow([v if isinstance(v, str) else repr(float(v)) for v in row])
 
 
 def csv_header(problem, command: str, *, run: str = "", lines: Sequence[str] = ()) -> tuple[str, ...]:

@@ -344,6 +344,13 @@ def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, 
                                 f"{folder.path}/robust.json and frontier.png")
 
 
+def _short_windows(counts: dict[str, int], most: int = 2) -> str:
+    """" · short windows limited by leak budget 90, dp above band 4" (the commonest first)."""
+    if not counts:
+        return ""
+    return " · short windows limited by " + ", ".join(f"{why} {n}" for why, n in list(counts.items())[:most])
+
+
 def _print_robust(report, verbose: bool) -> None:
     """The figures a metrologist decides on: targets, the distributions, the scenarios."""
     r = report.robust
@@ -369,7 +376,8 @@ def _print_robust(report, verbose: bool) -> None:
     console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
     mc = report.montecarlo
     rows = [(d.label, f"p5 {d.p5:.3f} s · p50 {d.p50:.3f} s · p95 {d.p95:.3f} s · ≥ {d.required_s:g} s: "
-                      f"{100 * d.share_required:.0f} %" + (f" · failed {d.n_failed}" if d.n_failed else ""))
+                      f"{100 * d.share_required:.0f} %" + (f" · failed {d.n_failed}" if d.n_failed else "")
+                      + _short_windows(d.short_limited_by))
             for d in mc.distributions]
     console.print(figures_table(f"Monte Carlo: {len(mc.draws.cases)} rigs, seed {mc.draws.seed}", rows))
     if len(report.frontier) > 2 or verbose:

@@ -11,6 +11,7 @@ nothing (T = 0).
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
@@ -74,6 +75,9 @@ class Distribution:
     measuring_time_s : one value per draw (0 where the run failed).
     n_failed : runs that failed.
     required_s : the measuring time a calibration point needs.
+    limited_by : per draw, the condition of the valid window that bounds its window
+        (``MeasuringWindow.window_limited_by``; "run failed" where the run failed; empty if not
+        recorded).
     """
 
     label: str
@@ -81,6 +85,7 @@ class Distribution:
     measuring_time_s: np.ndarray
     n_failed: int
     required_s: float
+    limited_by: tuple[str, ...] = ()
 
     def percentile(self, q: float) -> float:
         """The q-th percentile (linear interpolation between order statistics)."""
@@ -103,13 +108,22 @@ class Distribution:
         """Share of the draws that keep at least the required measuring time."""
         return float(np.mean(self.measuring_time_s >= self.required_s))
 
+    @property
+    def short_limited_by(self) -> dict[str, int]:
+        """What bounds the windows shorter than the required time: condition -> number of draws,
+        most frequent first (what a metrologist would change to lift the low percentiles)."""
+        if not self.limited_by:
+            return {}
+        short = [why for why, t in zip(self.limited_by, self.measuring_time_s, strict=True) if t < self.required_s]
+        return dict(Counter(short).most_common())
+
     def to_dict(self) -> dict:
         """JSON-safe figures."""
         t = self.measuring_time_s
         return {"label": self.label, "schedule": self.describe, "n": int(t.size), "n_failed": self.n_failed,
                 "p5_s": self.p5, "p50_s": self.p50, "p95_s": self.p95, "mean_s": float(np.mean(t)),
                 "min_s": float(np.min(t)), "max_s": float(np.max(t)), "required_s": self.required_s,
-                "share_at_least_required": self.share_required}
+                "share_at_least_required": self.share_required, "short_windows_limited_by": self.short_limited_by}
 
 
 @dataclass(frozen=True)
@@ -134,6 +148,8 @@ class MonteCarloResult:
             cols[k] = self.draws.values[:, j]
         for d in self.distributions:
             cols[f"T_{d.label}_s"] = d.measuring_time_s
+            if d.limited_by:
+                cols[f"limited_by_{d.label}"] = np.asarray(d.limited_by, dtype=object)
         return cols
 
     def summary(self) -> dict:
@@ -186,8 +202,10 @@ def monte_carlo(problem: Problem, engine: StudyEngine, tasks: Mapping[str, tuple
                            definition={"montecarlo": label, "n": len(draws.cases), "seed": draws.seed})
         t = np.asarray(study.figure("measuring_time_s"), dtype=float)
         failed = ~np.isfinite(t)
+        why = tuple("run failed" if bad else str(c.figure("window_limited_by", "")) for c, bad in
+                    zip(study.cases, failed, strict=True))
         out.append(Distribution(label, describe, np.where(failed, 0.0, t), int(np.sum(failed)),
-                                problem.robust.required_measuring_time_s))
+                                problem.robust.required_measuring_time_s, why))
     return MonteCarloResult(draws, tuple(out), time.perf_counter() - t0)
 
 

@@ -222,6 +222,7 @@ def simulation_figures(result) -> dict[str, Figure]:
         "window_start_position_m": w.start_position_m,
         "window_end_position_m": w.end_position_m,
         "window_end_reason": w.end_reason,
+        "window_limited_by": w.window_limited_by,
         "max_abs_dp_window_pa": w.max_abs_dp_pa,
         "peak_velocity_m_per_s": result.peak_velocity_m_per_s,
         "end_velocity_m_per_s": result.end_velocity_m_per_s,
