@@ -105,6 +105,7 @@ def test_robust_command_reports_a_missed_target(tmp_path):
     out = tmp_path / "run"
     res = CliRunner().invoke(app, ["optimize", str(P116), "--robust", "--scenarios", "1", "--draws", "3",
                                    "--frontier", "none", "--workers", "1", "--quiet", "--out", str(out),
+                                   "--ramp-draws", "2",
                                    *[a for kv in SMALL for a in ("--set", kv)],
                                    "--set", "robust.target_p5_gain=100"])
     assert res.exit_code == 4, res.output
@@ -114,10 +115,37 @@ def test_robust_command_reports_a_missed_target(tmp_path):
     assert summary["targets"][0]["replay"] == "position" and summary["targets"][0]["met"] is False
     assert summary["montecarlo"]["n_draws"] == 3 and summary["provenance"]["fcopt_version"]
     assert {"profile_robust_time.csv", "profile_robust_position.csv", "montecarlo.csv", "montecarlo.sqlite",
-            "montecarlo_ecdf.png", "summary.json"} <= {p.name for p in out.iterdir()}
+            "montecarlo_ecdf.png", "summary.json", "profile_ramp_position.csv",
+            "profiles_position.png"} <= {p.name for p in out.iterdir()}
+    ramp = summary["ramp"]
+    assert ramp["n_training_rigs"] == 2 and ramp["targets"]["replay"] == "ramp position"
+    assert "ramp_position" in {d["label"] for d in summary["montecarlo"]["distributions"]}
     rows = [line for line in (out / "montecarlo.csv").read_text(encoding="utf-8").splitlines()
             if not line.startswith("#")]
     assert len(rows) == 1 + 3
     assert "limited_by_robust_position" in rows[0].split(",")
     for d in summary["montecarlo"]["distributions"]:
         assert sum(d["short_windows_limited_by"].values()) == round(d["n"] * (1 - d["share_at_least_required"]))
+
+
+def test_the_ramp_is_designed_on_training_rigs_through_the_engine(small, tmp_path):
+    """The ramp's training times (through the engine, seed given) are those of direct simulations
+    of its profile on the same drawn rigs, and the nominal rig's time is the verified one."""
+    from types import SimpleNamespace
+
+    from fcopt.simulate import VoltageProfile
+    from fcopt.studies.robust import _ramp
+
+    reference = VoltageProfile(by="position", knots=(0.1, 3.6), voltages_v=(1.936, 1.936))
+    sim = RigSimulations(small).run(reference)
+    assert sim.window.duration_s > 0
+    nominal = SimpleNamespace(profile_position=reference, simulation=sim, measuring_time_s=sim.measuring_time_s)
+    with StudyEngine(tmp_path / "study.sqlite", workers=1) as engine:
+        design, report = _ramp(small, engine, nominal, 3, 5, 6, "", lambda stage, info: None)
+    assert design.evaluations <= 6 and design.training_measuring_time_s.size == 3
+    train = draw_rigs(small, 3, 5)
+    direct = [RigSimulations(c.resolve(small)).run(design.profile_position).measuring_time_s for c in train.cases]
+    np.testing.assert_array_equal(design.training_measuring_time_s, direct)
+    assert design.nominal_measuring_time_s == RigSimulations(small).run(design.profile_position).measuring_time_s
+    assert report.measuring_time_s == design.nominal_measuring_time_s
+    assert design.nominal_floor_s == pytest.approx((small.robust.target_nominal_share + 0.02) * sim.measuring_time_s)

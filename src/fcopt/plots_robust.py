@@ -13,7 +13,8 @@ import numpy as np
 from fcopt.plots import _axes, _plt
 
 _STYLE = {"nominal_time": ("C0", "--"), "nominal_position": ("C0", "-"), "robust_time": ("C3", "--"),
-          "robust_position": ("C3", "-"), "best_constant": ("C7", "-"), "feedback": ("C2", "-")}
+          "robust_position": ("C3", "-"), "best_constant": ("C7", "-"), "feedback": ("C2", "-"),
+          "ramp_position": ("C1", "-")}
 
 
 def plot_ecdf(mc, *, ax=None, required_s: float | None = None):
@@ -50,8 +51,10 @@ def plot_histograms(mc, *, ax=None, bins: int = 30):
 
 
 def plot_frontier(frontier, *, ax=None, best_constant_p5_s: float | None = None, target_p5_gain: float | None = None,
-                  nominal_optimum_s: float | None = None, target_nominal_share: float | None = None):
-    """Nominal measuring time against the Monte Carlo 5th percentile over robustness levels."""
+                  nominal_optimum_s: float | None = None, target_nominal_share: float | None = None,
+                  ramp_point: tuple[float, float] | None = None):
+    """Nominal measuring time against the Monte Carlo 5th percentile over robustness levels
+    (``ramp_point``: the leak-balancing ramp's (p5, nominal T), drawn beside them)."""
     ax = _axes(ax, figsize=(5.0, 3.8))
     pts = [p for p in frontier if np.isfinite(p.nominal_measuring_time_s)]
     x = [p.p5_position_s for p in pts]
@@ -61,6 +64,8 @@ def plot_frontier(frontier, *, ax=None, best_constant_p5_s: float | None = None,
     for p in pts:
         ax.annotate(f"{p.level:g}", (p.p5_position_s, p.nominal_measuring_time_s), fontsize=7,
                     xytext=(3, 3), textcoords="offset points")
+    if ramp_point is not None:
+        ax.plot([ramp_point[0]], [ramp_point[1]], "*", ms=11, color="C1", label="leak-balancing ramp (by position)")
     if best_constant_p5_s is not None and target_p5_gain is not None:
         ax.axvline(target_p5_gain * best_constant_p5_s, color="k", ls=":", lw=0.8,
                    label=f"target p5 = {target_p5_gain:g} × best constant's")
@@ -88,8 +93,28 @@ def plot_profiles(report, *, ax=None):
     return ax
 
 
+def plot_position_profiles(report, *, ax=None):
+    """The profiles by piston position (the inverter's input): nominal, robust and the ramp's."""
+    ax = _axes(ax)
+    profiles = [("nominal optimum", report.nominal.profile_position, "C0"),
+                ("robust", report.robust.profile_position, "C3")]
+    if report.ramp is not None:
+        profiles.append(("nominal + leak-balancing ramp", report.ramp.design.profile_position, "C1"))
+    for label, prof, color in profiles:
+        ax.plot(prof.knots, prof.voltages_v, color=color, label=label)
+    ax.axhline(report.nominal.best_constant.voltage_v, color="C7", lw=0.8, label="best constant")
+    u = np.concatenate([np.asarray(p.voltages_v)[np.asarray(p.knots) > report.problem.cylinder.start_position_m + 0.2]
+                        for _, p, _ in profiles])
+    if u.size:
+        ax.set_ylim(float(np.min(u)) - 0.05, float(np.max(u)) + 0.05)
+    ax.set_xlabel("piston position s / m")
+    ax.set_ylabel("control voltage U / V")
+    ax.legend(fontsize=7)
+    return ax
+
+
 def save_robust_plots(report, out_dir: Path | str) -> list[Path]:
-    """montecarlo_ecdf.png, montecarlo_hist.png, frontier.png, robust_profile.png."""
+    """montecarlo_ecdf.png, montecarlo_hist.png, frontier.png, robust_profile.png, profiles_position.png."""
     plt = _plt()
     out_dir = Path(out_dir)
     paths = []
@@ -97,7 +122,8 @@ def save_robust_plots(report, out_dir: Path | str) -> list[Path]:
     for name, fn in (("montecarlo_ecdf.png", lambda ax: plot_ecdf(mc, ax=ax,
                                                                  required_s=report.problem.robust.required_measuring_time_s)),
                      ("montecarlo_hist.png", lambda ax: plot_histograms(mc, ax=ax)),
-                     ("robust_profile.png", lambda ax: plot_profiles(report, ax=ax))):
+                     ("robust_profile.png", lambda ax: plot_profiles(report, ax=ax)),
+                     ("profiles_position.png", lambda ax: plot_position_profiles(report, ax=ax))):
         fig, ax = plt.subplots(figsize=(7.0, 3.8), constrained_layout=True)
         fn(ax)
         paths.append(out_dir / name)
@@ -106,11 +132,14 @@ def save_robust_plots(report, out_dir: Path | str) -> list[Path]:
     fig, ax = plt.subplots(figsize=(5.5, 4.0), constrained_layout=True)
     t = report.targets[0]
     plot_frontier(report.frontier, ax=ax, best_constant_p5_s=t.best_constant_p5_s, target_p5_gain=t.target_p5_gain,
-                  nominal_optimum_s=t.nominal_optimum_s, target_nominal_share=t.target_nominal_share)
+                  nominal_optimum_s=t.nominal_optimum_s, target_nominal_share=t.target_nominal_share,
+                  ramp_point=None if getattr(report, "ramp", None) is None else
+                  (report.ramp.targets.p5_s, report.ramp.targets.nominal_measuring_time_s))
     paths.append(out_dir / "frontier.png")
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
 
 
-__all__ = ["plot_ecdf", "plot_frontier", "plot_histograms", "plot_profiles", "save_robust_plots"]
+__all__ = ["plot_ecdf", "plot_frontier", "plot_histograms", "plot_position_profiles", "plot_profiles",
+           "save_robust_plots"]

@@ -134,6 +134,8 @@ def optimize(
     frontier: Annotated[str, typer.Option("--frontier", help="--robust: robustness levels (multiples of the "
                                           "scenario spread) of the frontier, each with its own Monte Carlo, "
                                           "comma-separated; 'none' skips them")] = "0.25,0.5,1.5",
+    ramp_draws: Annotated[int, typer.Option("--ramp-draws", min=0, help="--robust: training rigs (seed + 1) of the "
+                                            "leak-balancing ramp on the nominal optimum; 0 skips it")] = 40,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, help="--robust: worker processes of the "
                                                    "Monte Carlo's local Dask cluster (default: the cores)")] = None,
     set_: SetOpt = None,
@@ -172,7 +174,8 @@ def optimize(
         if spread is not None and not spread > 0:
             raise OptionError(f"--spread {spread:g}: expected a value > 0")
         levels = _levels(frontier)
-        _run_robust(prob, out, options, scenarios, draws, seed, spread, levels, workers, quiet, json_, verbose)
+        _run_robust(prob, out, options, scenarios, draws, seed, spread, levels, workers, quiet, json_, verbose,
+                    ramp_draws)
         return
     with claim_folder(out, "optimize", prob) as folder:
         with _ProgressView(quiet) as view:
@@ -294,7 +297,7 @@ def _levels(text: str) -> tuple[float, ...]:
 
 
 def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, workers, quiet, json_,
-                verbose) -> None:
+                verbose, ramp_draws: int = 40) -> None:
     """``--robust``: the report of :func:`fcopt.studies.robust.robust_report` into the result folder."""
     import shutil
     import tempfile
@@ -308,13 +311,13 @@ def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, 
     from fcopt.studies.uncertainty import uncertain_inputs
 
     uncertain_inputs(prob)            # an empty [uncertainty] is refused before any work
-    with claim_folder(out, "optimize", prob, identity=("robust", n_scenarios, n_draws, seed, spread)) as folder:
+    with claim_folder(out, "optimize", prob, identity=("robust", n_scenarios, n_draws, seed, spread, ramp_draws)) as folder:
         with _ProgressView(quiet) as view, tempfile.TemporaryDirectory() as tmp:
             store = Path(tmp) / STORE_NAME
             with StudyEngine(store, workers=workers, progress=_StudyLines(view)) as engine:
                 report = robust_report(prob, engine, n_scenarios=n_scenarios, n_draws=n_draws, seed=seed,
                                        spread=spread, options=options, progress=view, frontier_levels=levels,
-                                       command=command_line())
+                                       command=command_line(), ramp_draws=ramp_draws)
             view("writing", {})
 
             def write(tmp_dir: Path):
@@ -334,14 +337,20 @@ def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, 
         result_line(f"status={report.status.replace(' ', '_')} robust_nominal_s={t.nominal_measuring_time_s:.4f} "
                     f"robust_p5_s={t.p5_s:.4f} best_constant_p5_s={t.best_constant_p5_s:.4f} "
                     f"nominal_optimum_s={report.nominal.measuring_time_s:.4f} verified={str(r.verified).lower()} "
-                    f"results={folder.path}")
+                    + (f"ramp_nominal_s={report.ramp.targets.nominal_measuring_time_s:.4f} "
+                       f"ramp_p5_s={report.ramp.targets.p5_s:.4f} " if report.ramp is not None else "")
+                    + f"results={folder.path}")
     if not r.verified:
         raise VerificationError(f"robust profile not verified: {r.message} (results kept in {folder.path})")
     if not report.met:
         raise TargetMissedError(f"robust profile misses its targets: p5 {t.p5_s:.3f} s = {t.p5_gain:.2f} x the best "
                                 f"constant voltage's (target {t.target_p5_gain:g}), nominal T {100 * t.nominal_share:.1f} "
-                                f"% of the optimum's (target {100 * t.target_nominal_share:g} %); the frontier is in "
-                                f"{folder.path}/robust.json and frontier.png")
+                                f"% of the optimum's (target {100 * t.target_nominal_share:g} %)"
+                                + ("" if report.ramp is None else
+                                   f"; the leak-balancing ramp: p5 {report.ramp.targets.p5_s:.3f} s = "
+                                   f"{report.ramp.targets.p5_gain:.2f} x, nominal T "
+                                   f"{100 * report.ramp.targets.nominal_share:.1f} %")
+                                + f"; the frontier is in {folder.path}/robust.json and frontier.png")
 
 
 def _short_windows(counts: dict[str, int], most: int = 2) -> str:
@@ -373,6 +382,16 @@ def _print_robust(report, verbose: bool) -> None:
         ("robust solve", f"{r.solver['wall_time_s']:.1f} s ({r.solver['iterations']} iterations, "
                          f"{r.solver['n_variables']} variables)"),
     ]
+    if report.ramp is not None:
+        rc, d = report.ramp, report.ramp.design
+        rows += [("leak-balancing ramp", f"{1e3 * d.ramp.start_offset_v:+.0f} mV to s = {d.ramp.ramp_start_m:.2f} m, "
+                                         f"linear to {1e3 * d.ramp.end_offset_v:+.0f} mV at s = {d.ramp.ramp_end_m:.2f} m "
+                                         f"({d.evaluations} profiles on {d.training_measuring_time_s.size} training "
+                                         f"rigs, {d.wall_time_s:.0f} s)"),
+                 ("ramp, nominal rig", f"{rc.targets.nominal_measuring_time_s:.3f} s "
+                                       f"({100 * rc.targets.nominal_share:.1f} % of the optimum; "
+                                       f"{'verified' if rc.verification.verified else 'NOT verified'})"),
+                 ("ramp p5 / best constant p5", f"{rc.targets.p5_gain:.2f}× (target {rc.targets.target_p5_gain:g}×)")]
     console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
     mc = report.montecarlo
     rows = [(d.label, f"p5 {d.p5:.3f} s · p50 {d.p50:.3f} s · p95 {d.p95:.3f} s · ≥ {d.required_s:g} s: "

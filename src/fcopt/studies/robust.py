@@ -5,11 +5,14 @@ Steps: the nominal optimum (:func:`fcopt.design.optimize.optimize_problem`), the
 optimum (:func:`fcopt.design.robust.robust_optimum`), the dp loop's gains tuned on the
 scenarios (:func:`fcopt.design.feedback.tune_gains`), then the Monte Carlo over the drawn rigs
 (:mod:`fcopt.studies.montecarlo`) of the nominal optimum, the robust optimum (each by time and
-by position), the best constant voltage and the loop on the robust profile by position.
+by position), the best constant voltage, the loop on the robust profile by position and the
+leak-balancing ramp on the nominal optimum by position (:mod:`fcopt.design.ramp`: designed by
+simulation on training rigs drawn with seed + 1, judged by the same Monte Carlo).
 
-Acceptance (``[robust]``): the robust profile by position (the inverter's input) must reach a
+Acceptance (``[robust]``): a robust profile by position (the inverter's input) must reach a
 5th percentile of ``target_p5_gain`` x the best constant voltage's and a nominal measuring time
-of ``target_nominal_share`` x the nominal optimum's. When it misses, the frontier (nominal T
+of ``target_nominal_share`` x the nominal optimum's: the multi-scenario optimum, or the ramp
+if it is verified. When it misses, the frontier (nominal T
 against the 5th percentile over robustness levels, the scenario spread scaled) shows what is
 reachable.
 """
@@ -22,16 +25,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
+import numpy as np
+
 
 from fcopt.design.feedback import GainTuning, tune_gains
 from fcopt.design.optimize import DesignResult, optimize_problem
+from fcopt.design.ramp import RampDesign, design_ramp
+from fcopt.design.verification import VerificationReport, verify_profile
 from fcopt.design.robust import RobustResult, choose_scenarios, robust_optimum, scaled_scenarios, scaled_set
 from fcopt.errors import InfeasibleError
 from fcopt.design.collocation import check_options
 from fcopt.problem import Problem
 from fcopt.simulate import ConstantVoltage, write_voltage_profile
+from fcopt.studies.cases import Case
 from fcopt.studies.engine import StudyEngine
 from fcopt.studies.montecarlo import MonteCarloResult, draw_rigs, feedback_task, monte_carlo
+from fcopt.studies.tasks import SimulateTask
 
 Progress = Callable[[str, dict], None]
 
@@ -43,7 +52,14 @@ FRONTIER_LEVELS = (0.25, 0.5, 1.5)
 TUNING_SPREAD_FACTOR = 2.0
 
 #: Labels of the Monte Carlo schedules, in report order.
-LABELS = ("nominal_time", "nominal_position", "robust_time", "robust_position", "best_constant", "feedback")
+LABELS = ("nominal_time", "nominal_position", "robust_time", "robust_position", "best_constant", "feedback",
+          "ramp_position")
+
+#: Training rigs of the leak-balancing ramp (drawn with the Monte Carlo's seed + 1).
+RAMP_TRAINING_DRAWS = 40
+
+#: The ramp keeps the nominal rig above (target_nominal_share + this) x the nominal optimum.
+RAMP_FLOOR_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -71,18 +87,37 @@ class Targets:
         return dataclasses.asdict(self) | {"met": self.met}
 
 
-def targets(problem: Problem, nominal: DesignResult, robust: RobustResult, mc: MonteCarloResult) -> tuple[Targets, ...]:
-    """The acceptance figures by position (what decides) and by time."""
+def _targets(problem: Problem, nominal: DesignResult, mc: MonteCarloResult, replay: str, label: str,
+             t_nom: float) -> Targets:
     best_p5 = mc.get("best_constant").p5
-    out = []
-    for replay, t_nom in (("position", robust.checks[0].measuring_time_by_position_s),
-                          ("time", robust.checks[0].measuring_time_by_time_s)):
-        p5 = mc.get(f"robust_{replay}").p5
-        gain = p5 / best_p5 if best_p5 > 0 else (float("inf") if p5 > 0 else float("nan"))
-        out.append(Targets(replay, p5, best_p5, gain, t_nom,
-                           nominal.measuring_time_s, t_nom / nominal.measuring_time_s,
-                           problem.robust.target_p5_gain, problem.robust.target_nominal_share))
-    return tuple(out)
+    p5 = mc.get(label).p5
+    gain = p5 / best_p5 if best_p5 > 0 else (float("inf") if p5 > 0 else float("nan"))
+    return Targets(replay, p5, best_p5, gain, t_nom, nominal.measuring_time_s, t_nom / nominal.measuring_time_s,
+                   problem.robust.target_p5_gain, problem.robust.target_nominal_share)
+
+
+def targets(problem: Problem, nominal: DesignResult, robust: RobustResult, mc: MonteCarloResult) -> tuple[Targets, ...]:
+    """The acceptance figures of the multi-scenario optimum by position (what decides) and by time."""
+    return (_targets(problem, nominal, mc, "position", "robust_position", robust.checks[0].measuring_time_by_position_s),
+            _targets(problem, nominal, mc, "time", "robust_time", robust.checks[0].measuring_time_by_time_s))
+
+
+@dataclass(frozen=True)
+class RampCheck:
+    """The leak-balancing ramp: its design, its verification on the nominal rig, its targets."""
+
+    design: RampDesign
+    verification: VerificationReport
+    targets: Targets
+
+    @property
+    def met(self) -> bool:
+        return self.verification.verified and self.targets.met
+
+    def summary(self) -> dict:
+        return self.design.summary() | {"verified": self.verification.verified,
+                                        "verification": self.verification.message,
+                                        "targets": self.targets.to_dict(), "targets_met": self.met}
 
 
 @dataclass(frozen=True)
@@ -110,11 +145,13 @@ class RobustReport:
     targets: tuple[Targets, ...]
     frontier: tuple[FrontierPoint, ...]
     wall_time_s: float
+    ramp: RampCheck | None = None
 
     @property
     def met(self) -> bool:
-        """The targets hold for the profile by position (the inverter's input)."""
-        return self.targets[0].met
+        """The targets hold for a profile by position (the inverter's input): the multi-scenario
+        optimum's, or the verified ramp's."""
+        return self.targets[0].met or (self.ramp is not None and self.ramp.met)
 
     @property
     def status(self) -> str:
@@ -136,6 +173,7 @@ class RobustReport:
                     "inverter_delay_s": self.problem.feedback.inverter_delay_s,
                     "max_correction_v": self.problem.feedback.max_correction_v},
                 "montecarlo": self.montecarlo.summary(),
+                "ramp": self.ramp.summary() if self.ramp is not None else None,
                 "frontier": [dataclasses.asdict(p) for p in self.frontier],
                 "uncertainty": self.problem.uncertainty.to_dict(),
                 "provenance": provenance(self.problem, solver=self.robust.solver.get("settings", {}),
@@ -158,6 +196,14 @@ class RobustReport:
         write_voltage_profile(out_dir / "profile_robust_position.csv", r.profile_position,
                               comments=header("the robust control voltage by piston position: the inverter's input",
                                               line))
+        if self.ramp is not None:
+            d = self.ramp.design
+            write_voltage_profile(out_dir / "profile_ramp_position.csv", d.profile_position, comments=header(
+                "the nominal optimum by piston position with the leak-balancing ramp: the inverter's input",
+                f"ramp: {1e3 * d.ramp.start_offset_v:+.1f} mV up to s = {d.ramp.ramp_start_m:.3f} m, linear to "
+                f"{1e3 * d.ramp.end_offset_v:+.1f} mV at s = {d.ramp.ramp_end_m:.3f} m, from s = {d.ramp.from_m:.3f} m; "
+                f"nominal rig {d.nominal_measuring_time_s:.4f} s "
+                f"({'verified' if self.ramp.verification.verified else 'NOT VERIFIED'})"))
         mc = self.montecarlo
         write_csv(out_dir / "montecarlo.csv", mc.table(),
                   comments=header(f"Monte Carlo: {len(mc.draws.cases)} rigs drawn from [uncertainty], seed "
@@ -214,7 +260,8 @@ def solve_levels(levels: Sequence[float], solve: Callable[[float, RobustResult |
 def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8, n_draws: int = 200, seed: int = 0,
                   spread: float | None = None, options: dict | None = None, progress: Progress | None = None,
                   frontier_levels: Sequence[float] | None = FRONTIER_LEVELS, command: str = "",
-                  nominal: DesignResult | None = None) -> RobustReport:
+                  nominal: DesignResult | None = None, ramp_draws: int = RAMP_TRAINING_DRAWS,
+                  ramp_evaluations: int | None = None) -> RobustReport:
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
     The scenario directions are screened once at the full spread; the robust problem is then
@@ -222,6 +269,9 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     ``frontier_levels`` times as far, each level warm-started from its neighbour towards 1
     (:func:`solve_levels`; a level that fails is reported as a point of the frontier).
     Every level in ``frontier_levels`` gets its own Monte Carlo (by position and by time).
+    With ``ramp_draws`` > 0 the leak-balancing ramp is designed on that many training rigs
+    (seed + 1; ``ramp_evaluations`` profiles at most, default
+    :data:`fcopt.design.ramp.MAX_EVALUATIONS`) and joins the Monte Carlo as ``ramp_position``.
     """
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
@@ -252,6 +302,10 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                         start_position_m=s_on, seed=seed, cells_per_volume=settings.cells_per_volume,
                         cells_pipe=settings.cells_pipe, progress=say)
     draws = draw_rigs(problem, n_draws, seed)
+    ramp_design = ramp_verification = None
+    if ramp_draws > 0:
+        ramp_design, ramp_verification = _ramp(problem, engine, nominal, ramp_draws, seed + 1, ramp_evaluations,
+                                               command, say)
     u_best = nominal.best_constant.voltage_v
     g = tuning.gains
     tasks = {
@@ -263,9 +317,14 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
         "feedback": (f"robust by position + dp PI (kp {g.kp_v_per_pa:g} V/Pa, ki {g.ki_v_per_pa_s:g} V/(Pa s)) from "
                      f"s = {s_on:.3f} m", feedback_task(robust.profile_position, g, s_on, seed)),
     }
+    if ramp_design is not None:
+        tasks["ramp_position"] = ("nominal optimum by position + leak-balancing ramp", ramp_design.profile_position)
     mc = monte_carlo(problem, engine, tasks, draws, command=command,
                      stage=lambda label: say("montecarlo", {"message": f"Monte Carlo: {label}, {n_draws} rigs"}))
     tg = targets(problem, nominal, robust, mc)
+    ramp = None if ramp_design is None else RampCheck(
+        ramp_design, ramp_verification,
+        _targets(problem, nominal, mc, "ramp position", "ramp_position", ramp_design.nominal_measuring_time_s))
     frontier = [FrontierPoint(0.0, 0.0, nominal.measuring_time_s, mc.get("nominal_position").p5,
                               mc.get("nominal_time").p5, nominal.verified),
                 FrontierPoint(1.0, scen.spread, robust.checks[0].measuring_time_by_position_s,
@@ -286,7 +345,33 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                                       m.get("robust_position").p5, m.get("robust_time").p5, r.verified,
                                       _level_message(r)))
     frontier.sort(key=lambda p: p.level)
-    return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0)
+    return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0, ramp)
+
+
+def _ramp(problem: Problem, engine: StudyEngine, nominal: DesignResult, n_train: int, seed: int,
+          max_evaluations: int | None, command: str, say: Progress) -> tuple[RampDesign, VerificationReport]:
+    """Design the leak-balancing ramp on ``n_train`` rigs drawn with ``seed``; verify it nominally."""
+    from fcopt.design.ramp import MAX_EVALUATIONS
+
+    w = nominal.simulation.window
+    if not w.duration_s > 0:
+        raise InfeasibleError(f"{problem.name}: the nominal optimum keeps no window; no ramp to design on it")
+    train = draw_rigs(problem, n_train, seed)
+    cases = [Case.of({}, rig="nominal")] + list(train.cases)
+
+    def evaluate(profile):
+        study = engine.run(problem, cases, SimulateTask(schedule=profile, series_step_s=0.0), command=command,
+                           series=False, definition={"ramp_training": n_train, "seed": seed})
+        t = study.figure("measuring_time_s")
+        return np.where(np.isfinite(t), t, 0.0)
+
+    floor = (problem.robust.target_nominal_share + RAMP_FLOOR_MARGIN) * nominal.measuring_time_s
+    say("ramp", {"message": f"leak-balancing ramp on {n_train} training rigs (seed {seed})"})
+    design = design_ramp(nominal.profile_position, (w.start_position_m, w.end_position_m), evaluate,
+                         nominal_floor_s=floor, max_evaluations=max_evaluations or MAX_EVALUATIONS, progress=say)
+    report, _, _ = verify_profile(problem, design.profile_position,
+                                  predicted_measuring_time_s=design.nominal_measuring_time_s)
+    return design, report
 
 
 def distribution_rows(report: RobustReport) -> list[dict]:
@@ -294,7 +379,7 @@ def distribution_rows(report: RobustReport) -> list[dict]:
     return [d.to_dict() for d in report.montecarlo.distributions]
 
 
-__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RobustReport", "Targets", "distribution_rows", "solve_levels",
+__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RAMP_TRAINING_DRAWS", "RampCheck", "RobustReport", "Targets", "distribution_rows", "solve_levels",
            "robust_report", "targets"]
 
 
