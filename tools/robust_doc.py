@@ -31,7 +31,7 @@ BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
 COMMAND = ["optimize", str(ROOT / "problems" / "prototype-116.toml"), "--robust", "--scenarios", "8", "--draws", "200",
            "--seed", "0", "--spread", "1", "--frontier", "0.25,0.5,1.5", "--workers", "2", "--quiet"]
 PLOTS = {"montecarlo_ecdf.png": "robust-ecdf.png", "frontier.png": "robust-frontier.png",
-         "robust_profile.png": "robust-profile.png"}
+         "robust_profile.png": "robust-profile.png", "profiles_position.png": "robust-profiles-position.png"}
 
 
 def run(out: Path) -> None:
@@ -55,6 +55,12 @@ def section(folder: Path) -> str:
                  f"{100 * tp['target_nominal_share']:g} %) | {tt['nominal_measuring_time_s']:.3f} s |")
     lines.append(f"| robust p5 / best constant p5 | {tp['p5_gain']:.2f} (target {tp['target_p5_gain']:g}) | "
                  f"{tt['p5_gain']:.2f} |")
+    ramp = s.get("ramp")
+    if ramp:
+        rt = ramp["targets"]
+        lines.append(f"| leak-balancing ramp, nominal rig | {rt['nominal_measuring_time_s']:.3f} s "
+                     f"({100 * rt['nominal_share']:.1f} %; {'verified' if ramp['verified'] else 'NOT verified'}) | – |")
+        lines.append(f"| ramp p5 / best constant p5 | {rt['p5_gain']:.2f} (target {rt['target_p5_gain']:g}) | – |")
     lines += ["", f"Monte Carlo over {s['montecarlo']['n_draws']} rigs (seed {s['montecarlo']['seed']}), problem grid:",
               "", "| schedule | p5 | p50 | p95 | mean | share ≥ required | failed | windows < required limited by |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -82,13 +88,22 @@ def section(folder: Path) -> str:
         note = f" ({p['message'][:160]})" if p["message"] else ""      # a failure, or an unconverged iterate
         lines.append(f"| {p['level']:g} | {p['spread']:g} u | {sec(p['nominal_measuring_time_s'])} | "
                      f"{sec(p['p5_position_s'])} | {sec(p['p5_time_s'])} | {str(p['verified']).lower()}{note} |")
+    if ramp:
+        r_ = ramp["ramp"]
+        lines += ["", f"Leak-balancing ramp on the nominal optimum by position: {1e3 * r_['start_offset_v']:+.1f} mV from "
+                  f"s = {r_['from_m']:.3f} m to {r_['ramp_start_m']:.3f} m, linear to {1e3 * r_['end_offset_v']:+.1f} mV "
+                  f"at {r_['ramp_end_m']:.3f} m, held to the end; {ramp['evaluations']} profiles simulated on "
+                  f"{ramp['n_training_rigs']} training rigs (seed {s['montecarlo']['seed'] + 1}) and the nominal rig in "
+                  f"{ramp['wall_time_s']:.0f} s; the training rigs' lowest tenth {ramp['tail_mean_s']:.3f} s on average "
+                  f"(the nominal optimum's {ramp['reference_tail_mean_s']:.3f} s)."]
     g = s["feedback"]["gains"]
     lines += ["", f"dp loop: kp {g['kp_v_per_pa']:g} V/Pa, ki {g['ki_v_per_pa_s']:g} V/(Pa s), from s = "
               f"{s['feedback']['start_position_m']:.3f} m (tuned on the scenarios at twice the spread), sensor noise "
               f"{s['feedback']['dp_noise_pa']:g} Pa every {s['feedback']['dp_sample_time_s']:g} s, delay "
               f"{s['feedback']['inverter_delay_s']:g} s.", "",
               "![ECDF of the measuring time](figures/robust-ecdf.png)", "",
-              "![frontier](figures/robust-frontier.png)", "", "![profiles](figures/robust-profile.png)"]
+              "![frontier](figures/robust-frontier.png)", "", "![profiles](figures/robust-profile.png)", "",
+              "![profiles by position](figures/robust-profiles-position.png)"]
     return "\n".join(lines)
 
 

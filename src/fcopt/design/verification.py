@@ -108,8 +108,10 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigS
     """
     runs = runs or RigSimulations(problem)
     nominal = runs.run(profile_time)
-    records = [_record("problem grid, profile by time", nominal, problem.grid.cells_per_volume,
-                       runs.options.rtol, "time")]
+    # a profile by position (the leak-balancing ramp) is checked the same way
+    by = getattr(profile_time, "by", "time")
+    records = [_record(f"problem grid, profile by {by}", nominal, problem.grid.cells_per_volume,
+                       runs.options.rtol, by)]
     prof_pos = position_profile(nominal)
     by_pos = runs.run(prof_pos)
     records.append(_record("problem grid, profile by position", by_pos, problem.grid.cells_per_volume,
@@ -117,7 +119,7 @@ def verify_profile(problem: Problem, profile_time: VoltageProfile, *, runs: RigS
     cells = fine_cells or 2 * problem.grid.cells_per_volume
     fine_opts = replace(SimulationOptions.from_problem(problem), rtol=fine_rtol, atol=min(runs.options.atol, 1e-5))
     fine = RigSimulations(problem, cells_per_volume=cells, options=fine_opts).run(profile_time)
-    records.append(_record(f"{cells} cells, rtol {fine_rtol:g}, profile by time", fine, cells, fine_rtol, "time"))
+    records.append(_record(f"{cells} cells, rtol {fine_rtol:g}, profile by {by}", fine, cells, fine_rtol, by))
     w = nominal.window
     grid_dp = (series_difference(nominal.trajectory, fine.trajectory, "dp_pa", t_from_s=w.start_s, t_to_s=w.end_s)
                if w.duration_s > 0 else SeriesDifference(float("nan"), float("nan"), float("nan")))
