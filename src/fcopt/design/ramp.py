@@ -181,7 +181,7 @@ def design_ramp(reference: VoltageProfile, window_m: tuple[float, float], evalua
 
     def ramp_of(x) -> LeakBalancingRamp:
         a, b = sorted((float(np.clip(x[2], 0.0, 1.0)), float(np.clip(x[3], 0.0, 1.0))))
-        return LeakBalancingRamp(x[0] * u_mean, x[1] * u_mean, s_on + a * span, s_on + b * span, s_on)
+        return LeakBalancingRamp(float(x[0]) * u_mean, float(x[1]) * u_mean, s_on + a * span, s_on + b * span, s_on)
 
     seen: dict[tuple, tuple[float, np.ndarray]] = {}
 
