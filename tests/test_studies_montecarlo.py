@@ -149,3 +149,19 @@ def test_the_ramp_is_designed_on_training_rigs_through_the_engine(small, tmp_pat
     assert design.nominal_measuring_time_s == RigSimulations(small).run(design.profile_position).measuring_time_s
     assert report.measuring_time_s == design.nominal_measuring_time_s
     assert design.nominal_floor_s == pytest.approx((small.robust.target_nominal_share + 0.02) * sim.measuring_time_s)
+
+
+def test_the_p5_interval_covers_the_true_percentile_as_often_as_it_says():
+    """2000 samples of 200 draws from U(0, 1), whose 5th percentile is 0.05: the order-statistic
+    interval holds it in at least its coverage less 3 standard errors of the share (3 x 0.005)."""
+    from fcopt.studies.montecarlo import Distribution
+
+    rng = np.random.default_rng(3)
+    hits, coverage = 0, None
+    for _ in range(2000):
+        lo, hi, coverage = Distribution("u", "u", rng.random(200), 0, 2.0).percentile_interval()
+        hits += lo <= 0.05 <= hi
+    assert coverage >= 0.95
+    assert hits / 2000 >= coverage - 0.015
+    lo, hi, _ = Distribution("t", "t", np.arange(1.0, 201.0), 0, 2.0).percentile_interval()
+    assert lo < 10.95 < hi and hi - lo < 15           # around the 10th of 200 order statistics

@@ -62,11 +62,14 @@ def section(folder: Path) -> str:
                      f"({100 * rt['nominal_share']:.1f} %; {'verified' if ramp['verified'] else 'NOT verified'}) | – |")
         lines.append(f"| ramp p5 / best constant p5 | {rt['p5_gain']:.2f} (target {rt['target_p5_gain']:g}) | – |")
     lines += ["", f"Monte Carlo over {s['montecarlo']['n_draws']} rigs (seed {s['montecarlo']['seed']}), problem grid:",
-              "", "| schedule | p5 | p50 | p95 | mean | share ≥ required | failed | windows < required limited by |",
+              "", "| schedule | p5 (95 % interval) | p50 | p95 | mean | share ≥ required | failed | windows < required "
+              "limited by |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for d in s["montecarlo"]["distributions"]:
         short = ", ".join(f"{why} {n}" for why, n in d.get("short_windows_limited_by", {}).items()) or "–"
-        lines.append(f"| {d['label']}: {d['schedule']} | {d['p5_s']:.3f} s | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
+        ci = d.get("p5_interval_s")
+        p5 = f"{d['p5_s']:.3f} s" + (f" ({ci[0]:.2f}–{ci[1]:.2f})" if ci else "")
+        lines.append(f"| {d['label']}: {d['schedule']} | {p5} | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
                      f"{d['mean_s']:.3f} s | {100 * d['share_at_least_required']:.0f} % (≥ {d['required_s']:g} s) | "
                      f"{d['n_failed']} | {short} |")
     lines += ["", f"Scenarios ({sv['n_scenarios']}, spread {r['scenarios']['spread']:g} u; the robust profile "

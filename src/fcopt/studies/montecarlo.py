@@ -95,6 +95,23 @@ class Distribution:
     def p5(self) -> float:
         return self.percentile(5.0)
 
+    def percentile_interval(self, q: float = 5.0, level: float = 0.95) -> tuple[float, float, float]:
+        """Distribution-free confidence interval of the q-th percentile: (low, high, coverage).
+
+        Order statistics X_(r) <= X_(s) (1-based) with r, s from the binomial distribution of
+        the number of draws below the percentile, B ~ Bin(n, q/100): the interval holds the
+        true percentile with probability P(r <= B < s) (``coverage``, at least ``level`` unless
+        the draws are too few, then the sample's extremes and their own coverage).
+        """
+        from scipy.stats import binom
+
+        t = np.sort(self.measuring_time_s)
+        n, prob, alpha = t.size, q / 100.0, 1.0 - level
+        r = max(1, int(binom.ppf(alpha / 2.0, n, prob)))
+        s = min(n, int(binom.ppf(1.0 - alpha / 2.0, n, prob)) + 1)
+        coverage = float(binom.cdf(s - 1, n, prob) - binom.cdf(r - 1, n, prob))
+        return float(t[r - 1]), float(t[s - 1]), coverage
+
     @property
     def p50(self) -> float:
         return self.percentile(50.0)
@@ -123,7 +140,9 @@ class Distribution:
         return {"label": self.label, "schedule": self.describe, "n": int(t.size), "n_failed": self.n_failed,
                 "p5_s": self.p5, "p50_s": self.p50, "p95_s": self.p95, "mean_s": float(np.mean(t)),
                 "min_s": float(np.min(t)), "max_s": float(np.max(t)), "required_s": self.required_s,
-                "share_at_least_required": self.share_required, "short_windows_limited_by": self.short_limited_by}
+                "share_at_least_required": self.share_required, "short_windows_limited_by": self.short_limited_by,
+                "p5_interval_s": list(self.percentile_interval()[:2]),
+                "p5_interval_coverage": self.percentile_interval()[2]}
 
 
 @dataclass(frozen=True)
