@@ -41,6 +41,23 @@ def run(out: Path) -> None:
         raise SystemExit(f"fcopt optimize --robust failed with exit code {res.returncode}")
 
 
+def _p5_interval(folder: Path, label: str):
+    """The p5's interval from montecarlo.csv (a folder written before robust.json carried it)."""
+    import csv
+
+    import numpy as np
+
+    from fcopt.studies.montecarlo import Distribution
+
+    with open(folder / "montecarlo.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
+    column = f"T_{label}_s"
+    if not rows or column not in rows[0]:
+        return None
+    t = np.array([float(r[column]) for r in rows])
+    return Distribution(label, label, t, 0, 0.0).percentile_interval()[:2]
+
+
 def section(folder: Path) -> str:
     s = json.loads((folder / "robust.json").read_text(encoding="utf-8"))
     r = s["robust"]
@@ -67,7 +84,7 @@ def section(folder: Path) -> str:
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for d in s["montecarlo"]["distributions"]:
         short = ", ".join(f"{why} {n}" for why, n in d.get("short_windows_limited_by", {}).items()) or "–"
-        ci = d.get("p5_interval_s")
+        ci = d.get("p5_interval_s") or _p5_interval(folder, d["label"])
         p5 = f"{d['p5_s']:.3f} s" + (f" ({ci[0]:.2f}–{ci[1]:.2f})" if ci else "")
         lines.append(f"| {d['label']}: {d['schedule']} | {p5} | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
                      f"{d['mean_s']:.3f} s | {100 * d['share_at_least_required']:.0f} % (≥ {d['required_s']:g} s) | "
