@@ -27,7 +27,6 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-
 from fcopt.design.feedback import GainTuning, tune_gains
 from fcopt.design.optimize import DesignResult, optimize_problem
 from fcopt.design.ramp import RampDesign, design_ramp
@@ -304,8 +303,12 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     draws = draw_rigs(problem, n_draws, seed)
     ramp_design = ramp_verification = None
     if ramp_draws > 0:
-        ramp_design, ramp_verification = _ramp(problem, engine, nominal, ramp_draws, seed + 1, ramp_evaluations,
-                                               command, say)
+        try:
+            ramp_design, ramp_verification = _ramp(problem, engine, nominal, ramp_draws, seed + 1, ramp_evaluations,
+                                                   command, say)
+        except InfeasibleError as exc:
+            # the ramp is a second candidate: without it the report stands on the robust optimum
+            say("ramp", {"message": f"no leak-balancing ramp: {exc}"})
     u_best = nominal.best_constant.voltage_v
     g = tuning.gains
     tasks = {
