@@ -55,7 +55,19 @@ def test_the_search_finds_the_best_ramp_of_a_known_objective_and_holds_the_floor
     assert design.nominal_measuring_time_s == pytest.approx(3.5, abs=0.01)
     assert r.end_offset_v == pytest.approx(-0.03, abs=3e-3)
     assert design.tail_mean_s > design.reference_tail_mean_s
-    assert design.evaluations <= 120 and design.training_measuring_time_s.size == 20
+    # the budget, the reference and Nelder-Mead's last simplex step (up to n + 2 = 6 profiles)
+    assert design.evaluations <= 120 + 1 + 6 and design.training_measuring_time_s.size == 20
     assert design.summary()["ramp"]["end_offset_v"] == r.end_offset_v
     # the search starts where START says (shares of the window, offsets of the mean voltage)
     assert START[0] > 0 > START[1] and 0 < START[2] < START[3] < 1
+
+
+def test_where_no_ramp_beats_the_reference_the_reference_is_the_result():
+    """Training times that only fall with any offset: the search returns zero offsets."""
+    def evaluate(profile):
+        du = np.asarray(profile.voltages_v) - np.interp(profile.knots, REFERENCE.knots, REFERENCE.voltages_v)
+        return np.full(11, 3.0 - 100.0 * float(np.max(np.abs(du))))
+
+    design = design_ramp(REFERENCE, (0.5, 3.5), evaluate, nominal_floor_s=1.0, max_evaluations=20)
+    assert design.ramp.start_offset_v == 0.0 and design.ramp.end_offset_v == 0.0
+    assert design.tail_mean_s == design.reference_tail_mean_s == 3.0

@@ -142,7 +142,7 @@ def test_the_ramp_is_designed_on_training_rigs_through_the_engine(small, tmp_pat
     nominal = SimpleNamespace(profile_position=reference, simulation=sim, measuring_time_s=sim.measuring_time_s)
     with StudyEngine(tmp_path / "study.sqlite", workers=1) as engine:
         design, report = _ramp(small, engine, nominal, 3, 5, 6, "", lambda stage, info: None)
-    assert design.evaluations <= 6 and design.training_measuring_time_s.size == 3
+    assert design.evaluations <= 6 + 1 + 6 and design.training_measuring_time_s.size == 3   # budget, reference, last step
     train = draw_rigs(small, 3, 5)
     direct = [RigSimulations(c.resolve(small)).run(design.profile_position).measuring_time_s for c in train.cases]
     np.testing.assert_array_equal(design.training_measuring_time_s, direct)

@@ -118,7 +118,8 @@ class RampDesign:
     tail_mean_s : mean of the lowest :data:`TAIL_SHARE` of them (what was maximised).
     reference_tail_mean_s, reference_nominal_s : the same for the reference profile.
     nominal_floor_s : the floor the nominal rig was held above.
-    evaluations : profiles simulated (each on every training rig and the nominal rig).
+    evaluations : profiles simulated (each on every training rig and the nominal rig), the
+        reference among them; the ramp is all zero where none beat the reference.
     wall_time_s : the search's time.
     """
 
@@ -195,7 +196,10 @@ def design_ramp(reference: VoltageProfile, window_m: tuple[float, float], evalua
                                     f"{tail_mean(t[1:]):.3f} s, nominal rig {t[0]:.3f} s"})
         return -seen[key][0]
 
-    ref_t = np.asarray(evaluate(reference), dtype=float)
+    # the reference itself (no offsets) is a candidate: where no ramp beats it, it is the result
+    zero = np.array([0.0, 0.0, START[2], START[3]])
+    score(zero)
+    ref_t = seen[tuple(np.round(zero, 6))][1]
     x0 = np.asarray(START, dtype=float)
     step = np.diag([0.008, -0.008, 0.13, -0.16])
     minimize(score, x0, method="Nelder-Mead",
