@@ -85,7 +85,9 @@ def section(folder: Path) -> str:
     for d in s["montecarlo"]["distributions"]:
         short = ", ".join(f"{why} {n}" for why, n in d.get("short_windows_limited_by", {}).items()) or "–"
         ci = d.get("p5_interval_s") or _p5_interval(folder, d["label"])
-        p5 = f"{d['p5_s']:.3f} s" + (f" ({ci[0]:.2f}–{ci[1]:.2f})" if ci else "")
+        cov = d.get("p5_interval_coverage", 0.95)
+        p5 = f"{d['p5_s']:.3f} s" + (f" ({ci[0]:.2f}–{ci[1]:.2f}" + ("" if cov >= 0.95 else
+                                                                     f", covers {100 * cov:.0f} %") + ")" if ci else "")
         lines.append(f"| {d['label']}: {d['schedule']} | {p5} | {d['p50_s']:.3f} s | {d['p95_s']:.3f} s | "
                      f"{d['mean_s']:.3f} s | {100 * d['share_at_least_required']:.0f} % (≥ {d['required_s']:g} s) | "
                      f"{d['n_failed']} | {short} |")

@@ -394,11 +394,12 @@ def _print_robust(report, verbose: bool) -> None:
                  ("ramp p5 / best constant p5", f"{rc.targets.p5_gain:.2f}× (target {rc.targets.target_p5_gain:g}×)")]
     console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
     mc = report.montecarlo
-    rows = [(d.label, f"p5 {d.p5:.3f} s (95 %: {d.percentile_interval()[0]:.2f}–{d.percentile_interval()[1]:.2f}) · "
+    # the interval's own coverage: with few draws the sample's extremes cover far less than 95 %
+    rows = [(d.label, f"p5 {d.p5:.3f} s ({100 * min(cov, 0.95):.0f} %: {lo:.2f}–{hi:.2f}) · "
                       f"p50 {d.p50:.3f} s · p95 {d.p95:.3f} s · ≥ {d.required_s:g} s: "
                       f"{100 * d.share_required:.0f} %" + (f" · failed {d.n_failed}" if d.n_failed else "")
                       + _short_windows(d.short_limited_by))
-            for d in mc.distributions]
+            for d in mc.distributions for lo, hi, cov in [d.percentile_interval()]]
     console.print(figures_table(f"Monte Carlo: {len(mc.draws.cases)} rigs, seed {mc.draws.seed}", rows))
     if len(report.frontier) > 2 or verbose:
         rows = [(f"level {p.level:g} (spread {p.spread:g} u)",

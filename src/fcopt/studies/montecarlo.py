@@ -137,12 +137,12 @@ class Distribution:
     def to_dict(self) -> dict:
         """JSON-safe figures."""
         t = self.measuring_time_s
+        lo, hi, coverage = self.percentile_interval()
         return {"label": self.label, "schedule": self.describe, "n": int(t.size), "n_failed": self.n_failed,
                 "p5_s": self.p5, "p50_s": self.p50, "p95_s": self.p95, "mean_s": float(np.mean(t)),
                 "min_s": float(np.min(t)), "max_s": float(np.max(t)), "required_s": self.required_s,
                 "share_at_least_required": self.share_required, "short_windows_limited_by": self.short_limited_by,
-                "p5_interval_s": list(self.percentile_interval()[:2]),
-                "p5_interval_coverage": self.percentile_interval()[2]}
+                "p5_interval_s": [lo, hi], "p5_interval_coverage": coverage}
 
 
 @dataclass(frozen=True)
