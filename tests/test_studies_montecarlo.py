@@ -105,7 +105,7 @@ def test_robust_command_reports_a_missed_target(tmp_path):
     out = tmp_path / "run"
     res = CliRunner().invoke(app, ["optimize", str(P116), "--robust", "--scenarios", "1", "--draws", "3",
                                    "--frontier", "none", "--workers", "1", "--quiet", "--out", str(out),
-                                   "--ramp-draws", "2",
+                                   "--ramp-draws", "2", "--loop-draws", "2",
                                    *[a for kv in SMALL for a in ("--set", kv)],
                                    "--set", "robust.target_p5_gain=100"])
     assert res.exit_code == 4, res.output
@@ -117,6 +117,9 @@ def test_robust_command_reports_a_missed_target(tmp_path):
     assert {"profile_robust_time.csv", "profile_robust_position.csv", "montecarlo.csv", "montecarlo.sqlite",
             "montecarlo_ecdf.png", "summary.json", "profile_ramp_position.csv",
             "profiles_position.png"} <= {p.name for p in out.iterdir()}
+    loop = summary["feedback"]
+    assert loop["n_training_rigs"] == 2 and loop["feedforward"] == "nominal optimum by position"
+    assert all(len(row["measuring_time_s"]) == 3 for row in loop["table"])     # the nominal rig and 2 drawn
     ramp = summary["ramp"]
     assert ramp["n_training_rigs"] == 2 and ramp["targets"]["replay"] == "ramp position"
     assert "ramp_position" in {d["label"] for d in summary["montecarlo"]["distributions"]}

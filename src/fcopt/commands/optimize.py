@@ -136,6 +136,8 @@ def optimize(
                                           "comma-separated; 'none' skips them")] = "0.25,0.5,1.5",
     ramp_draws: Annotated[int, typer.Option("--ramp-draws", min=0, help="--robust: training rigs (seed + 1) of the "
                                             "leak-balancing ramp on the nominal optimum; 0 skips it")] = 40,
+    loop_draws: Annotated[int, typer.Option("--loop-draws", min=1, help="--robust: training rigs (seed + 1) on "
+                                            "which the dp loop's gains are tuned")] = 40,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, help="--robust: worker processes of the "
                                                    "Monte Carlo's local Dask cluster (default: the cores)")] = None,
     set_: SetOpt = None,
@@ -175,7 +177,7 @@ def optimize(
             raise OptionError(f"--spread {spread:g}: expected a value > 0")
         levels = _levels(frontier)
         _run_robust(prob, out, options, scenarios, draws, seed, spread, levels, workers, quiet, json_, verbose,
-                    ramp_draws)
+                    ramp_draws, loop_draws)
         return
     with claim_folder(out, "optimize", prob) as folder:
         with _ProgressView(quiet) as view:
@@ -297,7 +299,7 @@ def _levels(text: str) -> tuple[float, ...]:
 
 
 def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, workers, quiet, json_,
-                verbose, ramp_draws: int = 40) -> None:
+                verbose, ramp_draws: int = 40, loop_draws: int = 40) -> None:
     """``--robust``: the report of :func:`fcopt.studies.robust.robust_report` into the result folder."""
     import shutil
     import tempfile
@@ -311,13 +313,15 @@ def _run_robust(prob, out, options, n_scenarios, n_draws, seed, spread, levels, 
     from fcopt.studies.uncertainty import uncertain_inputs
 
     uncertain_inputs(prob)            # an empty [uncertainty] is refused before any work
-    with claim_folder(out, "optimize", prob, identity=("robust", n_scenarios, n_draws, seed, spread, ramp_draws)) as folder:
+    with claim_folder(out, "optimize", prob, identity=("robust", n_scenarios, n_draws, seed, spread, ramp_draws,
+                                                           loop_draws)) as folder:
         with _ProgressView(quiet) as view, tempfile.TemporaryDirectory() as tmp:
             store = Path(tmp) / STORE_NAME
             with StudyEngine(store, workers=workers, progress=_StudyLines(view)) as engine:
                 report = robust_report(prob, engine, n_scenarios=n_scenarios, n_draws=n_draws, seed=seed,
                                        spread=spread, options=options, progress=view, frontier_levels=levels,
-                                       command=command_line(), ramp_draws=ramp_draws)
+                                       command=command_line(), ramp_draws=ramp_draws,
+                                       loop_draws=loop_draws)
             view("writing", {})
 
             def write(tmp_dir: Path):
@@ -377,8 +381,9 @@ def _print_robust(report, verbose: bool) -> None:
         ("common window", f"{r.predicted_measuring_time_s:.3f} s over {len(r.checks)} scenarios (shortest simulated "
                           f"{r.min_scenario_measuring_time_s:.3f} s)"),
         ("scenarios", ", ".join(c.name for c in r.checks)),
-        ("dp loop", f"kp {report.tuning.gains.kp_v_per_pa:g} V/Pa, ki {report.tuning.gains.ki_v_per_pa_s:g} V/(Pa s), "
-                    f"noise {prob.feedback.dp_noise_pa:g} Pa, delay {prob.feedback.inverter_delay_s:g} s"),
+        ("dp loop", f"on the nominal optimum by position: kp {report.tuning.gains.kp_v_per_pa:g} V/Pa, ki "
+                    f"{report.tuning.gains.ki_v_per_pa_s:g} V/(Pa s) (tuned on {report.loop_training_rigs} training "
+                    f"rigs), noise {prob.feedback.dp_noise_pa:g} Pa, delay {prob.feedback.inverter_delay_s:g} s"),
         ("robust solve", f"{r.solver['wall_time_s']:.1f} s ({r.solver['iterations']} iterations, "
                          f"{r.solver['n_variables']} variables)"),
     ]

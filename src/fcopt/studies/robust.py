@@ -2,12 +2,13 @@
 
 Steps: the nominal optimum (:func:`fcopt.design.optimize.optimize_problem`), the scenario set
 (:func:`fcopt.design.robust.choose_scenarios`, screened with the nominal optimum), the robust
-optimum (:func:`fcopt.design.robust.robust_optimum`), the dp loop's gains tuned on the
-scenarios (:func:`fcopt.design.feedback.tune_gains`), then the Monte Carlo over the drawn rigs
-(:mod:`fcopt.studies.montecarlo`) of the nominal optimum, the robust optimum (each by time and
-by position), the best constant voltage, the loop on the robust profile by position and the
-leak-balancing ramp on the nominal optimum by position (:mod:`fcopt.design.ramp`: designed by
-simulation on training rigs drawn with seed + 1, judged by the same Monte Carlo).
+optimum (:func:`fcopt.design.robust.robust_optimum`), the dp loop on the nominal optimum by
+position with its gains tuned on training rigs (:func:`fcopt.design.feedback.tune_gains`), the
+leak-balancing ramp on the nominal optimum by position (:mod:`fcopt.design.ramp`), then the
+Monte Carlo over the drawn rigs (:mod:`fcopt.studies.montecarlo`) of the nominal optimum, the
+robust optimum (each by time and by position), the best constant voltage, the loop and the
+ramp. The loop's gains and the ramp are chosen by simulation on training rigs drawn with
+seed + 1; the Monte Carlo that judges them (seed) did not choose them.
 
 Acceptance (``[robust]``): a robust profile by position (the inverter's input) must reach a
 5th percentile of ``target_p5_gain`` x the best constant voltage's and a nominal measuring time
@@ -31,7 +32,7 @@ from fcopt.design.feedback import GainTuning, tune_gains
 from fcopt.design.optimize import DesignResult, optimize_problem
 from fcopt.design.ramp import RampDesign, design_ramp
 from fcopt.design.verification import VerificationReport, verify_profile
-from fcopt.design.robust import RobustResult, choose_scenarios, robust_optimum, scaled_scenarios, scaled_set
+from fcopt.design.robust import RobustResult, choose_scenarios, robust_optimum, scaled_set
 from fcopt.errors import InfeasibleError
 from fcopt.design.collocation import check_options
 from fcopt.problem import Problem
@@ -47,8 +48,8 @@ Progress = Callable[[str, dict], None]
 #: result is level 1; the nominal optimum is level 0).
 FRONTIER_LEVELS = (0.25, 0.5, 1.5)
 
-#: The dp loop's gains are tuned on the scenarios moved this many times as far from the nominal rig.
-TUNING_SPREAD_FACTOR = 2.0
+#: Training rigs of the dp loop's gains (drawn with the Monte Carlo's seed + 1, as the ramp's).
+LOOP_TRAINING_DRAWS = 40
 
 #: Labels of the Monte Carlo schedules, in report order.
 LABELS = ("nominal_time", "nominal_position", "robust_time", "robust_position", "best_constant", "feedback",
@@ -158,6 +159,11 @@ class RobustReport:
             return "not verified"
         return "targets met" if self.met else "targets missed"
 
+    @property
+    def loop_training_rigs(self) -> int:
+        """Drawn rigs the dp loop's gains were tuned on (the nominal rig not counted)."""
+        return len(self.tuning.table[0]["measuring_time_s"]) - 1
+
     def summary(self) -> dict:
         from fcopt.results import provenance
 
@@ -167,6 +173,7 @@ class RobustReport:
                 "nominal_optimum_measuring_time_s": self.nominal.measuring_time_s,
                 "best_constant_voltage_v": self.nominal.best_constant.voltage_v,
                 "robust": self.robust.summary(), "feedback": self.tuning.to_dict() | {
+                    "feedforward": "nominal optimum by position", "n_training_rigs": self.loop_training_rigs,
                     "dp_noise_pa": self.problem.feedback.dp_noise_pa,
                     "dp_sample_time_s": self.problem.feedback.dp_sample_time_s,
                     "inverter_delay_s": self.problem.feedback.inverter_delay_s,
@@ -260,7 +267,7 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                   spread: float | None = None, options: dict | None = None, progress: Progress | None = None,
                   frontier_levels: Sequence[float] | None = FRONTIER_LEVELS, command: str = "",
                   nominal: DesignResult | None = None, ramp_draws: int = RAMP_TRAINING_DRAWS,
-                  ramp_evaluations: int | None = None) -> RobustReport:
+                  ramp_evaluations: int | None = None, loop_draws: int = LOOP_TRAINING_DRAWS) -> RobustReport:
     """The robust profile, checked by Monte Carlo, with the dp loop beside it (module docstring).
 
     The scenario directions are screened once at the full spread; the robust problem is then
@@ -271,6 +278,8 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     With ``ramp_draws`` > 0 the leak-balancing ramp is designed on that many training rigs
     (seed + 1; ``ramp_evaluations`` profiles at most, default
     :data:`fcopt.design.ramp.MAX_EVALUATIONS`) and joins the Monte Carlo as ``ramp_position``.
+    The dp loop acts on the nominal optimum by position from its window's start; its gains are
+    tuned on ``loop_draws`` training rigs (seed + 1) and the nominal rig (:func:`_loop_tuning`).
     """
     t0 = time.perf_counter()
     say = progress or (lambda stage, info: None)
@@ -292,14 +301,14 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                               f"solved: {failed.get(1.0, 'the continuation stopped before it')}")
     robust = solved[1.0]
     scen = robust.scenarios
-    s_on = robust.simulation.window.start_position_m if robust.simulation.window.duration_s > 0 else \
+    # the loop's feedforward is the nominal optimum by position, not the robust profile: the loop
+    # takes up each rig's offset itself, and the robust profile's sharp features (a 90 mV dip over
+    # 0.1 m at 1.8 m on prototype-116) swing the meter flow once a loop acts on top of them
+    # (measured on the 200 drawn rigs with the same gains: p5 4.36 s on the nominal optimum, 2.46 s
+    # on the robust profile; docs/robust.md)
+    s_on = nominal.simulation.window.start_position_m if nominal.simulation.window.duration_s > 0 else \
         problem.cylinder.start_position_m
-    # the loop is for the rigs the feedforward does not cover: it is tuned on the scenarios moved
-    # twice as far (on the scenarios themselves the robust feedforward keeps its window alone,
-    # and any gain would only add the sensor's noise)
-    tuning = tune_gains(scaled_scenarios(problem, scen, TUNING_SPREAD_FACTOR), robust.profile_position,
-                        start_position_m=s_on, seed=seed, cells_per_volume=settings.cells_per_volume,
-                        cells_pipe=settings.cells_pipe, progress=say)
+    tuning = _loop_tuning(problem, engine, nominal.profile_position, s_on, loop_draws, seed, command, say)
     draws = draw_rigs(problem, n_draws, seed)
     ramp_design = ramp_verification = None
     if ramp_draws > 0:
@@ -317,8 +326,8 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
         "robust_time": ("robust optimum, profile by time", robust.profile_time),
         "robust_position": ("robust optimum, profile by position", robust.profile_position),
         "best_constant": (f"best constant voltage {u_best:.3f} V", ConstantVoltage(u_best)),
-        "feedback": (f"robust by position + dp PI (kp {g.kp_v_per_pa:g} V/Pa, ki {g.ki_v_per_pa_s:g} V/(Pa s)) from "
-                     f"s = {s_on:.3f} m", feedback_task(robust.profile_position, g, s_on, seed)),
+        "feedback": (f"nominal optimum by position + dp PI (kp {g.kp_v_per_pa:g} V/Pa, ki {g.ki_v_per_pa_s:g} "
+                     f"V/(Pa s)) from s = {s_on:.3f} m", feedback_task(nominal.profile_position, g, s_on, seed)),
     }
     if ramp_design is not None:
         tasks["ramp_position"] = ("nominal optimum by position + leak-balancing ramp", ramp_design.profile_position)
@@ -349,6 +358,28 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
                                       _level_message(r)))
     frontier.sort(key=lambda p: p.level)
     return RobustReport(problem, nominal, robust, tuning, mc, tg, tuple(frontier), time.perf_counter() - t0, ramp)
+
+
+def _loop_tuning(problem: Problem, engine: StudyEngine, feedforward, start_position_m: float, n_train: int,
+                 seed: int, command: str, say: Progress) -> GainTuning:
+    """The dp loop's gains on ``feedforward``, tuned on the nominal rig and ``n_train`` rigs drawn
+    with ``seed`` + 1 (each with its sensor noise from ``seed``), every run through the engine.
+
+    Drawn rigs, not the scenarios: on prototype-116's eight scenarios (at twice their spread) every
+    loop kept 4.37-4.67 s on every scenario and the softest gains won (kp = ki = 1e-3), which on
+    the 200 Monte Carlo rigs left 15 windows at the leak budget (p5 1.21 s; with kp = 2.5e-3 V/Pa,
+    ki = 2.5e-3 V/(Pa s) p5 4.36 s): the scenarios do not show the tail the gains decide.
+    """
+    cases = [Case.of({}, rig="nominal")] + list(draw_rigs(problem, n_train, seed + 1).cases)
+    say("feedback", {"message": f"tuning the dp loop on {n_train} training rigs (seed {seed + 1}) and the nominal one"})
+
+    def evaluate(gains):
+        study = engine.run(problem, cases, feedback_task(feedforward, gains, start_position_m, seed), command=command,
+                           series=False, definition={"loop_training": n_train, "seed": seed + 1})
+        t = study.figure("measuring_time_s")
+        return np.where(np.isfinite(t), t, 0.0)
+
+    return tune_gains(evaluate, start_position_m=start_position_m, progress=say)
 
 
 def _ramp(problem: Problem, engine: StudyEngine, nominal: DesignResult, n_train: int, seed: int,
@@ -382,7 +413,7 @@ def distribution_rows(report: RobustReport) -> list[dict]:
     return [d.to_dict() for d in report.montecarlo.distributions]
 
 
-__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "RAMP_TRAINING_DRAWS", "RampCheck", "RobustReport", "Targets", "distribution_rows", "solve_levels",
+__all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "LOOP_TRAINING_DRAWS", "RAMP_TRAINING_DRAWS", "RampCheck", "RobustReport", "Targets", "distribution_rows", "solve_levels",
            "robust_report", "targets"]
 
 
