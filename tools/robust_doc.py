@@ -78,6 +78,10 @@ def section(folder: Path) -> str:
         lines.append(f"| leak-balancing ramp, nominal rig | {rt['nominal_measuring_time_s']:.3f} s "
                      f"({100 * rt['nominal_share']:.1f} %; {'verified' if ramp['verified'] else 'NOT verified'}) | – |")
         lines.append(f"| ramp p5 / best constant p5 | {rt['p5_gain']:.2f} (target {rt['target_p5_gain']:g}) | – |")
+    dists = {d["label"]: d for d in s["montecarlo"]["distributions"]}
+    if "feedback" in dists and dists["best_constant"]["p5_s"] > 0:
+        lines.append(f"| dp loop p5 / best constant p5 (a loop, no target) | "
+                     f"{dists['feedback']['p5_s'] / dists['best_constant']['p5_s']:.2f} | – |")
     lines += ["", f"Monte Carlo over {s['montecarlo']['n_draws']} rigs (seed {s['montecarlo']['seed']}), problem grid:",
               "", "| schedule | p5 (95 % interval) | p50 | p95 | mean | share ≥ required | failed | windows < required "
               "limited by |",
@@ -118,9 +122,14 @@ def section(folder: Path) -> str:
                   f"{ramp['n_training_rigs']} training rigs (seed {s['montecarlo']['seed'] + 1}) and the nominal rig in "
                   f"{ramp['wall_time_s']:.0f} s; the training rigs' lowest tenth {ramp['tail_mean_s']:.3f} s on average "
                   f"(the nominal optimum's {ramp['reference_tail_mean_s']:.3f} s)."]
-    g = s["feedback"]["gains"]
-    lines += ["", f"dp loop: kp {g['kp_v_per_pa']:g} V/Pa, ki {g['ki_v_per_pa_s']:g} V/(Pa s), from s = "
-              f"{s['feedback']['start_position_m']:.3f} m (tuned on the scenarios at twice the spread), sensor noise "
+    fb = s["feedback"]
+    g = fb["gains"]
+    # a folder written before the loop moved to the nominal optimum tuned it on the scenarios
+    tuned = (f"on the {fb['feedforward']}, tuned on {fb['n_training_rigs']} training rigs (seed "
+             f"{s['montecarlo']['seed'] + 1}) and the nominal rig by their lowest tenth" if "feedforward" in fb else
+             "on the robust profile by position, tuned on the scenarios at twice the spread")
+    lines += ["", f"dp loop {tuned}: kp {g['kp_v_per_pa']:g} V/Pa, ki {g['ki_v_per_pa_s']:g} V/(Pa s), from s = "
+              f"{fb['start_position_m']:.3f} m, sensor noise "
               f"{s['feedback']['dp_noise_pa']:g} Pa every {s['feedback']['dp_sample_time_s']:g} s, delay "
               f"{s['feedback']['inverter_delay_s']:g} s.", "",
               "![ECDF of the measuring time](figures/robust-ecdf.png)", "",

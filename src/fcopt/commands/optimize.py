@@ -397,8 +397,12 @@ def _print_robust(report, verbose: bool) -> None:
                                        f"({100 * rc.targets.nominal_share:.1f} % of the optimum; "
                                        f"{'verified' if rc.verification.verified else 'NOT verified'})"),
                  ("ramp p5 / best constant p5", f"{rc.targets.p5_gain:.2f}× (target {rc.targets.target_p5_gain:g}×)")]
-    console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
     mc = report.montecarlo
+    loop, constant = mc.get("feedback"), mc.get("best_constant")
+    if constant.p5 > 0:
+        # the loop is no profile and has no target; its ratio says whether a loop would serve better
+        rows.append(("dp loop p5 / best constant p5", f"{loop.p5 / constant.p5:.2f}× (a loop, beside the profiles)"))
+    console.print(figures_table(f"fcopt optimize --robust {prob.name}", rows))
     # the interval's own coverage: with few draws the sample's extremes cover far less than 95 %
     rows = [(d.label, f"p5 {d.p5:.3f} s ({100 * min(cov, 0.95):.0f} %: {lo:.2f}–{hi:.2f}) · "
                       f"p50 {d.p50:.3f} s · p95 {d.p95:.3f} s · ≥ {d.required_s:g} s: "
