@@ -8,6 +8,10 @@ with its sensor noise as in the command. Run from the repository root:
     python tools/loop_feedforward_study.py RESULTS                       # the folder's gains
     python tools/loop_feedforward_study.py RESULTS --kp 2.5e-3 --ki 2.5e-3
     python tools/loop_feedforward_study.py RESULTS --only nominal --kp 1e-3 --ki 1e-3
+    python tools/loop_feedforward_study.py RESULTS --only nominal --set feedback.inverter_delay_s=0.1
+
+``--set`` changes the problem (e.g. the sensor's noise or the inverter's delay) as in ``fcopt
+optimize``; the profiles stay those of the folder.
 
 About 2 min per feedforward (200 rigs, 2 workers).
 """
@@ -36,6 +40,7 @@ def main() -> None:
     ap.add_argument("--kp", type=float, help="V/Pa (default: the folder's tuned gain)")
     ap.add_argument("--ki", type=float, help="V/(Pa s) (default: the folder's tuned gain)")
     ap.add_argument("--only", default=",".join(FEEDFORWARDS), help="feedforwards, comma-separated")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     summary = json.loads((args.results / "robust.json").read_text(encoding="utf-8"))
@@ -58,10 +63,12 @@ def main() -> None:
         sched = ConstantVoltage(summary["best_constant_voltage_v"]) if name is None else \
             read_voltage_profile(args.results / name)
         tasks[key] = (f"loop on the {what}", feedback_task(sched, gains, s_on, seed))
-    problem = load_problem(args.problem)
+    problem = load_problem(args.problem, overrides=args.overrides)
     draws = draw_rigs(problem, int(mc["n_draws"]), seed)
     print(f"{problem.name}: dp loop kp {gains.kp_v_per_pa:g} V/Pa, ki {gains.ki_v_per_pa_s:g} V/(Pa s) from s = "
-          f"{s_on:.3f} m on {len(draws.cases)} rigs (seed {seed})")
+          f"{s_on:.3f} m on {len(draws.cases)} rigs (seed {seed}); sensor noise {problem.feedback.dp_noise_pa:g} Pa, "
+          f"inverter delay {problem.feedback.inverter_delay_s:g} s" + (f"; {', '.join(args.overrides)}" if args.overrides
+                                                                     else ""))
     print("| feedforward | p5 (95 % interval) | p50 | mean | share ≥ required | windows < required limited by |")
     print("| --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp, StudyEngine(Path(tmp) / "loop.sqlite", workers=args.workers) as engine:

@@ -304,7 +304,7 @@ def robust_report(problem: Problem, engine: StudyEngine, *, n_scenarios: int = 8
     # the loop's feedforward is the nominal optimum by position, not the robust profile: the loop
     # takes up each rig's offset itself, and the robust profile's sharp features (a 90 mV dip over
     # 0.1 m at 1.8 m on prototype-116) swing the meter flow once a loop acts on top of them
-    # (measured on the 200 drawn rigs with the same gains: p5 4.36 s on the nominal optimum, 2.46 s
+    # (measured on the 200 drawn rigs with the same gains: p5 4.48 s on the nominal optimum, 2.42 s
     # on the robust profile; docs/robust.md)
     s_on = nominal.simulation.window.start_position_m if nominal.simulation.window.duration_s > 0 else \
         problem.cylinder.start_position_m
@@ -367,8 +367,9 @@ def _loop_tuning(problem: Problem, engine: StudyEngine, feedforward, start_posit
 
     Drawn rigs, not the scenarios: on prototype-116's eight scenarios (at twice their spread) every
     loop kept 4.37-4.67 s on every scenario and the softest gains won (kp = ki = 1e-3), which on
-    the 200 Monte Carlo rigs left 15 windows at the leak budget (p5 1.21 s; with kp = 2.5e-3 V/Pa,
-    ki = 2.5e-3 V/(Pa s) p5 4.36 s): the scenarios do not show the tail the gains decide.
+    the 200 Monte Carlo rigs left 15 windows at the leak budget (p5 1.21 s; with the gains the
+    training rigs chose, kp = 1e-3 V/Pa, ki = 2e-3 V/(Pa s), p5 4.48 s): the scenarios do not
+    show the tail the gains decide.
     """
     cases = [Case.of({}, rig="nominal")] + list(draw_rigs(problem, n_train, seed + 1).cases)
     say("feedback", {"message": f"tuning the dp loop on {n_train} training rigs (seed {seed + 1}) and the nominal one"})
