@@ -154,6 +154,25 @@ def test_the_ramp_is_designed_on_training_rigs_through_the_engine(small, tmp_pat
     assert design.nominal_floor_s == pytest.approx((small.robust.target_nominal_share + 0.02) * sim.measuring_time_s)
 
 
+def test_the_loop_is_tuned_on_training_rigs_through_the_engine(small, tmp_path):
+    """The loop's tuning table (through the engine: the nominal rig and one rig drawn with
+    seed + 1, each with the seed's sensor noise) holds the times of direct closed-loop
+    simulations of the same rigs, and the chosen pair is the table's best."""
+    from fcopt.design.feedback import simulated_times
+    from fcopt.studies.robust import _loop_tuning
+
+    ff = ConstantVoltage(1.936)
+    with StudyEngine(tmp_path / "study.sqlite", workers=1) as engine:
+        tuning = _loop_tuning(small, engine, ff, 0.45, 1, 7, "", lambda stage, info: None)
+    rigs = [small] + [c.resolve(small) for c in draw_rigs(small, 1, 8).cases]
+    row = tuning.table[4]
+    direct = simulated_times(rigs, ff, start_position_m=0.45, seed=7)(FeedbackGains(row["kp_v_per_pa"],
+                                                                                   row["ki_v_per_pa_s"]))
+    np.testing.assert_array_equal(row["measuring_time_s"], direct)
+    best = max(tuning.table, key=lambda r: (round(r["tail_mean_s"], 3), r["mean_s"]))
+    assert (tuning.gains.kp_v_per_pa, tuning.gains.ki_v_per_pa_s) == (best["kp_v_per_pa"], best["ki_v_per_pa_s"])
+
+
 def test_the_p5_interval_covers_the_true_percentile_as_often_as_it_says():
     """2000 samples of 200 draws from U(0, 1), whose 5th percentile is 0.05: the order-statistic
     interval holds it in at least its coverage less 3 standard errors of the share (3 x 0.005)."""
