@@ -371,16 +371,25 @@ def _loop_tuning(problem: Problem, engine: StudyEngine, feedforward, start_posit
     training rigs chose, kp = 1e-3 V/Pa, ki = 2e-3 V/(Pa s), p5 4.48 s): the scenarios do not
     show the tail the gains decide.
     """
-    cases = [Case.of({}, rig="nominal")] + list(draw_rigs(problem, n_train, seed + 1).cases)
+    times = _training_times(problem, engine, n_train, seed + 1, command, "loop_training")
     say("feedback", {"message": f"tuning the dp loop on {n_train} training rigs (seed {seed + 1}) and the nominal one"})
+    return tune_gains(lambda gains: times(feedback_task(feedforward, gains, start_position_m, seed)),
+                      start_position_m=start_position_m, progress=say)
 
-    def evaluate(gains):
-        study = engine.run(problem, cases, feedback_task(feedforward, gains, start_position_m, seed), command=command,
-                           series=False, definition={"loop_training": n_train, "seed": seed + 1})
+
+def _training_times(problem: Problem, engine: StudyEngine, n_train: int, seed: int, command: str,
+                    label: str) -> Callable[[object], np.ndarray]:
+    """``task -> measuring times`` on the nominal rig and ``n_train`` rigs drawn with ``seed``,
+    every run through the engine (a run that fails keeps no window: 0 s)."""
+    cases = [Case.of({}, rig="nominal")] + list(draw_rigs(problem, n_train, seed).cases)
+
+    def times(task) -> np.ndarray:
+        study = engine.run(problem, cases, task, command=command, series=False,
+                           definition={label: n_train, "seed": seed})
         t = study.figure("measuring_time_s")
         return np.where(np.isfinite(t), t, 0.0)
 
-    return tune_gains(evaluate, start_position_m=start_position_m, progress=say)
+    return times
 
 
 def _ramp(problem: Problem, engine: StudyEngine, nominal: DesignResult, n_train: int, seed: int,
@@ -391,14 +400,10 @@ def _ramp(problem: Problem, engine: StudyEngine, nominal: DesignResult, n_train:
     w = nominal.simulation.window
     if not w.duration_s > 0:
         raise InfeasibleError(f"{problem.name}: the nominal optimum keeps no window; no ramp to design on it")
-    train = draw_rigs(problem, n_train, seed)
-    cases = [Case.of({}, rig="nominal")] + list(train.cases)
+    times = _training_times(problem, engine, n_train, seed, command, "ramp_training")
 
     def evaluate(profile):
-        study = engine.run(problem, cases, SimulateTask(schedule=profile, series_step_s=0.0), command=command,
-                           series=False, definition={"ramp_training": n_train, "seed": seed})
-        t = study.figure("measuring_time_s")
-        return np.where(np.isfinite(t), t, 0.0)
+        return times(SimulateTask(schedule=profile, series_step_s=0.0))
 
     floor = (problem.robust.target_nominal_share + RAMP_FLOOR_MARGIN) * nominal.measuring_time_s
     say("ramp", {"message": f"leak-balancing ramp on {n_train} training rigs (seed {seed})"})
