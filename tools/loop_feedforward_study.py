@@ -13,6 +13,13 @@ with its sensor noise as in the command. Run from the repository root:
 ``--set`` changes the problem (e.g. the sensor's noise or the inverter's delay) as in ``fcopt
 optimize``; the profiles stay those of the folder.
 
+``--training N`` judges the gains where ``fcopt optimize --robust`` tunes them instead: on the
+nominal rig and N rigs drawn with the Monte Carlo's seed + 1 (the command's 40 by default), by
+the mean of the lowest tenth of their measuring times, the minimum and the mean (the tuning
+table's columns), e.g. gains off the command's grid:
+
+    python tools/loop_feedforward_study.py RESULTS --only nominal --training 40 --kp 5e-4 --ki 2e-3
+
 About 2 min per feedforward (200 rigs, 2 workers).
 """
 
@@ -42,6 +49,8 @@ def main() -> None:
     ap.add_argument("--only", default=",".join(FEEDFORWARDS), help="feedforwards, comma-separated")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--training", type=int, metavar="N",
+                    help="judge on the loop's training rigs (nominal + N drawn with seed + 1), not the Monte Carlo's")
     args = ap.parse_args()
     summary = json.loads((args.results / "robust.json").read_text(encoding="utf-8"))
     fb, mc = summary["feedback"], summary["montecarlo"]
@@ -64,6 +73,9 @@ def main() -> None:
             read_voltage_profile(args.results / name)
         tasks[key] = (f"loop on the {what}", feedback_task(sched, gains, s_on, seed))
     problem = load_problem(args.problem, overrides=args.overrides)
+    if args.training is not None:
+        training(problem, tasks, gains, args.training, seed, args.workers)
+        return
     draws = draw_rigs(problem, int(mc["n_draws"]), seed)
     print(f"{problem.name}: dp loop kp {gains.kp_v_per_pa:g} V/Pa, ki {gains.ki_v_per_pa_s:g} V/(Pa s) from s = "
           f"{s_on:.3f} m on {len(draws.cases)} rigs (seed {seed}); sensor noise {problem.feedback.dp_noise_pa:g} Pa, "
@@ -78,6 +90,22 @@ def main() -> None:
         short = ", ".join(f"{why} {n}" for why, n in d.short_limited_by.items()) or "–"
         print(f"| {d.describe} | {d.p5:.3f} s ({lo:.2f}–{hi:.2f}) | {d.p50:.3f} s | {d.measuring_time_s.mean():.3f} s | "
               f"{100 * d.share_required:.0f} % (≥ {d.required_s:g} s) | {short} |", flush=True)
+
+
+def training(problem, tasks, gains, n_train: int, seed: int, workers: int) -> None:
+    """The loop's tuning figures of ``gains`` on the training rigs of ``fcopt optimize --robust``."""
+    from fcopt.design.ramp import tail_mean
+    from fcopt.studies.robust import _training_times
+
+    print(f"{problem.name}: dp loop kp {gains.kp_v_per_pa:g} V/Pa, ki {gains.ki_v_per_pa_s:g} V/(Pa s) on the nominal "
+          f"rig and {n_train} training rigs (seed {seed + 1})")
+    print("| feedforward | lowest tenth, mean | min | mean |")
+    print("| --- | --- | --- | --- |")
+    with tempfile.TemporaryDirectory() as tmp, StudyEngine(Path(tmp) / "loop.sqlite", workers=workers) as engine:
+        times = _training_times(problem, engine, n_train, seed + 1, "tools/loop_feedforward_study.py", "loop_training")
+        for what, task in tasks.values():
+            t = times(task)
+            print(f"| {what} | {tail_mean(t):.4f} s | {t.min():.4f} s | {t.mean():.4f} s |", flush=True)
 
 
 if __name__ == "__main__":

@@ -270,7 +270,11 @@ def _uncertainty_rows(result) -> list[tuple[str, str]]:
 
 
 class _StudyLines:
-    """Monte Carlo progress into the optimize progress view: every 10 % of a schedule's rigs."""
+    """Study progress into the optimize progress view: every 10 % of a study's rigs.
+
+    The engine runs the Monte Carlo's schedules and the training rigs of the ramp and the loop
+    alike; the stage line before says which, so these lines only count rigs.
+    """
 
     def __init__(self, view):
         self.view = view
@@ -281,7 +285,7 @@ class _StudyLines:
         step = int(10 * p.done / todo)
         if step != self.last or p.remaining == 0:
             self.last = step
-            self.view("montecarlo", {"message": f"Monte Carlo: {p.done}/{todo} rigs computed ({p.reused} reused, "
+            self.view("montecarlo", {"message": f"  {p.done}/{todo} rigs simulated ({p.reused} reused, "
                                                 f"{p.failed} failed)"})
 
 

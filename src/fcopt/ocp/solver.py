@@ -37,11 +37,16 @@ _REFUSED = {
 #: tests/test_ocp_perf.py: ~18 refactorisations per iteration, 10-20x slower); with
 #: permuting_scaling 0 each iteration factorises once. SPRAL's default matching-based
 #: scaling is ~20x slower per iteration on the same chain than Ruiz scaling; SPRAL stays
-#: 2-5x slower than MUMPS there.
+#: 2-5x slower than MUMPS there. MUMPS' work space: IPOPT's default adds 1000 % to MUMPS' own
+#: estimate (mumps_mem_percent 1000) and the allocation shows in every factorisation; with
+#: 100 the Flow Comparator's continued envelope solves take the same iterates (the same
+#: iterations, optima equal to the printed digits) in 8-12 % less CPU time
+#: (benchmarks/bench_envelope.py), and IPOPT still enlarges the space if MUMPS asks for more.
 DEFAULT_IPOPT_OPTIONS: Mapping[str, Any] = {
     "print_level": 0,
     "sb": "yes",
     "mumps_permuting_scaling": 0,
+    "mumps_mem_percent": 100,
     "spral_scaling": "ruiz",
 }
 
