@@ -213,3 +213,17 @@ def test_huge_output_grid_is_refused_or_announced(tmp_path, capsys):
     check_output_size(load_problem(P116, overrides=["simulation.output_step_s=2e-5"]), columns=29)
     err = capsys.readouterr().err
     assert "warning:" in err and "4e+05 output samples" in err and "MB" in err
+
+
+def test_long_cell_texts_end_at_a_word_and_say_where_the_rest_is():
+    """A table cell keeps a short text whole; a long one ends at a word (not mid-word, as a plain
+    slice did: "the profile," for "the profile, not the rig, limits") and names the file with all of it."""
+    from fcopt.commands._common import CELL_TEXT_CHARS, shortened
+
+    short = "the profile, not the rig, limits"
+    assert shortened(short, "envelope.json") == short
+    long = " ".join(f"word{i}" for i in range(200))
+    out = shortened(long, "envelope.json")
+    assert out.endswith(" … (envelope.json has the whole text)")
+    kept = out.removesuffix(" … (envelope.json has the whole text)")
+    assert len(kept) <= CELL_TEXT_CHARS and long.startswith(kept) and long[len(kept)] == " "

@@ -374,3 +374,16 @@ def test_the_command_refuses_bad_input_before_any_work(tmp_path, args, message):
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith(message), lines
     assert not out.exists()
+
+
+def test_required_time_defaults_to_the_problems(problem):
+    """Without --required-time-s the plan takes [robust] required_measuring_time_s (one T_req for
+    fcopt optimize --robust and fcopt envelope); a problem whose value is 0 gets an error naming the key."""
+    from fcopt.problem import with_values
+
+    plan = make_plan(problem, "100:120:3")
+    assert plan.required_time_s == problem.robust.required_measuring_time_s > 0
+    assert make_plan(problem, "100:120:3", required_time_s=3.0).required_time_s == 3.0
+    zero = with_values(problem, {"robust.required_measuring_time_s": 0.0}, origin="test")
+    with pytest.raises(OptionError, match=r"\[robust\] required_measuring_time_s is 0 s: give --required-time-s"):
+        make_plan(zero, "100:120:3")

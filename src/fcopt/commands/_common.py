@@ -146,6 +146,17 @@ def _bytes(n: float) -> str:
     return f"{n:.0f} B"
 
 
+#: Longest text of one table cell on the terminal (a few wrapped lines); the result files have it whole.
+CELL_TEXT_CHARS = 320
+
+
+def shortened(text: str, whole_in: str) -> str:
+    """``text``, or where it is long its start up to a word's end and where to read the rest."""
+    if len(text) <= CELL_TEXT_CHARS:
+        return text
+    return text[:CELL_TEXT_CHARS].rsplit(" ", 1)[0] + f" … ({whole_in} has the whole text)"
+
+
 def figures_table(title: str, rows: list[tuple[str, str]]) -> Table:
     """A two-column table of figures for the terminal."""
     table = Table(title=title, show_header=False, title_justify="left")

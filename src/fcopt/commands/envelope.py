@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from fcopt.commands._common import (JsonOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, console, figures_table,
-                                    handle_errors, load, print_json, result_line)
+                                    handle_errors, load, print_json, result_line, shortened)
 from fcopt.commands._study import (RetryOpt, SchedulerOpt, StudyOutOpt, StudyProgressView, WorkersOpt, command_line,
                                    study_folder)
 from fcopt.studies.envelope_robust import DEFAULT_DRAWS, DEFAULT_SCENARIOS
@@ -18,9 +18,9 @@ def envelope(
     problem: ProblemArg,
     flow: Annotated[str, typer.Option("--flow", help="Flow axis in m3/h: START:STOP:N or Q1,Q2,...",
                                       show_default=False)],
-    required_time_s: Annotated[float, typer.Option("--required-time-s", help="Measuring time a calibration "
-                                                   "needs (s): the headline is the highest flow that gives it",
-                                                   show_default=False)],
+    required_time_s: Annotated[Optional[float], typer.Option(
+        "--required-time-s", help="Measuring time a calibration needs (s): the headline is the highest flow that "
+        "gives it (default: the problem's [robust] required_measuring_time_s)", show_default=False)] = None,
     pressure: Annotated[Optional[str], typer.Option("--pressure", help="Inlet pressures in bar (absolute): "
                                                     "START:STOP:N or P1,P2,... (default: the problem's)")] = None,
     medium: Annotated[Optional[str], typer.Option("--medium", help="Media, e.g. air,natural-gas-typical "
@@ -73,7 +73,9 @@ def envelope(
     folder = study_folder(out, prob.name, "envelope")
     folder.mkdir(parents=True, exist_ok=True)
     n = len(plan.chains()) * len(plan.flows_m3_per_h)
-    label = f"envelope {prob.name} ({n} points)"
+    # the bisection of the headlines adds points after the grid's: the counts below grow past n
+    label = f"envelope {prob.name} ({n} grid points" + (", then the headlines' bisection)" if plan.bisection_steps
+                                                        else ")")
     parallel = workers or (default_workers() if scheduler is None else 4)
     with StudyProgressView(label, quiet or json_) as view, StudyEngine(folder / STORE_NAME, workers=workers,
                                                               scheduler=scheduler, progress=view,
@@ -98,7 +100,7 @@ def envelope(
             value = "below the lowest flow" if h.max_flow_m3_per_h is None else f"{h.max_flow_m3_per_h:.4g} m3/h"
             if h.gaps_m3_per_h:     # holes below the max flow, before the limit's text is cut
                 value += f" (not at {', '.join(f'{q:.4g}' for q in h.gaps_m3_per_h)} m3/h)"
-            rows.append((f"max flow ({h.kind}), {where}", f"{value}; {h.limit[:160]}"))
+            rows.append((f"max flow ({h.kind}), {where}", f"{value}; {shortened(h.limit, 'envelope.json')}"))
         console.print(figures_table(f"fcopt envelope {prob.name} (T_req {plan.required_time_s:g} s)", rows))
     heads = " ".join(f"max_flow_{h.kind}={h.max_flow_m3_per_h}" for h in result.headlines)
     st = result.statuses()

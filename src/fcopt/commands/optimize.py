@@ -13,7 +13,7 @@ from rich.table import Table
 
 from fcopt.commands._common import (JsonOpt, OutOpt, ParamsOpt, ProblemArg, QuietOpt, SetOpt, check_output_size,
                                     claim_folder, console, err_console, figures_table, handle_errors, load, print_json,
-                                    result_line)
+                                    result_line, shortened)
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.shooting import SHOOTING_BUDGET
 from fcopt.errors import InputError, OptionError, TargetMissedError, VerificationError
@@ -417,8 +417,8 @@ def _print_robust(report, verbose: bool) -> None:
     if len(report.frontier) > 2 or verbose:
         rows = [(f"level {p.level:g} (spread {p.spread:g} u)",
                  f"nominal T {p.nominal_measuring_time_s:.3f} s, p5 {p.p5_position_s:.3f} s by position, "
-                 f"{p.p5_time_s:.3f} s by time" + (f"; {p.message[:120]}" if p.message else "")
-                 if math.isfinite(p.nominal_measuring_time_s) else f"not solved: {p.message[:160]}")
+                 f"{p.p5_time_s:.3f} s by time" + (f"; {shortened(p.message, 'robust.json')}" if p.message else "")
+                 if math.isfinite(p.nominal_measuring_time_s) else f"not solved: {shortened(p.message, 'robust.json')}")
                 for p in report.frontier]
         console.print(figures_table("frontier", rows))
     console.print(f"wall time {report.wall_time_s:.1f} s", highlight=False)

@@ -238,7 +238,11 @@ def _numbers(text: str, option: str, unit: str) -> tuple[float, ...]:
 
 def make_plan(problem: Problem, flow: str, *, pressure_bar: str | None = None, media: str | None = None,
               required_time_s: float | None = None, bisection_steps: int = BISECTION_STEPS) -> EnvelopePlan:
-    """Parse the command's options; every point is resolved against the problem's schema here."""
+    """Parse the command's options; every point is resolved against the problem's schema here.
+
+    ``required_time_s`` None takes the problem's ``[robust] required_measuring_time_s`` (the
+    measuring time a calibration point needs, as ``fcopt optimize --robust`` counts it).
+    """
     from fcopt.problem import with_values
 
     flows = tuple(sorted(_numbers(flow, "--flow", "m3/h")))
@@ -247,7 +251,12 @@ def make_plan(problem: Problem, flow: str, *, pressure_bar: str | None = None, m
     names = tuple(m.strip() for m in media.split(",") if m.strip()) if media else (problem.gas.medium,)
     if not names or len(set(names)) != len(names):
         raise OptionError(f"--medium {media}: expected distinct medium names, e.g. air,natural-gas-typical")
-    if required_time_s is None or not required_time_s > 0:
+    if required_time_s is None:
+        required_time_s = float(problem.robust.required_measuring_time_s)
+        if not required_time_s > 0:
+            raise OptionError(f"{problem.name}: [robust] required_measuring_time_s is {required_time_s:g} s: give "
+                              "--required-time-s, the measuring time a calibration needs, > 0 s")
+    if not required_time_s > 0:
         raise OptionError("--required-time-s: expected the measuring time a calibration needs, > 0 s")
     if bisection_steps < 0:
         raise OptionError(f"--bisection-steps {bisection_steps}: expected >= 0")
