@@ -74,7 +74,7 @@ def main() -> None:
     chain_options = dict(_option(text) for text in args.chain_ipopt)
     settings = CollocationSettings(jit=args.chain_jit)
     if args.factorizations:
-        factorizations(problem, flows)
+        factorizations(problem, flows, settings, chain_options)
         return
     if args.continued_only:
         continued_only(problem, flows, settings, chain_options)
@@ -147,12 +147,12 @@ _WRONG_INERTIA = re.compile(r"negevals_ = (\d+), but numberOfNegEVals = (\d+)")
 _TRIALS = re.compile(r"Number of trial factorizations performed: (\d+)")
 
 
-def factorizations(problem, flows) -> None:
+def factorizations(problem, flows, settings: CollocationSettings, options: dict) -> None:
     """Per point of the continued chain: iterations, KKT factorisations, wrong-inertia trials."""
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "ipopt.log"
-        chain = FlowChain(at_flow(problem, flows[0]),
-                          ipopt_options={"output_file": str(log), "file_print_level": 7})
+        chain = FlowChain(at_flow(problem, flows[0]), settings,
+                          {**options, "output_file": str(log), "file_print_level": 7})
         print(f"{'flow':>7} {'iter':>5} {'factorisations':>14} {'per iter':>8} {'wrong inertia':>13} "
               f"{'surplus neg. eigenvalues':>24}  start")
         warm, total_it, total_f, seen = None, 0, 0, 0

@@ -353,8 +353,9 @@ class RobustSection:
 
     required_measuring_time_s: float = schema_key(
         "Measuring time a calibration point needs; the Monte Carlo report gives the share of drawn rigs "
-        "that keep it, and fcopt envelope takes it as T_req unless --required-time-s is given. 2 s: assumed, a little below the prototype's constant-voltage window (about 2.5 s); "
-        "set it to what the calibration procedure needs", "s", default=2.0, minimum=0.0)
+        "that keep it, and fcopt envelope takes it as T_req unless --required-time-s is given. 2 s: assumed, "
+        "a little below the prototype's constant-voltage window (about 2.5 s); set it to what the calibration "
+        "procedure needs", "s", default=2.0, minimum=0.0)
     scenario_spread: float = schema_key(
         "Distance of the off-nominal scenarios from the nominal rig, in standard uncertainties along each "
         "screened direction. 1: the largest spread at which prototype-116's 8-scenario problem converges "
