@@ -14,7 +14,9 @@ Per point both give the best constant voltage, the verified optimum and the kine
 Times are the process's CPU time (one core: the machine is shared, its load is printed, and the
 CPU time is what the process itself needed) and its wall time. ``speedup`` = cold CPU s per
 point over continued CPU s per point. The measuring times of both paths are compared too (they
-converge to the same optimum unless a start lands in a neighbouring local one).
+converge to the same optimum unless a start lands in a neighbouring local one), and their best
+constant voltages (``dT const``, ``dU const``: the chain's minus the cold path's; ``runs``: the
+simulations of each search).
 
 Run: ``python benchmarks/bench_envelope.py [--flow 100:160:7] [--problem PATH]``.
 The last line reads ``bench_envelope: points=<n> amortised_s_per_point=<x> cold_s_per_point=<y>
@@ -86,7 +88,8 @@ def main() -> None:
     cold = []
     for q in flows:
         r = optimize_problem(at_flow(problem, q))
-        cold.append((r.measuring_time_s, r.verified, r.best_constant.measuring_time_s, r.solver.get("iterations")))
+        cold.append((r.measuring_time_s, r.verified, r.best_constant.measuring_time_s, r.solver.get("iterations"),
+                     r.best_constant.voltage_v, len(r.best_constant.evaluations)))
     cold_cpu, cold_wall = (b - a for a, b in zip((cpu0, wall0), _clocks(), strict=True))
 
     cpu0, wall0 = _clocks()
@@ -95,12 +98,17 @@ def main() -> None:
     for q in flows:
         r = chain.point(at_flow(problem, q), warm)
         warm = r.warm
-        cont.append((r.measuring_time_s, r.status == "ok", r.best_constant.measuring_time_s, r.iterations, r.start))
+        cont.append((r.measuring_time_s, r.status == "ok", r.best_constant.measuring_time_s, r.iterations, r.start,
+                     r.best_constant.voltage_v, len(r.best_constant.evaluations)))
     cont_cpu, cont_wall = (b - a for a, b in zip((cpu0, wall0), _clocks(), strict=True))
 
-    print(f"{'flow':>7} {'T cold':>9} {'T cont':>9} {'dT':>9} {'T const':>8} {'it cold':>7} {'it cont':>7}  start")
+    # the best constant voltage: the cold path searches the whole range, the chain +-0.3 V around
+    # the neighbour's best scaled by the flow ratio; dT/dU const: chain minus cold, runs: cold/chain
+    print(f"{'flow':>7} {'T cold':>9} {'T cont':>9} {'dT':>9} {'T const':>8} {'dT const':>9} {'dU const':>9} "
+          f"{'runs':>7} {'it cold':>7} {'it cont':>7}  start")
     for q, c, k in zip(flows, cold, cont, strict=True):
-        print(f"{q:7.1f} {c[0]:9.5f} {k[0]:9.5f} {k[0] - c[0]:9.2e} {k[2]:8.4f} {c[3]!s:>7} {k[3]!s:>7}  {k[4][:60]}")
+        print(f"{q:7.1f} {c[0]:9.5f} {k[0]:9.5f} {k[0] - c[0]:9.2e} {k[2]:8.4f} {k[2] - c[2]:9.2e} {k[5] - c[4]:9.2e} "
+              f"{c[5]:>3}/{k[6]:<3} {c[3]!s:>7} {k[3]!s:>7}  {k[4][:60]}")
     m = len(flows)
     print(f"cold:      {cold_cpu / m:.2f} s CPU/point, {cold_wall / m:.2f} s wall/point")
     print(f"continued: {cont_cpu / m:.2f} s CPU/point, {cont_wall / m:.2f} s wall/point (NLP build "

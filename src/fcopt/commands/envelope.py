@@ -20,7 +20,7 @@ def envelope(
                                       show_default=False)],
     required_time_s: Annotated[Optional[float], typer.Option(
         "--required-time-s", help="Measuring time a calibration needs (s): the headline is the highest flow that "
-        "gives it (default: the problem's [robust] required_measuring_time_s)", show_default=False)] = None,
+        "gives it (default: the problem's robust.required_measuring_time_s)", show_default=False)] = None,
     pressure: Annotated[Optional[str], typer.Option("--pressure", help="Inlet pressures in bar (absolute): "
                                                     "START:STOP:N or P1,P2,... (default: the problem's)")] = None,
     medium: Annotated[Optional[str], typer.Option("--medium", help="Media, e.g. air,natural-gas-typical "
