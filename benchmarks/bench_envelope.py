@@ -121,10 +121,10 @@ def main() -> None:
 
 
 def _option(text: str) -> tuple[str, object]:
-    """KEY=VALUE of --chain-ipopt, the value as int, float or string."""
+    """KEY=VALUE of an IPOPT option on the command line, the value as int, float or string."""
     key, sep, value = text.partition("=")
     if not sep or not key:
-        raise SystemExit(f"--chain-ipopt {text!r}: expected KEY=VALUE")
+        raise SystemExit(f"{text!r}: expected an IPOPT option as KEY=VALUE")
     for kind in (int, float):
         try:
             return key, kind(value)

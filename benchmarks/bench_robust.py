@@ -17,7 +17,9 @@ Measured in one run on prototype-116 (optimisation grid, the same collocation se
 The issue's target is K >= 8 in <= 120 s on 2 cores. The machine these figures come from is
 shared, so only ratios within one run mean much.
 
-Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--blend]``.
+Run: ``python benchmarks/bench_robust.py [--k 1,2,4,8] [--spread 1] [--blend] [--ipopt KEY=VALUE ...]``
+(``--ipopt``: IPOPT options of the K-scenario problems over ``ROBUST_IPOPT_OPTIONS``, e.g.
+``mumps_mem_percent=1000``, IPOPT's own value).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from pathlib import Path
 from fcopt.design.session import CollocationSession
 from fcopt.design.robust import BLEND_SHARES, choose_scenarios, robust_optimum
 from fcopt.problem import load_problem
+
+from bench_envelope import _option  # benchmarks/ is the script's own directory
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_K = 8
@@ -58,7 +62,10 @@ def main() -> None:
     ap.add_argument("--k", default="1,2,4,8", help="scenario counts, comma-separated")
     ap.add_argument("--spread", type=float, default=1.0)
     ap.add_argument("--blend", action="store_true", help="also solve from the blended starting guesses")
+    ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
+                    help="an IPOPT option of the K-scenario problems (repeatable)")
     args = ap.parse_args()
+    options = {"ipopt_options": dict(_option(text) for text in args.ipopt)} if args.ipopt else {}
     problem = load_problem(args.problem)
     print("shared machine: 2 cores shared with other jobs; only ratios within one run mean much")
     t0 = time.perf_counter()
@@ -68,12 +75,12 @@ def main() -> None:
     print(f"nominal: wall {t_nom:.1f} s, {session.iterations} iterations, {nominal.stats['n_variables']} variables, "
           f"T {nominal.predicted_measuring_time_s:.4f} s")
     for k in (int(v) for v in args.k.split(",")):
-        wall, t_screen, r = run(problem, k, args.spread, nominal)
+        wall, t_screen, r = run(problem, k, args.spread, nominal, **options)
         target = (f"; target {TARGET_WALL_S:g} s {'met' if wall <= TARGET_WALL_S else 'missed'}"
                   if k >= TARGET_K else "")
         print(line("default", k, wall, t_screen, r) + f"; ratio_vs_nominal {wall / t_nom:.1f}" + target, flush=True)
         if args.blend:
-            bw, bs, br = run(problem, k, args.spread, nominal, blend_shares=BLEND_SHARES)
+            bw, bs, br = run(problem, k, args.spread, nominal, blend_shares=BLEND_SHARES, **options)
             print(line("blended start", k, bw, bs, br) + f"; ratio_vs_nominal {bw / t_nom:.1f}; ratio_vs_default "
                   f"{bw / wall:.2f}", flush=True)
 
