@@ -9,7 +9,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-#: Per cell: the notebooks reuse built plants and run in well under a minute in all.
+#: Per cell: the longest, notebook 07's robust solve, takes about 55 s (07 in all ~145 s, the
+#: others under a minute each): the limit leaves twice that for a slower machine.
 CELL_TIMEOUT_S = 120
 
 
