@@ -49,6 +49,8 @@ import numpy as np
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.continuation import FlowChain, at_flow
 from fcopt.design.optimize import optimize_problem
+from fcopt.errors import InputError
+from fcopt.keyvalue import parse_key_values
 from fcopt.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,7 +75,10 @@ def main() -> None:
     lo, hi, n = (float(v) for v in args.flow.split(":"))
     flows = np.linspace(lo, hi, int(n))
     problem = load_problem(args.problem)
-    chain_options = dict(_option(text) for text in args.chain_ipopt)
+    try:
+        chain_options = parse_key_values(args.chain_ipopt, option="--chain-ipopt")
+    except InputError as exc:
+        raise SystemExit(f"bench_envelope: {exc}") from None
     settings = CollocationSettings(jit=args.chain_jit)
     if args.factorizations:
         factorizations(problem, flows, settings, chain_options)
@@ -118,19 +123,6 @@ def main() -> None:
           f"load average now {os.getloadavg()[0]:.1f}")
     print(f"bench_envelope: points={m} amortised_s_per_point={cont_cpu / m:.3f} cold_s_per_point={cold_cpu / m:.3f} "
           f"speedup={cold_cpu / cont_cpu:.2f} clock=cpu")
-
-
-def _option(text: str) -> tuple[str, object]:
-    """KEY=VALUE of an IPOPT option on the command line, the value as int, float or string."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise SystemExit(f"{text!r}: expected an IPOPT option as KEY=VALUE")
-    for kind in (int, float):
-        try:
-            return key, kind(value)
-        except ValueError:
-            pass
-    return key, value
 
 
 def continued_only(problem, flows, settings: CollocationSettings, options: dict) -> None:

@@ -30,9 +30,9 @@ from pathlib import Path
 
 from fcopt.design.session import CollocationSession
 from fcopt.design.robust import BLEND_SHARES, choose_scenarios, robust_optimum
+from fcopt.errors import InputError
+from fcopt.keyvalue import parse_key_values
 from fcopt.problem import load_problem
-
-from bench_envelope import _option  # benchmarks/ is the script's own directory
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_K = 8
@@ -65,7 +65,10 @@ def main() -> None:
     ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
                     help="an IPOPT option of the K-scenario problems (repeatable)")
     args = ap.parse_args()
-    options = {"ipopt_options": dict(_option(text) for text in args.ipopt)} if args.ipopt else {}
+    try:
+        options = {"ipopt_options": parse_key_values(args.ipopt, option="--ipopt")} if args.ipopt else {}
+    except InputError as exc:
+        raise SystemExit(f"bench_robust: {exc}") from None
     problem = load_problem(args.problem)
     print("shared machine: 2 cores shared with other jobs; only ratios within one run mean much")
     t0 = time.perf_counter()

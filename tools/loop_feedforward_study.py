@@ -95,14 +95,14 @@ def main() -> None:
 def training(problem, tasks, gains, n_train: int, seed: int, workers: int) -> None:
     """The loop's tuning figures of ``gains`` on the training rigs of ``fcopt optimize --robust``."""
     from fcopt.design.ramp import tail_mean
-    from fcopt.studies.robust import _training_times
+    from fcopt.studies.robust import training_times
 
     print(f"{problem.name}: dp loop kp {gains.kp_v_per_pa:g} V/Pa, ki {gains.ki_v_per_pa_s:g} V/(Pa s) on the nominal "
           f"rig and {n_train} training rigs (seed {seed + 1})")
     print("| feedforward | lowest tenth, mean | min | mean |")
     print("| --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp, StudyEngine(Path(tmp) / "loop.sqlite", workers=workers) as engine:
-        times = _training_times(problem, engine, n_train, seed + 1, "tools/loop_feedforward_study.py", "loop_training")
+        times = training_times(problem, engine, n_train, seed + 1, "tools/loop_feedforward_study.py", "loop_training")
         for what, task in tasks.values():
             t = times(task)
             print(f"| {what} | {tail_mean(t):.4f} s | {t.min():.4f} s | {t.mean():.4f} s |", flush=True)

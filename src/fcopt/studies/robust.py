@@ -371,13 +371,13 @@ def _loop_tuning(problem: Problem, engine: StudyEngine, feedforward, start_posit
     training rigs chose, kp = 1e-3 V/Pa, ki = 2e-3 V/(Pa s), p5 4.48 s): the scenarios do not
     show the tail the gains decide.
     """
-    times = _training_times(problem, engine, n_train, seed + 1, command, "loop_training")
+    times = training_times(problem, engine, n_train, seed + 1, command, "loop_training")
     say("feedback", {"message": f"tuning the dp loop on {n_train} training rigs (seed {seed + 1}) and the nominal one"})
     return tune_gains(lambda gains: times(feedback_task(feedforward, gains, start_position_m, seed)),
                       start_position_m=start_position_m, progress=say)
 
 
-def _training_times(problem: Problem, engine: StudyEngine, n_train: int, seed: int, command: str,
+def training_times(problem: Problem, engine: StudyEngine, n_train: int, seed: int, command: str,
                     label: str) -> Callable[[object], np.ndarray]:
     """``task -> measuring times`` on the nominal rig and ``n_train`` rigs drawn with ``seed``,
     every run through the engine (a run that fails keeps no window: 0 s)."""
@@ -400,7 +400,7 @@ def _ramp(problem: Problem, engine: StudyEngine, nominal: DesignResult, n_train:
     w = nominal.simulation.window
     if not w.duration_s > 0:
         raise InfeasibleError(f"{problem.name}: the nominal optimum keeps no window; no ramp to design on it")
-    times = _training_times(problem, engine, n_train, seed, command, "ramp_training")
+    times = training_times(problem, engine, n_train, seed, command, "ramp_training")
 
     def evaluate(profile):
         return times(SimulateTask(schedule=profile, series_step_s=0.0))
@@ -420,6 +420,6 @@ def distribution_rows(report: RobustReport) -> list[dict]:
 
 
 __all__ = ["FRONTIER_LEVELS", "FrontierPoint", "LABELS", "LOOP_TRAINING_DRAWS", "RAMP_TRAINING_DRAWS", "RampCheck", "RobustReport", "Targets", "distribution_rows", "solve_levels",
-           "robust_report", "targets"]
+           "robust_report", "targets", "training_times"]
 
 
