@@ -43,6 +43,15 @@ def bare_band_116(problem_116, plant_116):
     return simulate_problem(problem_116.replace(**BARE_BAND_LIMITS), plant=plant_116)
 
 
+@pytest.fixture(scope="session")
+def collocation_116(problem_116):
+    """The verified collocation optimum of the reference problem (built once per worker, ~15 s;
+    test_design and the optimum's sensitivity share it)."""
+    from fcopt.design.optimize import optimize_problem
+
+    return optimize_problem(problem_116, method="collocation")
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """One Dask LocalCluster on loopback per test module (2 single-threaded workers), as the

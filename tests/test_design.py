@@ -103,12 +103,6 @@ def test_cli_optimize_shooting_profiles_reproduce(tmp_path):
     assert read_voltage_profile(out / "profile_position.csv").by == "position"
 
 
-@pytest.fixture(scope="module")
-def collocation_116(problem_116):
-    """The verified collocation optimum of the reference problem (built once, ~10 s)."""
-    return optimize_problem(problem_116, method="collocation")
-
-
 def _assert_valid_window(res, problem):
     """The verified window is one a calibration can use: every [limits] condition holds, the
     check valve passes no gas backwards, and the motor stays inside its law's range."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import nbformat
@@ -9,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-#: Per cell: the longest, notebook 07's robust solve, takes about 55 s (07 in all ~145 s, the
+#: Per cell: the longest, notebook 07's robust solve, takes about 55 s (07 in all ~130 s, the
 #: others under a minute each): the limit leaves twice that for a slower machine.
 CELL_TIMEOUT_S = 120
 
@@ -22,11 +23,20 @@ def test_notebook_is_committed_without_outputs(path):
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs(path):
+def test_notebook_runs(path, tmp_path):
     from nbclient import NotebookClient
+    from traitlets.config import Config
 
     nb = nbformat.read(path, as_version=4)
-    client = NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
+    config = Config()
+    if os.name != "nt":
+        # Unix sockets in the test's own folder: over TCP a kernel's ports are picked free and
+        # bound later by the kernel, and a kernel started at the same moment by the other xdist
+        # worker (or a Dask test's worker) can take one in between ("Address already in use",
+        # "Kernel died before replying to kernel_info": seen once in a full run).
+        config.KernelManager.transport = "ipc"
+        config.KernelManager.ip = str(tmp_path / "kernel")
+    client = NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3", config=config,
                             resources={"metadata": {"path": str(path.parent)}})
     client.execute()          # raises CellExecutionError naming the cell on any error
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]

@@ -71,14 +71,15 @@ def test_nlp_parameter_keys_change_only_the_parameter_vector(problem_116):
 
 
 @pytest.fixture(scope="module")
-def optimum_116(problem_116):
-    """dT*/dp of the reference optimum for four keys, two of them checked by re-optimisation
-    (~40 s): the largest elasticity, and a key whose derivative comes mostly through the
-    initial state (the chain rule through the steady state)."""
+def optimum_116(problem_116, collocation_116):
+    """dT*/dp of the reference optimum for five keys, two of them checked by re-optimisation
+    (~30 s after the optimum): the largest elasticity, and a key whose derivative comes mostly
+    through the initial state (the chain rule through the steady state)."""
     return optimum_sensitivity(problem_116, keys=["check_valve.time_constant_s", "motor.max_force_n",
                                                   "upstream.pipe_diameter_m", "cylinder.stroke_m",
                                                   "check_valve.area_m2"],
-                               fd_keys=["check_valve.time_constant_s", "upstream.pipe_diameter_m"])
+                               fd_keys=["check_valve.time_constant_s", "upstream.pipe_diameter_m"],
+                               optimum=collocation_116)
 
 
 def test_optimum_sensitivity_agrees_with_re_optimisation(optimum_116):

@@ -48,8 +48,11 @@ from fcopt.problem import Problem
 
 #: IPOPT options of the tight re-solves: tol 1e-9 resolves T* to ~1e-8 s (the default 1e-6 leaves
 #: ~2e-4 of T, the size of a 1e-3 step's effect); a small initial barrier parameter and bound push
-#: keep the warm start (on prototype-116 42 iterations instead of 149 from the optimum).
-TIGHT_IPOPT = {"tol": 1e-9, "mu_init": 1e-7, "bound_push": 1e-8, "bound_frac": 1e-8}
+#: keep the warm start. The barrier starts at the tolerance itself: from mu 1e-7 the monotone
+#: barrier first converges its own subproblem and then, at mu 1e-10, wanders for 200 iterations to
+#: the same optimum (prototype-116: 231 iterations, 42 s; from 1e-9: 50 iterations, 9.4 s, the same
+#: J* to 1e-9).
+TIGHT_IPOPT = {"tol": 1e-9, "mu_init": 1e-9, "bound_push": 1e-8, "bound_frac": 1e-8}
 #: Relative step of the central differences of the parameter map (initial state): the steady
 #: state is solved to 1e-11 (scaled), so the difference quotient is good to ~1e-6.
 MAP_STEP = 1e-5
