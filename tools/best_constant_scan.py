@@ -6,8 +6,8 @@ band a few tenths of a volt wide and has maxima of nearly the same height a few 
 volt apart (the window ends by the band on one, by the stroke or the leak budget on another).
 For each flow this prints the best constant voltage as `fcopt optimize` finds and reports it
 (the search on the optimisation grid, its best re-simulated on the problem's grid) beside the
-best of a scan on the problem's grid every ``--step-v`` within ``--half-width-v`` of it, and the
-difference.
+best of a scan on the problem's grid every ``--step-v`` within ``--half-width-v`` of it (inside the
+usable voltage range), and the difference.
 
     python tools/best_constant_scan.py                          # prototype-116, 90-150 m3/h
     python tools/best_constant_scan.py PROBLEM --flows 100,120 --step-v 0.002
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcopt.design.baselines import best_constant_voltage
+from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.runs import RigSimulations
 from fcopt.errors import InputError
@@ -58,7 +58,9 @@ def main() -> None:
         found = best_constant_voltage(coarse)                  # as fcopt optimize searches ...
         search_s = runs.measuring_time(ConstantVoltage(found.voltage_v))      # ... and reports
         wall = time.perf_counter() - t0
-        volts = np.arange(found.voltage_v - args.half_width_v, found.voltage_v + args.half_width_v + 1e-9, args.step_v)
+        lo, hi = usable_voltage_range(problem)
+        volts = np.arange(max(lo, found.voltage_v - args.half_width_v),
+                          min(hi, found.voltage_v + args.half_width_v) + 1e-9, args.step_v)
         times = np.array([runs.measuring_time(ConstantVoltage(float(u))) for u in volts])
         k = int(np.argmax(times))
         diff = float(times[k]) - search_s
