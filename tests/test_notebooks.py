@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import nbformat
@@ -23,21 +25,29 @@ def test_notebook_is_committed_without_outputs(path):
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path):
+def test_notebook_runs(path):
     from nbclient import NotebookClient
     from traitlets.config import Config
 
     nb = nbformat.read(path, as_version=4)
     config = Config()
+    sockets = None
     if os.name != "nt":
-        # Unix sockets in the test's own folder: over TCP a kernel's ports are picked free and
-        # bound later by the kernel, and a kernel started at the same moment by the other xdist
-        # worker (or a Dask test's worker) can take one in between ("Address already in use",
-        # "Kernel died before replying to kernel_info": seen once in a full run).
+        # Unix sockets in a folder of this test's own: over TCP a kernel's ports are picked free
+        # and bound later by the kernel, and a kernel started at the same moment by the other
+        # xdist worker (or a Dask test's worker) can take one in between ("Address already in
+        # use", "Kernel died before replying to kernel_info": seen once in a full run). Under
+        # /tmp, since a socket's path has at most ~100 characters (pytest's tmp_path on macOS
+        # is longer).
+        sockets = Path(tempfile.mkdtemp(prefix="fcopt-nb-", dir="/tmp" if Path("/tmp").is_dir() else None))
         config.KernelManager.transport = "ipc"
-        config.KernelManager.ip = str(tmp_path / "kernel")
+        config.KernelManager.ip = str(sockets / "kernel")
     client = NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3", config=config,
                             resources={"metadata": {"path": str(path.parent)}})
-    client.execute()          # raises CellExecutionError naming the cell on any error
+    try:
+        client.execute()          # raises CellExecutionError naming the cell on any error
+    finally:
+        if sockets is not None:
+            shutil.rmtree(sockets, ignore_errors=True)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
