@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcopt.design.baselines import best_constant_voltage, usable_voltage_range
+from fcopt.design.baselines import best_constant_voltage, reported_on, usable_voltage_range
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.runs import RigSimulations
 from fcopt.errors import InputError
@@ -55,8 +55,8 @@ def main() -> None:
         runs = RigSimulations(problem)
         coarse = RigSimulations(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
         t0 = time.perf_counter()
-        found = best_constant_voltage(coarse)                  # as fcopt optimize searches ...
-        search_s = runs.measuring_time(ConstantVoltage(found.voltage_v))      # ... and reports
+        found = reported_on(best_constant_voltage(coarse), runs)      # as fcopt optimize reports it
+        search_s = found.measuring_time_s
         wall = time.perf_counter() - t0
         lo, hi = usable_voltage_range(problem)
         volts = np.arange(max(lo, found.voltage_v - args.half_width_v),

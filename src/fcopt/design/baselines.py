@@ -147,6 +147,12 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
                                edge)
 
 
+def reported_on(best: BestConstantVoltage, runs: RigSimulations) -> BestConstantVoltage:
+    """``best`` (searched on another grid) with its measuring time simulated by ``runs``, the
+    problem's grid: the figure `fcopt optimize` and the envelope report."""
+    return replace(best, measuring_time_s=runs.measuring_time(ConstantVoltage(best.voltage_v)))
+
+
 @dataclass(frozen=True)
 class KinematicBound:
     """Upper bound on the measuring time from kinematics alone.

@@ -22,13 +22,13 @@ continued optimum fails verification is solved again cold, with the mesh refinem
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
 from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
-                                    usable_voltage_range)
+                                    reported_on, usable_voltage_range)
 from fcopt.design.collocation import CollocationSettings, MeasuringTimeOCP
 from fcopt.design.session import (CollocationSession, candidate_guesses, choose_start, reopening_note,
                                   start_from_result)
@@ -222,7 +222,7 @@ class FlowChain:
         # retargeted from another flow keeps that flow's state scaling, which moves the measuring
         # time by up to ~3.5e-4 s (integrator error), more than continued and cold optima differ
         fine = RigSimulations(problem)
-        return replace(best, measuring_time_s=fine.measuring_time(ConstantVoltage(best.voltage_v))), fine
+        return reported_on(best, fine), fine
 
     def _cold_guess(self, best_u: float):
         """The best simulated start-up near ``best_u`` (see :func:`fcopt.design.session.choose_start`)."""

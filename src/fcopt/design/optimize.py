@@ -13,12 +13,13 @@ u(f) instead, and the verified profile is also calibrated as ``fcopt calibrate``
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 
-from fcopt.design.baselines import BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound
+from fcopt.design.baselines import (BestConstantVoltage, KinematicBound, best_constant_voltage, kinematic_bound,
+                                    reported_on)
 from fcopt.design.runs import RigSimulations
 from fcopt.design.shooting import SHOOTING_BUDGET, ShootingResult, shooting_search
 from fcopt.design.verification import VerificationReport, verify_profile
@@ -186,8 +187,7 @@ def optimize_problem(problem: Problem, *, method: str = "collocation", progress:
     # problem's grid to ~1e-3, docs/verification.md), then report the best voltage simulated
     # on the problem's grid
     coarse = RigSimulations(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
-    best_coarse = best_constant_voltage(coarse)
-    best = replace(best_coarse, measuring_time_s=runs.measuring_time(ConstantVoltage(best_coarse.voltage_v)))
+    best = reported_on(best_constant_voltage(coarse), runs)
     bound = kinematic_bound(runs)
     shooting = session = None
 
