@@ -12,7 +12,7 @@ usable voltage range), and the difference.
     python tools/best_constant_scan.py                          # prototype-116, 90-150 m3/h
     python tools/best_constant_scan.py PROBLEM --flows 100,120 --step-v 0.002
 
-About 15 s a flow (one process): the search's ~40 runs and the scan's 61.
+About 13 s a flow (one process): the search's ~55 runs and the scan's 61.
 """
 
 from __future__ import annotations

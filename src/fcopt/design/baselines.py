@@ -39,12 +39,14 @@ class BestConstantVoltage:
 
     Attributes
     ----------
-    voltage_v, measuring_time_s : the best point.
+    voltage_v, measuring_time_s : the best point (on the search's grid; on the problem's after
+        :func:`reported_on`).
     evaluations : every (voltage, measuring time) simulated, in order (the coarse scan is
         simulated with a coarser output grid, see :func:`best_constant_voltage`).
     search_range_v : the voltages searched (the usable range unless restricted).
     search_edge : "lower end" or "upper end" when the best value lies at an end of the
         searched range (a longer time may lie beyond it), else "".
+    candidates : the best point of each local maximum refined (the highest first found).
     """
 
     voltage_v: float
@@ -52,6 +54,7 @@ class BestConstantVoltage:
     evaluations: tuple[ConstantVoltageResult, ...]
     search_range_v: tuple[float, float] = (float("nan"), float("nan"))
     search_edge: str = ""
+    candidates: tuple[ConstantVoltageResult, ...] = ()
 
 
 #: A scan run ends once the check valve has switched this often: at such a voltage the motor cannot
@@ -65,6 +68,34 @@ SCAN_MAX_VALVE_SWITCHES = 12
 SCAN_OUTPUT_STEP_S = 0.01
 
 
+#: A best voltage this close to an end of the searched range is reported at that end.
+EDGE_V = 0.02
+
+#: The fine grid's local maxima refined by a golden section each (T(U) has two near the best in
+#: every case measured, ``tools/best_constant_scan.py``; a third costs ~10 runs if one appears).
+MAX_REFINED_MAXIMA = 3
+#: Where the fine grid is halved and its maxima refined: within this share of its highest
+#: measuring time (a fine point 10 mV from a maximum lies up to ~7 % below it).
+PEAK_SHARE = 0.8
+
+
+def _golden_max(f, a: float, b: float, tol: float) -> None:
+    """Golden-section search for a maximum of ``f`` on ``[a, b]`` to width ``tol`` (``f``
+    records the points it simulates)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc >= fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+
+
 def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None, upper_v: float | None = None,
                           coarse_step_v: float = 0.1, fine_step_v: float = 0.02,
                           refine_tol_v: float = 2e-3) -> BestConstantVoltage:
@@ -75,8 +106,9 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
     time is non-zero only on a narrow band of voltages (a few tenths of a volt), piecewise
     smooth, and jumps where the condition that ends the window changes. So: a coarse grid
     over the whole range (step <= ``coarse_step_v``, simulated with a 10 ms output grid)
-    finds the band, a grid of step ``fine_step_v`` over the best coarse bracket and a
-    golden-section search around the best of it refine to ``refine_tol_v``. Only the
+    finds the band, a grid of step ``fine_step_v`` over the best coarse bracket (halved
+    where T is near its highest) and a golden-section search around each local maximum of
+    that grid (up to :data:`MAX_REFINED_MAXIMA`) refine to ``refine_tol_v``. Only the
     refinement's runs, on the problem's output grid, can be the reported best.
     """
     from fcopt.errors import SolverError
@@ -121,36 +153,60 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, n - 1)]
     fine = np.linspace(a, b, max(3, int(math.ceil((b - a) / fine_step_v - 1e-9)) + 1))
     fine_values = [f(u) for u in fine]
+
+    def refine(a: float, b: float, centre: ConstantVoltageResult) -> ConstantVoltageResult:
+        """The best point of the maximum bracketed by [a, b] around ``centre``."""
+        n0 = len(refined)
+        _golden_max(f, a, b, refine_tol_v)
+        return max([centre, *refined[n0:]], key=lambda e: e.measuring_time_s)
+
     j = int(np.argmax(fine_values))
-    a, b = fine[max(j - 1, 0)], fine[min(j + 1, fine.size - 1)]
-    # golden section on [a, b] (maximisation); every point simulated counts
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > refine_tol_v:
-        if fc >= fd:
-            b, d, fd = d, c, fc
-            c = b - g * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + g * (b - a)
-            fd = f(d)
+    candidates = [refine(fine[max(j - 1, 0)], fine[min(j + 1, fine.size - 1)], refined[j])]
+    # T(U) has maxima a few hundredths of a volt apart, some narrower than the fine step (the
+    # window's end switches from the band to the stroke or the leak budget within ~10 mV, the
+    # flanks fall by up to ~20 s/V): the fine points around such a peak can lie below another
+    # maximum or rise monotonically past it. So the step is halved where T is within PEAK_SHARE
+    # of the highest fine point, and every other local maximum there is refined too.
+    top = fine_values[j]
+    mids = [0.5 * (fine[i] + fine[i + 1]) for i in range(fine.size - 1)
+            if max(fine_values[i], fine_values[i + 1]) >= PEAK_SHARE * top]
+    n_mid = len(refined)
+    for u in mids:
+        f(u)
+    pts = sorted(refined[:fine.size] + refined[n_mid:], key=lambda e: e.voltage_v)
+    us, ts = np.array([q.voltage_v for q in pts]), [q.measuring_time_s for q in pts]
+    peaks = [i for i in range(us.size) if ts[i] > 0.0 and ts[i] >= PEAK_SHARE * top
+             and (i == 0 or ts[i] >= ts[i - 1]) and (i == us.size - 1 or ts[i] >= ts[i + 1])]
+    for i in sorted(peaks, key=lambda i: -ts[i]):
+        lo_i, hi_i = us[max(i - 1, 0)], us[min(i + 1, us.size - 1)]
+        if len(candidates) == MAX_REFINED_MAXIMA:
+            break
+        if not any(lo_i <= c.voltage_v <= hi_i for c in candidates):    # a maximum not refined yet
+            candidates.append(refine(lo_i, hi_i, pts[i]))
     best = max(refined, key=lambda e: e.measuring_time_s)
     edge = ""
     if best.measuring_time_s > 0:
-        if k == 0 and best.voltage_v - lo_lim <= fine_step_v:
+        if k == 0 and best.voltage_v - lo_lim <= EDGE_V:
             edge = "lower end"
-        elif k == n - 1 and hi_lim - best.voltage_v <= fine_step_v:
+        elif k == n - 1 and hi_lim - best.voltage_v <= EDGE_V:
             edge = "upper end"
     return BestConstantVoltage(best.voltage_v, best.measuring_time_s, tuple(evals), (float(lo_lim), float(hi_lim)),
-                               edge)
+                               edge, tuple(candidates))
 
 
 def reported_on(best: BestConstantVoltage, runs: RigSimulations) -> BestConstantVoltage:
-    """``best`` (searched on another grid) with its measuring time simulated by ``runs``, the
-    problem's grid: the figure `fcopt optimize` and the envelope report."""
-    return replace(best, measuring_time_s=runs.measuring_time(ConstantVoltage(best.voltage_v)))
+    """The best of ``best``'s maxima (searched on another grid) simulated by ``runs``, the
+    problem's grid: the figure `fcopt optimize` and the envelope report.
+
+    The maxima of T(U) can be within a few 1e-4 s of each other, as close as the search's grid
+    and the problem's differ, so they are ranked on the problem's grid.
+    """
+    tried = [ConstantVoltageResult(c.voltage_v, runs.measuring_time(ConstantVoltage(c.voltage_v)))
+             for c in (best.candidates or (best,))]
+    top = max(tried, key=lambda e: e.measuring_time_s)
+    lo, hi = best.search_range_v
+    edge = best.search_edge if abs(top.voltage_v - (lo if best.search_edge == "lower end" else hi)) <= EDGE_V else ""
+    return replace(best, voltage_v=top.voltage_v, measuring_time_s=top.measuring_time_s, search_edge=edge)
 
 
 @dataclass(frozen=True)
