@@ -101,3 +101,19 @@ def test_a_best_value_on_the_edge_of_the_search_is_flagged(runs_90, best_90):
         assert restricted.measuring_time_s < full.measuring_time_s
     else:
         assert restricted.measuring_time_s == pytest.approx(full.measuring_time_s, abs=1e-3)
+
+
+def test_a_maximum_by_a_jump_is_refined_on_the_problem_grid():
+    """prototype-065 at 65 m3/h: T(U) rises to 1.226 V and then drops by ~0.36 s within 0.1 mV
+    (the condition that ends the window changes), and the jump lies ~1 mV apart on the search's
+    grid and the problem's. Ranking the search's maxima on the problem's grid alone reported
+    the other maximum (1.344 V, 3.772 s); the reported best must be the problem grid's own
+    maximum by the jump."""
+    prob = load_problem(ROOT / "problems" / "prototype-065.toml")
+    coarse = RigSimulations(prob, cells_per_volume=2, cells_pipe=2)
+    fine = RigSimulations(prob)
+    reported = reported_on(best_constant_voltage(coarse), fine)
+    scan = _scan(fine, np.arange(1.215, 1.2351, 0.001))
+    u_scan = max(scan, key=scan.get)
+    assert reported.measuring_time_s >= scan[u_scan] - SCAN_ALLOWANCE_S, (reported.voltage_v, u_scan, scan[u_scan])
+    assert reported.measuring_time_s == fine.measuring_time(ConstantVoltage(reported.voltage_v))

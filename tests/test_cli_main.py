@@ -117,6 +117,9 @@ def test_json_on_every_command(tmp_path):
 
     assert data["command"] == "optimize"
     assert data["best_constant_search"]["range_v"] == list(usable_voltage_range(load_problem(P116)))
+    # the reported best constant is the highest of the maxima it lists
+    maxima = data["best_constant_search"]["maxima"]
+    assert maxima and data["best_constant_measuring_time_s"] == max(m["measuring_time_s"] for m in maxima)
 
 
 def test_errors_name_the_real_source(tmp_path):

@@ -26,7 +26,7 @@ import numpy as np
 from fcopt.design.baselines import best_constant_voltage, reported_on, usable_voltage_range
 from fcopt.design.collocation import CollocationSettings
 from fcopt.design.runs import RigSimulations
-from fcopt.errors import InputError
+from fcopt.errors import InfeasibleError, InputError
 from fcopt.problem import load_problem
 from fcopt.simulate import ConstantVoltage
 
@@ -52,8 +52,13 @@ def main() -> None:
     print("flow_m3_per_h search_v search_s scan_v scan_s difference_s difference_percent search_runs search_wall_s")
     for q in flows:
         problem = base.replace(**{"flow.flow_m3_per_h": q})
-        runs = RigSimulations(problem)
-        coarse = RigSimulations(problem, cells_per_volume=settings.cells_per_volume, cells_pipe=settings.cells_pipe)
+        try:
+            runs = RigSimulations(problem)
+            coarse = RigSimulations(problem, cells_per_volume=settings.cells_per_volume,
+                                    cells_pipe=settings.cells_pipe)
+        except InfeasibleError as err:          # e.g. no steady state of the held piston
+            print(f"{q:g} infeasible: {err}", flush=True)
+            continue
         t0 = time.perf_counter()
         found = reported_on(best_constant_voltage(coarse), runs)      # as fcopt optimize reports it
         search_s = found.measuring_time_s

@@ -28,6 +28,7 @@ import shutil
 from pathlib import Path
 
 from fcopt import __version__
+from fcopt.errors import FcoptError
 from fcopt.plots_envelope import save_envelope_plots
 from fcopt.problem import load_problem
 from fcopt.studies.engine import StudyEngine
@@ -161,7 +162,10 @@ def main() -> None:
     folders = {}
     for name, path, flow, pressure, steps, robust in ENVELOPES:
         if not args.no_run and args.only in (None, name):
-            folders[name] = run_one(name, path, flow, pressure, steps, robust, args.work)
+            try:
+                folders[name] = run_one(name, path, flow, pressure, steps, robust, args.work)
+            except FcoptError as err:       # docs/envelope.md is not rewritten
+                raise SystemExit(f"envelope_doc: {name}: {err}") from None
         elif (DATA / name / "envelope.json").is_file():
             folders[name] = DATA / name
     text = block(folders, figures=args.write)

@@ -46,7 +46,8 @@ class BestConstantVoltage:
     search_range_v : the voltages searched (the usable range unless restricted).
     search_edge : "lower end" or "upper end" when the best value lies at an end of the
         searched range (a longer time may lie beyond it), else "".
-    candidates : the best point of each local maximum refined (the highest first found).
+    candidates : the best point of each local maximum refined (first the one by the highest
+        point of the fine grid; simulated on the problem's grid after :func:`reported_on`).
     """
 
     voltage_v: float
@@ -68,7 +69,7 @@ SCAN_MAX_VALVE_SWITCHES = 12
 SCAN_OUTPUT_STEP_S = 0.01
 
 
-#: A best voltage this close to an end of the searched range is reported at that end.
+#: A best voltage this close to an end of the searched range is flagged as lying at that end.
 EDGE_V = 0.02
 
 #: The fine grid's local maxima refined by a golden section each (T(U) has two near the best in
@@ -194,19 +195,50 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
                                edge, tuple(candidates))
 
 
+#: Away from its jumps T(U) agrees between the search's grid and the problem's to ~7e-4 s;
+#: a maximum that loses more on the problem's grid sits by a jump that moved between them.
+GRID_AGREEMENT_S = 2e-3
+#: ... and is refined again on the problem's grid within this half width, to this tolerance.
+JUMP_SHIFT_V, JUMP_TOL_V = 5e-3, 5e-4
+
+
+def _refine_by_jump(runs: RigSimulations, start: ConstantVoltageResult, lo: float, hi: float) -> ConstantVoltageResult:
+    """The maximum near ``start`` on ``runs``' grid (golden section within +-JUMP_SHIFT_V, kept
+    inside [lo, hi] unless they are nan)."""
+    if math.isnan(lo):
+        lo, hi = -math.inf, math.inf
+    seen = [start]
+
+    def f(u: float) -> float:
+        u = float(min(max(u, lo), hi))
+        seen.append(ConstantVoltageResult(u, runs.measuring_time(ConstantVoltage(u))))
+        return seen[-1].measuring_time_s
+
+    _golden_max(f, start.voltage_v - JUMP_SHIFT_V, start.voltage_v + JUMP_SHIFT_V, JUMP_TOL_V)
+    return max(seen, key=lambda e: e.measuring_time_s)
+
+
 def reported_on(best: BestConstantVoltage, runs: RigSimulations) -> BestConstantVoltage:
     """The best of ``best``'s maxima (searched on another grid) simulated by ``runs``, the
     problem's grid: the figure `fcopt optimize` and the envelope report.
 
     The maxima of T(U) can be within a few 1e-4 s of each other, as close as the search's grid
-    and the problem's differ, so they are ranked on the problem's grid.
+    and the problem's differ, so they are ranked on the problem's grid. Where T(U) jumps next to
+    a maximum (the condition that ends the window changes), the jump lies a few mV apart on the
+    two grids; such a maximum (one that loses more than :data:`GRID_AGREEMENT_S` on the
+    problem's grid) is refined again there, within +-:data:`JUMP_SHIFT_V`.
     """
-    tried = [ConstantVoltageResult(c.voltage_v, runs.measuring_time(ConstantVoltage(c.voltage_v)))
-             for c in (best.candidates or (best,))]
-    top = max(tried, key=lambda e: e.measuring_time_s)
     lo, hi = best.search_range_v
+    tried = []
+    for c in best.candidates or (best,):
+        here = ConstantVoltageResult(c.voltage_v, runs.measuring_time(ConstantVoltage(c.voltage_v)))
+        if here.measuring_time_s < c.measuring_time_s - GRID_AGREEMENT_S:
+            here = _refine_by_jump(runs, here, lo, hi)
+        tried.append(here)
+    top = max(tried, key=lambda e: e.measuring_time_s)
     edge = best.search_edge if abs(top.voltage_v - (lo if best.search_edge == "lower end" else hi)) <= EDGE_V else ""
-    return replace(best, voltage_v=top.voltage_v, measuring_time_s=top.measuring_time_s, search_edge=edge)
+    return replace(best, voltage_v=top.voltage_v, measuring_time_s=top.measuring_time_s, search_edge=edge,
+                   candidates=tuple(tried))
 
 
 @dataclass(frozen=True)

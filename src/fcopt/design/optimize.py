@@ -95,7 +95,9 @@ class DesignResult:
             "best_constant_voltage_v": best.voltage_v,
             "best_constant_measuring_time_s": best.measuring_time_s,
             "best_constant_search": {"range_v": list(best.search_range_v), "edge": best.search_edge,
-                                     "simulations": len(best.evaluations)},
+                                     "simulations": len(best.evaluations),
+                                     "maxima": [{"voltage_v": c.voltage_v, "measuring_time_s": c.measuring_time_s}
+                                                for c in best.candidates]},
             "kinematic_bound_s": b.bound_s,
             "kinematic_bound_with_leak_s": b.bound_with_leak_s,
             "fraction_of_kinematic_bound": self.measuring_time_s / b.bound_s if b.bound_s > 0 else None,
