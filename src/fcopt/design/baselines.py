@@ -80,6 +80,18 @@ MAX_REFINED_MAXIMA = 3
 PEAK_SHARE = 0.8
 
 
+def _recording(runs: RigSimulations, lo: float, hi: float, *records: list):
+    """u -> measuring time at the constant voltage u (clipped to [lo, hi]) simulated by ``runs``,
+    each result appended to every list of ``records``."""
+    def f(u: float) -> float:
+        u = float(min(max(u, lo), hi))
+        result = ConstantVoltageResult(u, runs.measuring_time(ConstantVoltage(u)))
+        for record in records:
+            record.append(result)
+        return result.measuring_time_s
+    return f
+
+
 def _golden_max(f, a: float, b: float, tol: float) -> None:
     """Golden-section search for a maximum of ``f`` on ``[a, b]`` to width ``tol`` (``f``
     records the points it simulates)."""
@@ -134,13 +146,7 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
         return t
 
     refined: list[ConstantVoltageResult] = []
-
-    def f(u: float) -> float:
-        u = float(min(max(u, lo_lim), hi_lim))
-        t = runs.measuring_time(ConstantVoltage(u))
-        evals.append(ConstantVoltageResult(u, t))
-        refined.append(evals[-1])
-        return t
+    f = _recording(runs, lo_lim, hi_lim, evals, refined)
 
     n = max(2, int(math.ceil((hi_lim - lo_lim) / coarse_step_v - 1e-9)) + 1)
     grid = np.linspace(lo_lim, hi_lim, n)
@@ -195,7 +201,8 @@ def best_constant_voltage(runs: RigSimulations, *, lower_v: float | None = None,
                                edge, tuple(candidates))
 
 
-#: Away from its jumps T(U) agrees between the search's grid and the problem's to ~7e-4 s;
+#: Away from its jumps T(U) agrees between the search's grid and the problem's to ~1e-3 s (at
+#: most 9e-4 s at the maxima of the prototype's 8 flows, 90-150 m3/h);
 #: a maximum that loses more on the problem's grid sits by a jump that moved between them.
 GRID_AGREEMENT_S = 2e-3
 #: ... and is refined again on the problem's grid within this half width, to this tolerance.
@@ -208,12 +215,7 @@ def _refine_by_jump(runs: RigSimulations, start: ConstantVoltageResult, lo: floa
     if math.isnan(lo):
         lo, hi = -math.inf, math.inf
     seen = [start]
-
-    def f(u: float) -> float:
-        u = float(min(max(u, lo), hi))
-        seen.append(ConstantVoltageResult(u, runs.measuring_time(ConstantVoltage(u))))
-        return seen[-1].measuring_time_s
-
+    f = _recording(runs, lo, hi, seen)
     _golden_max(f, start.voltage_v - JUMP_SHIFT_V, start.voltage_v + JUMP_SHIFT_V, JUMP_TOL_V)
     return max(seen, key=lambda e: e.measuring_time_s)
 
